@@ -1,0 +1,220 @@
+"""Parameters as data: frozen dataclass pytrees.
+
+Numeric fields are pytree *leaves* (so a batch of parameter sets can be ``jax.vmap``-ed, as the
+parameter search does); image sizes and loop bounds are *static* metadata (they fix shapes).
+
+Every scalar leaf carries its documented range in the field metadata (``lo``, ``hi``); TOML overrides
+are checked against it on the host (:func:`load_overrides`), never inside jit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Mapping
+
+import jax
+import numpy as np
+
+
+def pytree_dataclass(cls):
+    """Frozen dataclass registered as a JAX pytree (fields with ``static=True`` metadata are static)."""
+    cls = dataclasses.dataclass(frozen=True)(cls)
+    return jax.tree_util.register_dataclass(cls)
+
+
+def static_field(default, doc: str = ""):
+    """A static (shape-fixing, non-traced) dataclass field."""
+    return dataclasses.field(default=default, metadata=dict(static=True, doc=doc))
+
+
+def leaf(default, lo: float = -math.inf, hi: float = math.inf, doc: str = ""):
+    """A traced scalar leaf with its documented range [lo, hi]."""
+    return dataclasses.field(default=default, metadata=dict(lo=lo, hi=hi, doc=doc))
+
+
+def array_field(doc: str = ""):
+    """A traced array leaf without default (filled by a loader)."""
+    return dataclasses.field(metadata=dict(doc=doc))
+
+
+def replace(obj, **changes):
+    """``dataclasses.replace`` for our frozen pytrees."""
+    return dataclasses.replace(obj, **changes)
+
+
+@pytree_dataclass
+class CameraParams:
+    """Pinhole depth camera (OpenCV optical frame: x right, y down, z forward).
+
+    Defaults: SoftKinetic DS325, depth 320x240, ~74 x 58 degrees field of view, valid 0.15-1.0 m;
+    colour 640x480 registered to depth by ``color_scale`` and ``color_offset_uv``.
+    """
+
+    width: int = static_field(320, "depth image width in pixels")
+    height: int = static_field(240, "depth image height in pixels")
+    fx: float = leaf(212.33, 1.0, 1e5, "focal length x, px")
+    fy: float = leaf(216.49, 1.0, 1e5, "focal length y, px")
+    cx: float = leaf(159.5, -1e5, 1e5, "principal point x, px")
+    cy: float = leaf(119.5, -1e5, 1e5, "principal point y, px")
+    d_min: float = leaf(0.15, 0.0, 100.0, "nearest valid depth, m")
+    d_max: float = leaf(1.0, 0.0, 100.0, "farthest valid depth, m")
+    color_scale: float = leaf(2.0, 0.1, 10.0, "colour px per depth px")
+    color_offset_u: float = leaf(0.0, -1e4, 1e4, "colour u offset, colour px")
+    color_offset_v: float = leaf(0.0, -1e4, 1e4, "colour v offset, colour px")
+
+
+def camera_params(width: int = 320, height: int = 240, hfov_deg: float = 74.0,
+                  vfov_deg: float = 58.0, **overrides) -> CameraParams:
+    """A pinhole camera of the given resolution and field of view (DS325 defaults)."""
+    fx = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    fy = (height / 2.0) / math.tan(math.radians(vfov_deg) / 2.0)
+    return CameraParams(width=width, height=height, fx=fx, fy=fy, cx=(width - 1) / 2.0,
+                        cy=(height - 1) / 2.0, **overrides)
+
+
+@pytree_dataclass
+class PlannerParams:
+    """The local planner's tunable numbers (paper defaults: V_m 0.25 m/s, gamma 4, d_g 0.20 m)."""
+
+    # Sec. III-A / III-B
+    v_max: float = leaf(0.25, 0.01, 2.0, "V_m: maximum admissible gripper speed, m/s")
+    omega_max: float = leaf(1.0, 0.05, 5.0, "maximum gripper angular speed, rad/s")
+    gamma: float = leaf(4.0, 0.5, 50.0, "shape factor of eq (5)")
+    alpha: float = leaf(0.25, 0.0, 2.0, "latency of eq (3) (prediction horizon), s")
+    dt_plan: float = leaf(0.25, 0.01, 2.0, "planner period, s")
+    dt_exec: float = leaf(0.30, 0.01, 2.0, "execution time of one command, s")
+    c_ax: float = leaf(0.08, 0.01, 1.0, "semi-axis of ellipsoid C along camera x, m")
+    c_ay: float = leaf(0.08, 0.01, 1.0, "semi-axis of ellipsoid C along camera y, m")
+    c_az: float = leaf(0.20, 0.01, 2.0, "semi-axis of ellipsoid C along camera z, m")
+    pivot_blend: float = leaf(1.0, 0.0, 1.0, "pivot rotation blend (0 disables the pivot)")
+    # Sec. III-C escape
+    lm_angle: float = leaf(0.35, 0.01, 1.57, "local-minimum test: max angle of V_repf to -z, rad")
+    lm_min_px: float = leaf(20.0, 0.0, 1e6, "local-minimum test: min obstacle pixels in front of T")
+    d_side: float = leaf(0.25, 0.01, 2.0, "threshold d on the side distances, m")
+    d_e: float = leaf(0.12, 0.01, 1.0, "threshold d_e on the top distance, m")
+    gap_margin: float = leaf(0.01, 0.0, 0.2, "clearance added to the gripper width for a gap, m")
+    gap_window: float = leaf(0.5, 0.05, 1.0, "half-size of the gap window, fraction of width")
+    escape_hold_s: float = leaf(0.5, 0.0, 10.0, "time an escape action is held once chosen, s")
+    # decision / base
+    d_g: float = leaf(0.20, 0.05, 0.6, "grasp distance d_g, m")
+    grasp_tol: float = leaf(0.02, 0.001, 0.2, "open-loop grasp approach tolerance, m")
+    workspace_radius: float = leaf(0.55, 0.1, 2.0, "arm workspace radius on the xy-plane, m")
+    k_base: float = leaf(1.0, 0.0, 20.0, "base speed per metre beyond the workspace, 1/s")
+    # control
+    dls_lambda: float = leaf(0.05, 0.0, 1.0, "maximum damping of damped least squares")
+    dls_w0: float = leaf(0.005, 1e-8, 1.0, "manipulability below which damping starts")
+    # static loop bounds
+    cc_iters: int = static_field(48, "iteration bound of the connected-component labelling")
+
+
+@pytree_dataclass
+class RobotParams:
+    """ARIO's numbers, filled from ``scenarios/ario.xml`` by :func:`ariojax.robot.load_robot_params`.
+
+    The chain has 6 revolute joints q = [base yaw, shoulder yaw, shoulder pitch, elbow pitch,
+    wrist pitch, wrist roll]. Body i is placed at ``body_pos[i]``/``body_quat[i]`` (wxyz) in its
+    parent and rotates about ``joint_axis[i]`` (body frame) at its origin. Frame B0 is the base
+    centre with the odometry frame's axes (z up); the planner's "base frame" is B0.
+
+    Shapes: body_pos (6, 3), body_quat (6, 4), joint_axis (6, 3), grip_pos/cam_pos (3,),
+    grip_quat/cam_quat (4,) in the last body (camera in the OpenCV optical convention),
+    e_cam (3,) gripper centre in the camera frame, q_min/q_max/qdot_max/q_home (6,),
+    arm_mount (3,) shoulder position in B0 at q = 0.
+    """
+
+    body_pos: Any = array_field()
+    body_quat: Any = array_field()
+    joint_axis: Any = array_field()
+    grip_pos: Any = array_field()
+    grip_quat: Any = array_field()
+    cam_pos: Any = array_field()
+    cam_quat: Any = array_field()
+    e_cam: Any = array_field()
+    q_min: Any = array_field()
+    q_max: Any = array_field()
+    qdot_max: Any = array_field()
+    q_home: Any = array_field()
+    arm_mount: Any = array_field()
+    wheel_radius: float = leaf(0.08, 0.01, 1.0, "wheel radius, m")
+    track: float = leaf(0.40, 0.05, 2.0, "wheel track, m")
+    v_base_max: float = leaf(0.3, 0.0, 3.0, "maximum base forward speed, m/s")
+    gripper_width: float = leaf(0.08, 0.0, 0.5, "gripper open width, m")
+
+
+# ----------------------------------------------------------------------------- TOML overrides
+
+def _scalar_fields(cls) -> dict[str, dataclasses.Field]:
+    return {f.name: f for f in dataclasses.fields(cls) if "lo" in f.metadata or f.metadata.get("static")}
+
+
+def check_overrides(cls, overrides: Mapping[str, Any], source: str = "<overrides>") -> dict:
+    """Validate a flat mapping of overrides for ``cls``; raise ``ValueError`` naming key and value."""
+    fields = _scalar_fields(cls)
+    clean = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            known = ", ".join(sorted(fields))
+            raise ValueError(f"{source}: unknown {cls.__name__} key {key!r} (known: {known})")
+        meta = fields[key].metadata
+        if meta.get("static"):
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ValueError(f"{source}: {cls.__name__}.{key} must be a positive integer, got {value!r}")
+            clean[key] = value
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{source}: {cls.__name__}.{key} must be a number, got {value!r}")
+        value = float(value)
+        lo, hi = meta["lo"], meta["hi"]
+        if not (np.isfinite(value) and lo <= value <= hi):
+            raise ValueError(f"{source}: {cls.__name__}.{key} = {value!r} is outside its range [{lo}, {hi}]")
+        clean[key] = value
+    return clean
+
+
+def params_from_mapping(data: Mapping[str, Any], source: str = "<overrides>",
+                        base: PlannerParams | None = None) -> PlannerParams:
+    """PlannerParams from a mapping; accepts a top-level ``[planner]`` table or flat keys."""
+    if "planner" in data and isinstance(data["planner"], Mapping):
+        extra = set(data) - {"planner"}
+        if extra:
+            raise ValueError(f"{source}: unknown top-level table(s) {sorted(extra)}; expected [planner]")
+        data = data["planner"]
+    clean = check_overrides(PlannerParams, data, source)
+    p = replace(base or PlannerParams(), **clean)
+    validate_planner_params(p, source)
+    return p
+
+
+def load_params(path: str | Path | None, base: PlannerParams | None = None) -> PlannerParams:
+    """Load PlannerParams overrides from a TOML file (``None`` gives the defaults)."""
+    if path is None:
+        return base or PlannerParams()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: parameter file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    return params_from_mapping(data, str(path), base)
+
+
+def validate_planner_params(p: PlannerParams, source: str = "<params>") -> None:
+    """Cross-field checks (host side)."""
+    if float(p.dt_exec) <= 0 or float(p.dt_plan) <= 0:
+        raise ValueError(f"{source}: dt_plan and dt_exec must be positive")
+
+
+def params_to_toml(p: PlannerParams) -> str:
+    """Serialise PlannerParams as a ``[planner]`` TOML table (readable by :func:`load_params`)."""
+    lines = ["[planner]"]
+    for f in dataclasses.fields(p):
+        v = getattr(p, f.name)
+        if f.metadata.get("static"):
+            lines.append(f"{f.name} = {int(v)}")
+        else:
+            lines.append(f"{f.name} = {float(v)!r}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,168 @@
+"""The planner's contract (DESIGN.md section 2): observation, command, step info and state.
+
+All are frozen dataclass pytrees with fixed shapes, so ``jax.vmap`` and ``lax.scan`` work over any
+leading batch axis. Shapes below are for one robot; H, W are the depth image size.
+"""
+
+from __future__ import annotations
+
+import enum
+from typing import Any
+
+import jax.numpy as jnp
+
+from ariojax.params import CameraParams, RobotParams, pytree_dataclass
+
+
+class Mode(enum.IntEnum):
+    """Motion phases (Sec. III-C)."""
+
+    SEARCH = 0          # target not found: follow P_ext (eq 9)
+    APPROACH = 1        # attraction + repulsion (eq 10)
+    ESCAPE = 2          # local-minimum escape (eqs 7, 8; Table I)
+    GRASP_APPROACH = 3  # |D(T, E)| < d_g: blind approach to the fixed grasp point
+    GRASPED = 4         # gripper closed: execute P_ext (lift and retreat)
+
+
+class EscapeAction(enum.IntEnum):
+    """Table I actions (never down)."""
+
+    NONE = 0
+    ROTATE = 1
+    UP = 2
+    LEFT = 3
+    RIGHT = 4
+
+
+@pytree_dataclass
+class TargetObs:
+    """The perceived target.
+
+    found () bool; uv (2,) pixel centre in the depth image; d () depth in m; wh (2,) size in px;
+    phi () in-plane angle about the camera z axis, rad; theta () tilt of the target's surface about
+    the camera y axis, rad (from a plane fit); mask (H, W) bool target pixels.
+    """
+
+    found: Any
+    uv: Any
+    d: Any
+    wh: Any
+    phi: Any
+    theta: Any
+    mask: Any
+
+
+@pytree_dataclass
+class Observation:
+    """One frame's input to ``plan_step``.
+
+    depth (H, W) float32 m (invalid = 0 or non-finite); target a TargetObs; q (6,) joint positions
+    [base yaw, 5 arm joints]; t () seconds; p_ext (6,) external gripper pose command in B0
+    [x, y, z, rx, ry, rz] (position and rotation vector); has_p_ext () bool (False: use home pose).
+    """
+
+    depth: Any
+    target: TargetObs
+    q: Any
+    t: Any
+    p_ext: Any
+    has_p_ext: Any
+
+
+@pytree_dataclass
+class Command:
+    """``plan_step`` output.
+
+    qdot (6,) [base yaw rate, 5 arm joint rates] rad/s; wheels (2,) (left, right) rad/s;
+    v_base (2,) base velocity in B0 xy, m/s; gripper () bool (True = close); mode () int32 (Mode).
+    """
+
+    qdot: Any
+    wheels: Any
+    v_base: Any
+    gripper: Any
+    mode: Any
+
+
+@pytree_dataclass
+class StepInfo:
+    """Everything a sweep logs per planner step.
+
+    v_att (6,) attractive velocity in B0; v_rep (3,) V_repf in B0; v_p (6,) potential vector;
+    d_min () closest obstacle distance to E in C, m (NO_OBSTACLE_DIST when none);
+    n_obstacle_px () int32; escape_action () int32 (EscapeAction); local_minimum () bool;
+    phi_gap () rad; w_gap () m; manipulability (); sanitized () bool (a non-finite value was
+    replaced on the way in or out).
+    """
+
+    v_att: Any
+    v_rep: Any
+    v_p: Any
+    d_min: Any
+    n_obstacle_px: Any
+    escape_action: Any
+    local_minimum: Any
+    phi_gap: Any
+    w_gap: Any
+    manipulability: Any
+    sanitized: Any
+
+
+@pytree_dataclass
+class AttractiveState:
+    """Memory of eq (2)'s finite differences.
+
+    s_att (6,) previous S_att in B0; e_r (6,) previous gripper pose [p (3,), rotation vector (3,)]
+    in B0; t () time of that step; valid () bool (a previous found-target step exists).
+    """
+
+    s_att: Any
+    e_r: Any
+    t: Any
+    valid: Any
+
+
+@pytree_dataclass
+class PivotState:
+    """Memory of the pivot step: v_rep_r (3,) previous V_rep_r in B0; t (); valid () bool."""
+
+    v_rep_r: Any
+    t: Any
+    valid: Any
+
+
+@pytree_dataclass
+class PlannerState:
+    """Everything ``plan_step`` carries between frames.
+
+    att AttractiveState; pivot PivotState; mode () int32; escape_action () int32;
+    escape_until () s; grasp_point (3,) fixed grasp point in B0; step () int32.
+    """
+
+    att: AttractiveState
+    pivot: PivotState
+    mode: Any
+    escape_action: Any
+    escape_until: Any
+    grasp_point: Any
+    step: Any
+
+
+NO_OBSTACLE_DIST = 100.0  # d_min reported when C \ T holds no obstacle point, m
+
+
+def empty_target(camera: CameraParams) -> TargetObs:
+    """A 'not found' TargetObs of the camera's shape."""
+    return TargetObs(found=jnp.asarray(False), uv=jnp.array([camera.cx, camera.cy], jnp.float32),
+                     d=jnp.asarray(0.0, jnp.float32), wh=jnp.zeros(2, jnp.float32),
+                     phi=jnp.asarray(0.0, jnp.float32), theta=jnp.asarray(0.0, jnp.float32),
+                     mask=jnp.zeros((camera.height, camera.width), bool))
+
+
+def make_observation(depth, target: TargetObs, q, t, p_ext=None) -> Observation:
+    """Observation with ``has_p_ext`` set from whether ``p_ext`` is given."""
+    has = p_ext is not None
+    p = jnp.zeros(6, jnp.float32) if p_ext is None else jnp.asarray(p_ext, jnp.float32)
+    return Observation(depth=jnp.asarray(depth, jnp.float32), target=target,
+                       q=jnp.asarray(q, jnp.float32), t=jnp.asarray(t, jnp.float32), p_ext=p,
+                       has_p_ext=jnp.asarray(has))
