@@ -1,0 +1,138 @@
+"""Summary tables (terminal) and Markdown reports with PNG plots for sweeps and searches."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+MODE_NAMES = {0: "SEARCH", 1: "APPROACH", 2: "ESCAPE", 3: "GRASP_APPROACH", 4: "GRASPED"}
+
+
+def family_summary(df: pd.DataFrame, by: str = "family") -> pd.DataFrame:
+    """Per-family rates and distributions of the episode metrics."""
+    g = df.groupby(by, sort=True)
+    out = pd.DataFrame({
+        "episodes": g.size(),
+        "success": g["success"].mean(),
+        "gripper_collision": g["contact_gripper"].mean(),
+        "arm_collision": g["contact_arm"].mean(),
+        "t_grasp_median_s": g["t_grasp"].median(),
+        "clearance_min_m": g["min_clearance"].min(),
+        "clearance_median_m": g["min_clearance"].median(),
+        "escapes": g["escapes_triggered"].sum(),
+    })
+    return out
+
+
+def print_table(summary: pd.DataFrame, title: str = "ariojax sweep") -> str:
+    """Render a summary table with rich; return the plain text as printed."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column(summary.index.name or "")
+    for c in summary.columns:
+        table.add_column(c, justify="right")
+    for idx, row in summary.iterrows():
+        cells = []
+        for c in summary.columns:
+            v = row[c]
+            if isinstance(v, (float, np.floating)):
+                cells.append("-" if not np.isfinite(v) else (f"{v:.1%}" if c in ("success", "gripper_collision", "arm_collision") else f"{v:.3f}"))
+            else:
+                cells.append(str(v))
+        table.add_row(str(idx), *cells)
+    console = Console(record=True, width=140)
+    console.print(table)
+    return console.export_text()
+
+
+def _savefig(fig, path: Path) -> str:
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path.name
+
+
+def sweep_report(df: pd.DataFrame, out: Path, title: str = "Robustness sweep",
+                 notes: Sequence[str] = ()) -> Path:
+    """Write ``report.md`` and its PNG plots into ``out``; return the report's path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    summary = family_summary(df)
+    figs = []
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    x = np.arange(len(summary))
+    for i, (col, label) in enumerate([("success", "success"), ("gripper_collision", "gripper collision"),
+                                      ("arm_collision", "arm collision")]):
+        ax.bar(x + (i - 1) * 0.27, summary[col].values, width=0.27, label=label)
+    ax.set_xticks(x, summary.index, rotation=20)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("rate")
+    ax.legend()
+    figs.append(("Success and collision rates per family", _savefig(fig, out / "rates.png")))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for fam, sub in df.groupby("family"):
+        c = sub["min_clearance"].to_numpy(float)
+        c = c[np.isfinite(c)]
+        if len(c):
+            ax.hist(np.clip(c, 0, 0.5), bins=30, alpha=0.5, label=fam)
+    ax.set_xlabel("minimum gripper-obstacle clearance, m (clipped at 0.5)")
+    ax.set_ylabel("episodes")
+    ax.legend(fontsize=7)
+    figs.append(("Clearance histogram", _savefig(fig, out / "clearance.png")))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    data, labels = [], []
+    for fam, sub in df.groupby("family"):
+        t = sub.loc[sub["success"].astype(bool), "t_grasp"].to_numpy(float)
+        if len(t):
+            data.append(t)
+            labels.append(fam)
+    if data:
+        ax.boxplot(data, labels=labels)
+        ax.tick_params(axis="x", rotation=20)
+    ax.set_ylabel("time to grasp, s (successful episodes)")
+    figs.append(("Time-to-grasp distribution", _savefig(fig, out / "time_to_grasp.png")))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    failed = df[~df["success"].astype(bool)]
+    modes = sorted(MODE_NAMES)
+    fams = sorted(df["family"].unique())
+    bottom = np.zeros(len(fams))
+    for m in modes:
+        counts = np.array([((failed["family"] == f) & (failed["final_mode"] == m)).sum() for f in fams])
+        ax.bar(fams, counts, bottom=bottom, label=MODE_NAMES[m])
+        bottom += counts
+    ax.set_ylabel("failed episodes")
+    ax.tick_params(axis="x", rotation=20)
+    ax.legend(fontsize=7, title="final mode")
+    figs.append(("Failure modes by final mode", _savefig(fig, out / "failure_modes.png")))
+
+    lines = [f"# {title}", "", f"{len(df)} episodes.", ""]
+    lines += list(notes) + [""] if notes else []
+    lines += ["## Summary", "", summary.to_markdown() if _has_tabulate() else "```\n" + summary.to_string() + "\n```", ""]
+    for caption, name in figs:
+        lines += [f"## {caption}", "", f"![{caption}]({name})", ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _has_tabulate() -> bool:
+    try:
+        import tabulate  # noqa: F401
+    except ImportError:
+        return False
+    return True
