@@ -6,6 +6,7 @@ leading batch axis. Shapes below are for one robot; H, W are the depth image siz
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 from typing import Any
 
@@ -136,7 +137,10 @@ class PlannerState:
     """Everything ``plan_step`` carries between frames.
 
     att AttractiveState; pivot PivotState; mode () int32; escape_action () int32;
-    escape_until () s; grasp_point (3,) fixed grasp point in B0; step () int32.
+    escape_until () s; grasp_point (3,) fixed grasp point in B0; step () int32;
+    escape_v_p (6,) the held escape action's potential vector in B0 (eqs 7, 8), replayed until
+    escape_until; lifted () bool (GRASPED: the default lift point was reached, now going home).
+    Build it with ``ariojax.planner.step.init_state``.
     """
 
     att: AttractiveState
@@ -146,6 +150,8 @@ class PlannerState:
     escape_until: Any
     grasp_point: Any
     step: Any
+    escape_v_p: Any = dataclasses.field(default_factory=lambda: jnp.zeros(6, jnp.float32))
+    lifted: Any = dataclasses.field(default_factory=lambda: jnp.asarray(False))
 
 
 NO_OBSTACLE_DIST = 100.0  # d_min reported when C \ T holds no obstacle point, m
