@@ -1,0 +1,82 @@
+"""Robot motion control, Sec. IV: eq (11) with damped least squares, velocity scaling, joint-range clip
+and the differential-drive wheel speeds.
+
+q = [base yaw, shoulder yaw, shoulder pitch, elbow pitch, wrist pitch, wrist roll]; the Jacobian's rows
+are [linear velocity of E; angular velocity] in B0 (``ariojax.kinematics.jacobian``).
+
+Order of the constraints, as the paper: the pseudo-inverse solution, then one common factor so no joint
+exceeds its speed limit (direction kept), then a per-joint clip so that no joint leaves its range during
+the execution time ``dt_exec``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from ariojax.params import PlannerParams, RobotParams
+
+_REL_FLOOR = 1e-6   # damping floor relative to mean(eig(J J^T)): keeps the solve finite when lambda = 0
+_ABS_FLOOR = 1e-12  # absolute damping floor (J = 0)
+
+
+def manipulability(jac) -> jnp.ndarray:
+    """Yoshikawa's w = sqrt(|det(J J^T)|); jac (m, n) -> ()."""
+    jj = jac @ jac.T
+    return jnp.sqrt(jnp.abs(jnp.linalg.det(jj)))
+
+
+def dls_damping(w, params: PlannerParams) -> jnp.ndarray:
+    """Nakamura's damping: lambda^2 = dls_lambda^2 (1 - (w/dls_w0)^2) for w < dls_w0, else 0; () -> ()."""
+    w0 = jnp.maximum(params.dls_w0, 1e-12)
+    ratio = jnp.clip(w / w0, 0.0, 1.0)
+    return jnp.where(w < w0, params.dls_lambda ** 2 * (1.0 - ratio ** 2), 0.0)
+
+
+def dls_solve(jac, v, params: PlannerParams) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Eq (11) with damped least squares: qdot = J^T (J J^T + lambda^2 I)^-1 v; jac (6, n), v (6,) -> ((n,), ()).
+
+    A tiny damping floor (1e-6 of the mean eigenvalue of J J^T) keeps the solve finite at an exact
+    singularity even with ``dls_lambda = 0``; it changes a regular solution by about 1e-6 relative.
+    """
+    jj = jac @ jac.T
+    m = jj.shape[0]
+    w = jnp.sqrt(jnp.abs(jnp.linalg.det(jj)))
+    lam2 = dls_damping(w, params)
+    floor = _REL_FLOOR * jnp.trace(jj) / m + _ABS_FLOOR
+    a = jj + (lam2 + floor) * jnp.eye(m, dtype=jj.dtype)
+    y = jnp.linalg.solve(a, v)
+    qdot = jac.T @ y
+    return jnp.where(jnp.isfinite(qdot), qdot, 0.0), w
+
+
+def scale_to_limits(qdot, qdot_max) -> jnp.ndarray:
+    """One factor s >= 1 so that |qdot_i| / s <= qdot_max_i for every joint (direction kept); (n,) -> (n,)."""
+    limit = jnp.maximum(jnp.abs(qdot_max), 1e-9)
+    s = jnp.maximum(1.0, jnp.max(jnp.abs(qdot) / limit))
+    return qdot / s
+
+
+def clip_to_range(qdot, q, robot: RobotParams, dt_exec) -> jnp.ndarray:
+    """Per-joint clip so q + qdot dt_exec stays in [q_min, q_max]; outside the range only motion back
+    toward it is allowed; never beyond qdot_max; (n,) -> (n,)."""
+    dt = jnp.maximum(dt_exec, 1e-6)
+    lo = (robot.q_min - q) / dt
+    hi = (robot.q_max - q) / dt
+    limit = jnp.abs(robot.qdot_max)
+    lo = jnp.maximum(jnp.minimum(lo, 0.0), -limit)
+    hi = jnp.minimum(jnp.maximum(hi, 0.0), limit)
+    return jnp.clip(qdot, lo, hi)
+
+
+def joint_rates(jac, v_p, q, robot: RobotParams, params: PlannerParams) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Eq (11) then speed scaling then range clip: (6, 6), (6,), (6,) -> (qdot (6,), manipulability ())."""
+    qdot, w = dls_solve(jac, v_p, params)
+    qdot = scale_to_limits(qdot, robot.qdot_max)
+    return clip_to_range(qdot, q, robot, params.dt_exec), w
+
+
+def wheel_speeds(v, w, robot: RobotParams) -> jnp.ndarray:
+    """Differential drive: left = (v - w b/2)/r, right = (v + w b/2)/r; v, w () -> (2,) rad/s."""
+    r = jnp.maximum(robot.wheel_radius, 1e-6)
+    half = 0.5 * robot.track * w
+    return jnp.stack([(v - half) / r, (v + half) / r])

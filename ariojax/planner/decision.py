@@ -1,0 +1,212 @@
+"""Motion decision, Sec. III-C: eqs (7)-(10), the external command, the base motion and the phases.
+
+Poses are ``[p (3,), rotation vector (3,)]`` in B0; velocities ``[v (3,), omega (3,)]`` in B0.
+
+Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
+
+- SEARCH: target not found; attraction from the external command, eq (9), toward ``P_ext`` (the
+  caller's ``obs.p_ext`` when ``has_p_ext``, else the home pose: ``robot.q_home`` through the
+  kinematics with the current base yaw), plus repulsion, eq (10).
+- APPROACH: target found; ``V_p = V_attf + [V_repf; 0]``, eq (10).
+- ESCAPE: the escape module reports a local minimum; ``V_p`` is its Table I vector (eqs 7, 8),
+  attraction ignored. The action is stored in the state and replayed for ``escape_hold_s`` (whatever
+  the target does meanwhile), then re-evaluated.
+- GRASP_APPROACH: target found and ``|D(T, E)| < d_g``: the grasp point (the target-mask pixel's 3-D
+  point closest to E, in B0) is fixed in the state and approached open-loop (perception ignored, no
+  repulsion, orientation held, base still).
+- GRASPED: E within ``grasp_tol`` of the grasp point: the gripper closes (the arm holds still on that
+  step) and stays closed for ever; then ``P_ext`` is executed without perception; without an external
+  command the default is lift (grasp point + [0, 0, LIFT_HEIGHT], orientation held) then home.
+
+Transitions from GRASP_APPROACH on only go forward. ``V_p``'s translation is clipped to ``v_max``, its
+rotation to ``omega_max``.
+
+Base motion: the expected gripper position (the predicted target position ``E_R + S_attf`` in
+APPROACH, else ``E_R + V_p dt_plan``) is compared with the arm's workspace radius around the arm mount
+(``robot.arm_mount`` rotated by the base yaw) on the xy-plane; the forward speed is ``k_base`` times
+the excess's component along the heading ``[cos yaw, sin yaw]``, clipped to ``[0, v_base_max]`` (only
+forward; a point behind the base gives 0 and the base yaw joint turns instead). The base drives in
+SEARCH, APPROACH and GRASPED; it stands still in ESCAPE and GRASP_APPROACH. The arm then solves for
+``V_p`` minus the gripper velocity the base motion causes (its translation), so base and arm do not add
+up twice.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ariojax.camera import backproject, point_cloud, valid_depth_mask
+from ariojax.kinematics import gripper_pose, so3_exp, so3_log
+from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_dataclass
+from ariojax.planner.types import EscapeAction, Mode, PlannerState, TargetObs
+
+LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
+
+
+@pytree_dataclass
+class Decision:
+    """The motion decision of one step.
+
+    mode () int32; v_p (6,) potential vector in B0; v_arm (6,) the part the arm solves for (eq 11);
+    v_fwd () base forward speed, m/s; v_base (2,) base velocity in B0 xy; gripper () bool (close);
+    escape_action () int32, escape_until () s, escape_v_p (6,), grasp_point (3,), lifted () bool:
+    the new values of the PlannerState fields of the same names.
+    """
+
+    mode: jnp.ndarray
+    v_p: jnp.ndarray
+    v_arm: jnp.ndarray
+    v_fwd: jnp.ndarray
+    v_base: jnp.ndarray
+    gripper: jnp.ndarray
+    escape_action: jnp.ndarray
+    escape_until: jnp.ndarray
+    escape_v_p: jnp.ndarray
+    grasp_point: jnp.ndarray
+    lifted: jnp.ndarray
+
+
+def clip_norm(v, max_norm) -> jnp.ndarray:
+    """v scaled down to norm max_norm when longer (direction kept); (n,) -> (n,), finite at v = 0."""
+    n2 = jnp.sum(v * v)
+    n = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
+    return v * jnp.where(n2 > 0, jnp.minimum(1.0, max_norm / n), 1.0)
+
+
+def clip_twist(v6, params: PlannerParams) -> jnp.ndarray:
+    """Translation clipped to v_max, rotation to omega_max; (6,) -> (6,)."""
+    return jnp.concatenate([clip_norm(v6[:3], params.v_max), clip_norm(v6[3:], params.omega_max)])
+
+
+def p_ext_velocity(p_ext, e_r, params: PlannerParams) -> jnp.ndarray:
+    """Eq (9): V_atf = (P_ext - E_R)/dt_plan, rotation from so3_log(R_ext R_E^T), clipped; (6,), (6,) -> (6,)."""
+    dt = jnp.maximum(params.dt_plan, 1e-6)
+    trans = (p_ext[:3] - e_r[:3]) / dt
+    rot = so3_log(so3_exp(p_ext[3:]) @ so3_exp(e_r[3:]).T) / dt
+    return clip_twist(jnp.concatenate([trans, rot]), params)
+
+
+def potential_vector(v_atf, v_repf, params: PlannerParams) -> jnp.ndarray:
+    """Eq (10): V_p = V_atf + [V_repf; 0], translation clipped to v_max; (6,), (3,) -> (6,)."""
+    v = v_atf + jnp.concatenate([v_repf, jnp.zeros(3, v_repf.dtype)])
+    return clip_twist(v, params)
+
+
+def home_pose(q, robot: RobotParams) -> jnp.ndarray:
+    """The home gripper pose in B0: robot.q_home with the current base yaw; (6,) -> (6,)."""
+    return gripper_pose(robot.q_home.at[0].set(q[0]), robot)
+
+
+def lift_pose(grasp_point, e_r) -> jnp.ndarray:
+    """Default post-grasp command: grasp point + [0, 0, LIFT_HEIGHT], orientation held; (3,), (6,) -> (6,)."""
+    return jnp.concatenate([grasp_point + jnp.array([0.0, 0.0, LIFT_HEIGHT], grasp_point.dtype), e_r[3:]])
+
+
+def target_distance(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarray:
+    """|D(T, E)|: distance from the target point (uv, d back-projected) to E, camera frame; () m."""
+    t_cam = backproject(target.uv[0], target.uv[1], target.d, camera)
+    d = t_cam - e_cam
+    n2 = jnp.sum(d * d)
+    return jnp.where(n2 > 0, jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
+
+
+def grasp_point(depth, target: TargetObs, e_cam, p_grip, r_wrist, camera: CameraParams) -> jnp.ndarray:
+    """The target-mask pixel's 3-D point closest to E, in B0 (fallback: the target's uv, d); (3,)."""
+    pts = point_cloud(depth, camera)
+    ok = target.mask & valid_depth_mask(depth, camera)
+    d2 = jnp.where(ok, jnp.sum((pts - e_cam) ** 2, axis=-1), jnp.inf).reshape(-1)
+    best = pts.reshape(-1, 3)[jnp.argmin(d2)]
+    fallback = backproject(target.uv[0], target.uv[1], target.d, camera)
+    x = jnp.where(jnp.any(ok), best, fallback)
+    return p_grip + r_wrist @ (x - e_cam)
+
+
+def base_motion(p_expected, q, robot: RobotParams, params: PlannerParams) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Forward speed from the workspace excess along the heading: (3,), (6,) -> (v_fwd (), v_base (2,))."""
+    c, s = jnp.cos(q[0]), jnp.sin(q[0])
+    heading = jnp.stack([c, s])
+    mount = jnp.stack([c * robot.arm_mount[0] - s * robot.arm_mount[1],
+                       s * robot.arm_mount[0] + c * robot.arm_mount[1]])
+    d = p_expected[:2] - mount
+    r2 = jnp.sum(d * d)
+    r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
+    unit = jnp.where(r2 > 0, d / r, 0.0)
+    excess = jnp.maximum(jnp.where(r2 > 0, r, 0.0) - params.workspace_radius, 0.0)
+    v_fwd = jnp.clip(params.k_base * excess * jnp.dot(unit, heading), 0.0, robot.v_base_max)
+    return v_fwd, v_fwd * heading
+
+
+def arm_share(v_p, v_base) -> jnp.ndarray:
+    """V_p minus the gripper velocity the base translation causes; (6,), (2,) -> (6,)."""
+    return v_p - jnp.concatenate([v_base, jnp.zeros(4, v_p.dtype)])
+
+
+def next_mode(mode, found, near, local_min, holding, at_grasp) -> jnp.ndarray:
+    """The phase machine (module docstring); all () -> () int32."""
+    m = jnp.where(found, Mode.APPROACH, Mode.SEARCH)
+    m = jnp.where(found & local_min, Mode.ESCAPE, m)
+    m = jnp.where(holding, Mode.ESCAPE, m)
+    m = jnp.where(found & near, Mode.GRASP_APPROACH, m)
+    m = jnp.where(mode == Mode.GRASP_APPROACH, jnp.where(at_grasp, Mode.GRASPED, Mode.GRASP_APPROACH), m)
+    m = jnp.where(mode == Mode.GRASPED, Mode.GRASPED, m)
+    return m.astype(jnp.int32)
+
+
+def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t,
+           p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams) -> Decision:
+    """Eqs (7)-(10), the phases and the base motion of one step (module docstring).
+
+    target: sanitized TargetObs; depth (H, W); v_attf (6,), s_attf (6,) from eq (3) in B0; v_repf (3,)
+    in B0; esc: the escape result (``local_minimum``, ``action``, ``v_p`` (6,)); e_r (6,) gripper pose
+    in B0; r_wrist (3, 3); q (6,); t (); p_ext (6,); has_p_ext () bool.
+    """
+    found = jnp.asarray(target.found, bool)
+    mode = jnp.asarray(state.mode, jnp.int32)
+    near = target_distance(target, robot.e_cam, camera) < params.d_g
+    holding = (mode == Mode.ESCAPE) & (t < state.escape_until)
+    gp_dist = jnp.sqrt(jnp.sum((state.grasp_point - e_r[:3]) ** 2))
+    at_grasp = gp_dist < params.grasp_tol
+    new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp)
+
+    # escape bookkeeping: a new action starts when ESCAPE is entered without a hold running
+    start_escape = (new_mode == Mode.ESCAPE) & ~holding
+    escaping = new_mode == Mode.ESCAPE
+    esc_v_p = jnp.where(start_escape, esc.v_p, jnp.where(escaping, state.escape_v_p, 0.0))
+    esc_action = jnp.where(start_escape, esc.action,
+                           jnp.where(escaping, state.escape_action, EscapeAction.NONE)).astype(jnp.int32)
+    esc_until = jnp.where(start_escape, t + params.escape_hold_s, state.escape_until)
+
+    # grasp point: fixed on entering GRASP_APPROACH (computed only then)
+    enter_ga = (new_mode == Mode.GRASP_APPROACH) & (mode != Mode.GRASP_APPROACH)
+    gp = jax.lax.cond(enter_ga,
+                      lambda: grasp_point(depth, target, robot.e_cam, e_r[:3], r_wrist, camera),
+                      lambda: state.grasp_point)
+
+    # post-grasp external command
+    grasped_before = mode == Mode.GRASPED
+    lift = lift_pose(gp, e_r)
+    lifted = state.lifted | (grasped_before & (jnp.sqrt(jnp.sum((lift[:3] - e_r[:3]) ** 2)) < params.grasp_tol))
+    home = home_pose(q, robot)
+    default_after = jnp.where(lifted, home, lift)
+    cmd_search = jnp.where(has_p_ext, p_ext, home)
+    cmd_grasped = jnp.where(has_p_ext, p_ext, default_after)
+
+    dt = jnp.maximum(params.dt_plan, 1e-6)
+    v_search = potential_vector(p_ext_velocity(cmd_search, e_r, params), v_repf, params)
+    v_approach = potential_vector(v_attf, v_repf, params)
+    v_escape = clip_twist(esc_v_p, params)
+    v_ga = jnp.concatenate([clip_norm((gp - e_r[:3]) / dt, params.v_max), jnp.zeros(3, e_r.dtype)])
+    v_grasped = jnp.where(grasped_before, p_ext_velocity(cmd_grasped, e_r, params), 0.0)
+    v_p = jnp.stack([v_search, v_approach, v_escape, v_ga, v_grasped])[new_mode]
+
+    # base motion
+    p_expected = jnp.where(new_mode == Mode.APPROACH, e_r[:3] + s_attf[:3], e_r[:3] + v_p[:3] * dt)
+    drives = (new_mode == Mode.SEARCH) | (new_mode == Mode.APPROACH) | (new_mode == Mode.GRASPED)
+    v_fwd, v_base = base_motion(p_expected, q, robot, params)
+    v_fwd = jnp.where(drives, v_fwd, 0.0)
+    v_base = jnp.where(drives, v_base, 0.0)
+
+    return Decision(mode=new_mode, v_p=v_p, v_arm=arm_share(v_p, v_base), v_fwd=v_fwd, v_base=v_base,
+                    gripper=new_mode == Mode.GRASPED, escape_action=esc_action, escape_until=esc_until,
+                    escape_v_p=esc_v_p, grasp_point=gp, lifted=lifted)
