@@ -15,14 +15,9 @@ import jax.numpy as jnp
 
 from ariojax.params import PlannerParams, RobotParams
 
-_REL_FLOOR = 1e-6   # damping floor relative to mean(eig(J J^T)): keeps the solve finite when lambda = 0
-_ABS_FLOOR = 1e-12  # absolute damping floor (J = 0)
-
-
 def manipulability(jac) -> jnp.ndarray:
-    """Yoshikawa's w = sqrt(|det(J J^T)|); jac (m, n) -> ()."""
-    jj = jac @ jac.T
-    return jnp.sqrt(jnp.abs(jnp.linalg.det(jj)))
+    """Yoshikawa's w = sqrt(|det(J J^T)|) = prod of J's singular values; jac (m, n), m <= n -> ()."""
+    return jnp.prod(jnp.linalg.svd(jac, compute_uv=False))
 
 
 def dls_damping(w, params: PlannerParams) -> jnp.ndarray:
@@ -33,19 +28,21 @@ def dls_damping(w, params: PlannerParams) -> jnp.ndarray:
 
 
 def dls_solve(jac, v, params: PlannerParams) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Eq (11) with damped least squares: qdot = J^T (J J^T + lambda^2 I)^-1 v; jac (6, n), v (6,) -> ((n,), ()).
+    """Eq (11) with damped least squares: qdot = J^T (J J^T + lambda^2 I)^-1 v; jac (m, n), v (m,) -> ((n,), ()).
 
-    A tiny damping floor (1e-6 of the mean eigenvalue of J J^T) keeps the solve finite at an exact
-    singularity even with ``dls_lambda = 0``; it changes a regular solution by about 1e-6 relative.
+    Evaluated through the SVD J = U S V^T as qdot = V diag(s / (s^2 + lambda^2)) U^T v, which is the
+    same expression, accurate in float32 for small singular values; singular values below
+    ``10 max(m, n) eps s_max`` are dropped (as ``pinv`` does), so with ``dls_lambda = 0`` an exact
+    singularity gives the pseudo-inverse, never inf or NaN. Returns (qdot, w = prod(s)).
     """
-    jj = jac @ jac.T
-    m = jj.shape[0]
-    w = jnp.sqrt(jnp.abs(jnp.linalg.det(jj)))
+    u, s, vt = jnp.linalg.svd(jac, full_matrices=False)
+    w = jnp.prod(s)
     lam2 = dls_damping(w, params)
-    floor = _REL_FLOOR * jnp.trace(jj) / m + _ABS_FLOOR
-    a = jj + (lam2 + floor) * jnp.eye(m, dtype=jj.dtype)
-    y = jnp.linalg.solve(a, v)
-    qdot = jac.T @ y
+    rcond = 10.0 * max(jac.shape) * jnp.finfo(jac.dtype).eps
+    keep = s > rcond * jnp.max(s)
+    den = s * s + lam2
+    gain = jnp.where(keep, s / jnp.where(keep, den, 1.0), 0.0)
+    qdot = vt.T @ (gain * (u.T @ v))
     return jnp.where(jnp.isfinite(qdot), qdot, 0.0), w
 
 
