@@ -1,0 +1,188 @@
+"""Host (OpenCV CamShift) and batched (JAX) perception on MuJoCo-rendered sequences.
+
+Ground truth is MuJoCo's: the target's pose and the camera pose give the projected centre and long
+axis; the depth rays' geom ids give the target's true depth-pixel segmentation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from perception_scene import HALF, tilted_frame
+
+from ariojax import perception as host
+from ariojax import perception_jax as pj
+
+
+def angle_err_deg(a, b) -> float:
+    """Difference of two axis angles (modulo pi), degrees."""
+    d = (float(a) - float(b)) % math.pi
+    return math.degrees(min(d, math.pi - d))
+
+
+def run_host(frames, camera, model=None, reach=None):
+    state = host.make_tracker(model or host.make_color_model(hsv_range=pj.red_range()))
+    outs, windows = [], []
+    for f in frames:
+        state, obs = host.track(state, f.bgr, f.depth, camera, reach)
+        outs.append(obs)
+        windows.append(state.window)
+    return outs, windows
+
+
+@pytest.fixture(scope="module")
+def detect_batch(scene):
+    """jit(vmap) of the batched detector at the test's colour resolution (compiled once)."""
+    cam = scene.camera
+    f = jax.jit(jax.vmap(lambda rgb, d, color: pj.detect_target(rgb, d, color, cam),
+                         in_axes=(0, 0, None)))
+    return lambda frames, key="rgb": f(jnp.stack([getattr(fr, key) for fr in frames]),
+                                       jnp.stack([fr.depth for fr in frames]), pj.red_range())
+
+
+def iou(a, b) -> float:
+    return float(np.sum(a & b) / max(np.sum(a | b), 1))
+
+
+def test_moving_turning_target_with_distractors_and_occlusion(scene, moving_frames, detect_batch):
+    frames = moving_frames
+    assert sum(f.occluded for f in frames) >= 6          # the pole crosses the target in these frames
+    outs, _ = run_host(frames, scene.camera)
+    jo = jax.device_get(detect_batch(frames))
+    gt_uv = np.stack([f.uv for f in frames])
+    h_uv = np.stack([o.uv for o in outs])
+    e_host = np.linalg.norm(h_uv - gt_uv, axis=1)
+    e_jax = np.linalg.norm(jo.uv - gt_uv, axis=1)
+    p_host = np.array([angle_err_deg(o.phi, f.phi) for o, f in zip(outs, frames)])
+    p_jax = np.array([angle_err_deg(p, f.phi) for p, f in zip(jo.phi, frames)])
+    occ = np.array([f.occluded for f in frames])
+    print(f"\nmoving: host centre err mean {e_host.mean():.2f} max {e_host.max():.2f} px "
+          f"(occluded max {e_host[occ].max():.2f}), phi err mean {p_host.mean():.2f} max {p_host.max():.2f} deg; "
+          f"jax centre err mean {e_jax.mean():.2f} max {e_jax.max():.2f} px, phi mean {p_jax.mean():.2f} "
+          f"max {p_jax.max():.2f} deg")
+    assert all(bool(o.found) for o in outs) and bool(np.all(jo.found))
+    for e, p in ((e_host, p_host), (e_jax, p_jax)):
+        assert e.max() < 2.0 and e[~occ].max() < 0.6 and e.mean() < 0.8
+        assert p.max() < 10.0 and p.mean() < 3.0
+    # host and batched agree with each other
+    assert np.abs(h_uv - jo.uv).max() < 0.3
+    assert max(angle_err_deg(o.phi, p) for o, p in zip(outs, jo.phi)) < 2.0
+    assert np.allclose([o.d for o in outs], jo.d, atol=1e-4)
+    assert np.allclose([o.wh for o in outs], jo.wh, atol=0.3)
+    # depth: the top face's true depth; size: the plate's projected size (21 x 10.5 px at 0.61 m)
+    gt_z = np.array([f.z_target for f in frames])
+    assert np.abs(jo.d - gt_z).max() < 0.004
+    fx = float(scene.camera.fx)
+    gt_wh = np.stack([2 * np.array(HALF[:2]) * fx / z for z in gt_z])
+    assert np.abs(jo.wh[~occ] - gt_wh[~occ]).max() < 1.0
+    # a flat plate on the table, camera pitched about its x axis: no tilt about y
+    assert np.abs(jo.theta).max() < math.radians(1.0)
+    # masks against MuJoCo's segmentation of the depth rays
+    for o, m, f in zip(outs, jo.mask, frames):
+        assert iou(o.mask, f.seg) > 0.8 and iou(m, f.seg) > 0.8
+        assert np.array_equal(o.mask, m)
+
+
+def test_simulator_rgb_at_depth_resolution(scene, moving_frames, detect_batch):
+    """The simulator's RGB comes through the depth rays: (H, W, 3) taken as registered."""
+    jo = jax.device_get(detect_batch(moving_frames, key="rgb_depth_res"))
+    e = np.linalg.norm(jo.uv - np.stack([f.uv for f in moving_frames]), axis=1)
+    p = np.array([angle_err_deg(a, f.phi) for a, f in zip(jo.phi, moving_frames)])
+    print(f"\ndepth-res rgb: centre err mean {e.mean():.2f} max {e.max():.2f} px, "
+          f"phi err mean {p.mean():.2f} max {p.max():.2f} deg")
+    assert bool(np.all(jo.found)) and e.max() < 2.0 and p.max() < 10.0
+    for m, f in zip(jo.mask, moving_frames):
+        assert iou(m, f.seg) > 0.9
+
+
+def test_track_lost_when_target_leaves_view_and_recovered(scene, leave_frames, detect_batch):
+    cam = scene.camera
+    outs, windows = run_host(leave_frames, cam)
+    jo = jax.device_get(detect_batch(leave_frames))
+    inside = [bool(np.all((f.corners >= 1) & (f.corners <= [cam.width - 2, cam.height - 2])))
+              for f in leave_frames]
+    outside = [bool(np.all(f.corners[:, 0] > cam.width + 1)) for f in leave_frames]
+    assert sum(outside) >= 3 and sum(inside) >= 10
+    first_out = outside.index(True)
+    returned = [i for i in range(first_out, len(leave_frames)) if inside[i]]
+    assert returned                                       # the target comes back into view
+    for i, f in enumerate(leave_frames):
+        if outside[i]:
+            assert not bool(outs[i].found) and windows[i] is None and not bool(jo.found[i])
+            assert not np.any(outs[i].mask)
+        if inside[i]:
+            assert bool(outs[i].found) and bool(jo.found[i])
+            assert np.linalg.norm(outs[i].uv - f.uv) < 1.0
+            assert np.linalg.norm(jo.uv[i] - f.uv) < 1.0
+            assert angle_err_deg(outs[i].phi, f.phi) < 10.0
+    for o in outs:
+        assert np.all(np.isfinite(o.uv)) and np.isfinite(o.d)
+
+
+def test_found_false_out_of_reach(scene, moving_frames):
+    """B0 = the scene's world frame; the reach test uses the camera pose MuJoCo reports."""
+    cam = scene.camera
+    frames = moving_frames[::6]
+    pos, r_opt = scene.optical()
+    for shoulder, expect in (((-0.10, 0.0, 0.45), True), ((-0.75, 0.0, 0.45), False)):
+        check = pj.ReachCheck(p_cam=pos, r_cam=r_opt, shoulder=np.array(shoulder), reach=np.float32(0.6))
+        dist = [np.linalg.norm(f.p_target - shoulder) for f in frames]
+        assert all((dd < 0.55) == expect and (dd > 0.65) != expect for dd in dist)
+        outs, windows = run_host(frames, cam, reach=check)
+        assert all(bool(o.found) == expect for o in outs)
+        assert all(w is not None for w in windows)      # still tracked, only unreachable
+        for f in frames:
+            jo = pj.detect_target(f.rgb, f.depth, pj.red_range(), cam, reach=check)
+            assert bool(jo.found) == expect
+
+
+def test_tilt_theta_of_a_turned_plate(scene):
+    cam = scene.camera
+    state = host.make_tracker(host.make_color_model(hsv_range=pj.red_range()))
+    for deg in (-30.0, -15.0, 15.0, 30.0):
+        f = tilted_frame(scene, math.radians(deg))
+        state, o = host.track(state, f.bgr, f.depth, cam)
+        jo = pj.detect_target(f.rgb, f.depth, pj.red_range(), cam)
+        assert bool(o.found) and bool(jo.found)
+        assert abs(math.degrees(o.theta) - deg) < 1.0
+        assert abs(math.degrees(float(jo.theta)) - deg) < 1.0
+        assert abs(float(o.d) - float(jo.d)) < 1e-4
+
+
+def test_template_histogram_model(scene, moving_frames):
+    """A hue-saturation histogram from a template crop tracks like the HSV range."""
+    f0 = moving_frames[0]
+    u0, v0 = (f0.corners.min(0) * 2).astype(int) - 6
+    u1, v1 = (f0.corners.max(0) * 2).astype(int) + 6
+    model = host.make_color_model(f0.bgr[v0:v1, u0:u1])
+    outs, _ = run_host(moving_frames, scene.camera, model)
+    e = np.array([np.linalg.norm(o.uv - f.uv) for o, f in zip(outs, moving_frames)])
+    p = np.array([angle_err_deg(o.phi, f.phi) for o, f in zip(outs, moving_frames)])
+    print(f"\ntemplate model: centre err mean {e.mean():.2f} max {e.max():.2f} px, "
+          f"phi err mean {p.mean():.2f} max {p.max():.2f} deg")
+    assert all(bool(o.found) for o in outs) and e.max() < 2.0 and p.max() < 10.0
+
+
+def test_bad_frames_inside_the_loop(scene, moving_frames):
+    """All-black colour, all-NaN depth: found False; NaN holes in the target: still found."""
+    cam = scene.camera
+    f = moving_frames[3]
+    black = np.zeros_like(f.bgr)
+    nan_depth = np.full_like(f.depth, np.nan)
+    holes = f.depth.copy()
+    holes[::2] = np.nan
+    state = host.make_tracker(host.make_color_model(hsv_range=pj.red_range()))
+    state, o1 = host.track(state, f.bgr, f.depth, cam)
+    state, o2 = host.track(state, black, f.depth, cam)
+    state, o3 = host.track(state, f.bgr, nan_depth, cam)
+    state, o4 = host.track(state, f.bgr, holes, cam)
+    assert bool(o1.found) and not bool(o2.found) and not bool(o3.found) and bool(o4.found)
+    assert abs(float(o4.d) - f.z_target) < 0.004
+    for bgr, depth, expect in ((black, f.depth, False), (f.bgr, nan_depth, False), (f.bgr, holes, True)):
+        jo = pj.detect_target(np.ascontiguousarray(bgr[..., ::-1]), depth, pj.red_range(), cam)
+        assert bool(jo.found) == expect
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in (jo.uv, jo.d, jo.wh, jo.phi, jo.theta))
