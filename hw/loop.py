@@ -1,0 +1,448 @@
+"""The on-robot loop: the jitted ``plan_step`` run single-step against a :class:`~hw.driver.RobotDriver`.
+
+Schedule (driver clock, from the session start t0): planner ticks at ``t0 + k dt_plan`` (4 Hz by
+default) and execution ticks at ``t0 + m dt_exec`` (about 3.3 Hz), as in the paper ("re-plans about
+every 0.25 s, executes each motion about every 0.3 s"). A planner tick reads the newest frame,
+joints and odometry, runs perception and ``plan_step`` and stores the command; an execution tick
+sends the newest stored command to the actuators, which hold it until the next execution tick. When
+both fall on the same instant the planner goes first. Ticks missed because the loop ran late are
+skipped (and counted), never bunched up.
+
+Before the robot moves, ``plan_step`` is jitted and compiled by a warm-up call on an observation of
+the session's exact shapes and dtypes (:func:`compile_step`), and the robot is stopped.
+
+Watchdog (:mod:`hw.watchdog`): a stale frame, a frozen camera, a non-finite value in the inputs or
+the command, a driver exception, a boundary-check failure (shape / dtype / unit ``ValueError``),
+a missed deadline beyond its bound, Ctrl-C (SIGINT, and SIGTERM while the loop runs in the main
+thread) each call ``driver.stop()`` (zero base and arm velocity), log the reason and end the loop
+with a :class:`LoopResult`. A frame that simply did not arrive (dropped) holds the previous command
+for that tick, until it becomes stale.
+
+Planner time: ``obs.t = frame.t_depth - t0`` (float32 seconds since the session start; absolute
+clock values would lose precision in float32).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import signal
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Callable
+
+import jax
+import numpy as np
+
+from ariojax.params import CameraParams, PlannerParams, RobotParams
+from ariojax.planner.step import init_state, plan_step
+from ariojax.planner.types import Command, Mode, Observation, StepInfo, TargetObs
+from hw import log as hwlog
+from hw import watchdog as wd
+from hw.driver import (EndOfStream, Frame, JointState, Odometry, RobotDriver, check_frame, check_joints,
+                       check_odometry)
+from hw.perceive import Perception, as_target, not_found
+from hw.pext_server import PextServer
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopConfig:
+    """Loop settings. dt_plan / dt_exec None: the PlannerParams' values (the planner assumes them).
+
+    duration: session length on the driver clock, s; stop_after_grasp_s: end this long after the
+    gripper first closes (None: run to ``duration``); color_every: log the colour image every N
+    planner cycles (0 never, 1 every cycle: needed to replay CamShift); fsync: fsync the log each cycle.
+    """
+
+    dt_plan: float | None = None
+    dt_exec: float | None = None
+    duration: float = 30.0
+    stop_after_grasp_s: float | None = None
+    color_every: int = 0
+    fsync: bool = True
+    watchdog: wd.WatchdogConfig = wd.WatchdogConfig()
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopResult:
+    """How a session ended.
+
+    status 'done' | 'fault' | 'interrupted'; reason (a watchdog reason, 'duration', 'grasped',
+    'end of recording'); cycles planner ticks handled, planned those that ran plan_step, skipped
+    ticks missed by running late; timings (n, 4) ms per planned cycle [perception, plan_step,
+    total, log]; commands (n, 6) qdot of each planned cycle; compile_s; log_path or None;
+    grasped (the driver's verdict when it has one, else None); last_mode.
+    """
+
+    status: str
+    reason: str
+    cycles: int
+    planned: int
+    skipped: int
+    timings: np.ndarray
+    compile_s: float
+    log_path: Path | None
+    grasped: bool | None
+    last_mode: int
+
+
+TIMING_NAMES = ("perception_ms", "plan_ms", "total_ms", "log_ms")
+
+
+# ----------------------------------------------------------------------------- the jitted step
+
+def make_observation_np(depth: np.ndarray, target: TargetObs, q, t: float, p_ext) -> Observation:
+    """Observation of NumPy arrays with the exact dtypes the step is compiled for."""
+    has = p_ext is not None
+    return Observation(depth=np.asarray(depth, np.float32), target=target, q=np.asarray(q, np.float32),
+                       t=np.float32(t), p_ext=np.zeros(6, np.float32) if p_ext is None else np.asarray(p_ext, np.float32),
+                       has_p_ext=np.bool_(has))
+
+
+def compile_step(params: PlannerParams, robot: RobotParams, camera: CameraParams
+                 ) -> tuple[Callable, float]:
+    """``plan_step`` jitted over (state, obs) for this session, compiled by a warm-up call -> (step, seconds)."""
+    step = jax.jit(lambda state, obs: plan_step(state, obs, params, robot, camera))
+    obs = make_observation_np(np.zeros((camera.height, camera.width), np.float32), not_found(camera),
+                              np.asarray(robot.q_home, np.float64), 0.0, None)
+    t = time.perf_counter()
+    jax.block_until_ready(step(init_state(robot), obs))
+    obs = dataclasses.replace(obs, has_p_ext=np.bool_(True))
+    jax.block_until_ready(step(init_state(robot), obs))
+    return step, time.perf_counter() - t
+
+
+def command_np(cmd: Command) -> dict:
+    """Command pytree -> dict of NumPy values (qdot (6,), wheels (2,), v_base (2,) float32, gripper, mode)."""
+    return {"qdot": np.asarray(cmd.qdot, np.float32), "wheels": np.asarray(cmd.wheels, np.float32),
+            "v_base": np.asarray(cmd.v_base, np.float32), "gripper": bool(np.asarray(cmd.gripper)),
+            "mode": int(np.asarray(cmd.mode))}
+
+
+def zero_command() -> dict:
+    """The stopped command (gripper open)."""
+    return {"qdot": np.zeros(6, np.float32), "wheels": np.zeros(2, np.float32), "v_base": np.zeros(2, np.float32),
+            "gripper": False, "mode": int(Mode.SEARCH)}
+
+
+def info_np(info: StepInfo) -> dict:
+    """StepInfo pytree -> dict of NumPy values."""
+    return {f.name: np.asarray(getattr(info, f.name)) for f in dataclasses.fields(info)}
+
+
+def target_dict(t: TargetObs) -> dict:
+    """TargetObs without its mask (the mask goes to its own image channel)."""
+    return {"found": bool(t.found), "uv": t.uv, "d": t.d, "wh": t.wh, "phi": t.phi, "theta": t.theta}
+
+
+# ----------------------------------------------------------------------------- signals
+
+@contextlib.contextmanager
+def _interrupts_as_keyboard():
+    """SIGTERM -> KeyboardInterrupt while the loop runs (main thread only; SIGINT already is)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+# ----------------------------------------------------------------------------- the loop
+
+@dataclasses.dataclass(frozen=True)
+class _Tick:
+    """One planner tick's outcome: the cycle record, images to log, a stop reason or None."""
+
+    record: dict
+    depth: np.ndarray | None
+    color: np.ndarray | None
+    mask: np.ndarray | None
+    reason: str | None
+    planned: bool
+
+
+def _session_record(driver_name: str, scenario, cfg: LoopConfig, params: PlannerParams, robot: RobotParams,
+                    camera: CameraParams, perception: Perception, t0: float, dt_plan: float, dt_exec: float,
+                    extra: dict | None) -> dict:
+    fields = lambda obj: {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}  # noqa: E731
+    return {"driver": driver_name, "scenario": None if scenario is None else str(scenario),
+            "config": {**dataclasses.asdict(cfg), "dt_plan": dt_plan, "dt_exec": dt_exec, "t0": t0},
+            "params": fields(params), "robot": {k: np.asarray(v) for k, v in fields(robot).items()},
+            "camera": fields(camera), "perception": {"name": perception.name, **perception.info},
+            "started_unix": time.time(), **(extra or {})}
+
+
+def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, camera: CameraParams,
+             perception: Perception, cfg: LoopConfig = LoopConfig(), *, log_dir: str | Path | None = None,
+             p_ext: np.ndarray | None = None, pext_server: PextServer | None = None,
+             p_ext_fn: Callable[[], np.ndarray | None] | None = None, scenario=None,
+             driver_name: str = "", session_extra: dict | None = None,
+             on_cycle: Callable[[int, dict], None] | None = None) -> LoopResult:
+    """Run the loop until the duration, the grasp hold, the end of a recording, a fault or Ctrl-C.
+
+    P_ext per cycle: ``p_ext_fn()`` when given (replay), else the newest pose accepted by
+    ``pext_server``, else ``p_ext`` (scenario file / ``--p-ext``), else none (the planner's home pose).
+    ``on_cycle(k, record)`` is called after each logged planner tick (tests, progress).
+    """
+    dt_plan = float(params.dt_plan if cfg.dt_plan is None else cfg.dt_plan)
+    dt_exec = float(params.dt_exec if cfg.dt_exec is None else cfg.dt_exec)
+    if not (dt_plan > 0 and dt_exec > 0):
+        raise ValueError(f"LoopConfig: dt_plan and dt_exec must be positive, got {dt_plan}, {dt_exec}")
+    step, compile_s = compile_step(params, robot, camera)
+    writer = hwlog.SessionWriter(log_dir, fsync=cfg.fsync) if log_dir is not None else None
+
+    def log(topic, t, payload, seq=0):
+        if writer is not None:
+            writer.write(topic, t, payload, seq)
+
+    def event(t, kind, detail=None, data=None):
+        log(hwlog.TOPIC_EVENT, t, {"t": t, "kind": kind, "detail": detail, "data": data})
+
+    def send(t, cycle, command, stop=False):
+        """Send a command to the actuators (or stop), log it."""
+        if stop:
+            driver.stop()
+        else:
+            driver.send_joint_rates(command["qdot"].astype(np.float64))
+            driver.send_wheels(command["wheels"].astype(np.float64))
+            driver.send_gripper(command["gripper"])
+        log(hwlog.TOPIC_EXEC, t, {"t": t, "cycle": cycle, "qdot": command["qdot"], "wheels": command["wheels"],
+                                  "gripper": command["gripper"], "stop": stop})
+
+    state = init_state(robot)
+    wstate = None
+    pstate = perception.state
+    socket_pose: np.ndarray | None = None
+    latest = zero_command()
+    timings: list[list[float]] = []
+    status, reason = "done", "duration"
+    k = m = 0
+    cycles = planned = skipped = 0
+    t_grasp = None
+    t0 = float("nan")
+
+    def tick(k: int, t_tick: float) -> _Tick:
+        """One planner tick (reads, checks, perception, plan_step); no exception escapes but KeyboardInterrupt."""
+        nonlocal state, wstate, pstate, socket_pose
+        rec = {"cycle": k, "t_tick": t_tick, "now": None, "t": None, "planned": False, "frame": None, "q": None,
+               "odom": None, "target": None, "p_ext": None, "has_p_ext": False, "command": None, "info": None,
+               "timing": {}, "reason": None}
+        c0 = time.perf_counter()
+        try:
+            frame = driver.read_frame()
+            js = driver.read_joints()
+            od = driver.read_odometry()
+            now = float(driver.now())
+        except (KeyboardInterrupt, EndOfStream):
+            raise
+        except Exception as e:
+            rec["reason"] = f"driver exception: {type(e).__name__}: {e}"
+            rec["driver_error"] = f"{type(e).__name__}: {e}"
+            return _Tick(rec, None, None, None, rec["reason"], False)
+        rec["now"] = now
+        rec["q"] = None if js is None else np.asarray(js.q)
+        rec["odom"] = None if od is None else [od.x, od.y, od.yaw]
+        if frame is not None:
+            rec["frame"] = {"seq": int(frame.seq), "t_color": float(frame.t_color), "t_depth": float(frame.t_depth)}
+        depth = None if frame is None else frame.depth
+        color = None if frame is None else frame.color
+
+        def stop_tick(r):
+            rec["reason"] = r
+            return _Tick(rec, depth if isinstance(depth, np.ndarray) else None,
+                         color if isinstance(color, np.ndarray) else None, None, r, False)
+
+        try:
+            check_joints(js)
+            check_odometry(od)
+            if frame is not None:
+                check_frame(frame, camera)
+        except ValueError as e:
+            return stop_tick(f"invalid input: {e}")
+        wstate, r = wd.check_deadline(wstate, now, t_tick, dt_plan, cfg.watchdog)
+        if r:
+            return stop_tick(r)
+        wstate, r = wd.check_frame(wstate, frame, now, dt_plan, cfg.watchdog)
+        if r:
+            return stop_tick(r)
+        r = wd.check_finite(**{"frame.depth": depth, "joints.q": js.q, "odometry": rec["odom"]})
+        if r:
+            return stop_tick(r)
+        if frame is None:
+            rec["timing"] = {"total_ms": 1e3 * (time.perf_counter() - c0)}
+            return _Tick(rec, None, None, None, None, False)
+
+        c1 = time.perf_counter()
+        try:
+            pstate, target = perception.fn(pstate, frame, camera)
+        except ValueError as e:
+            return stop_tick(f"invalid input: {e}")
+        c2 = time.perf_counter()
+        rec["target"] = target_dict(target)
+        r = wd.check_finite(**{"target": [target.uv, target.d, target.wh, target.phi, target.theta]})
+        if r:
+            return stop_tick(r)
+        pose = p_ext_fn() if p_ext_fn is not None else (socket_pose if socket_pose is not None else p_ext)
+        t_rel = float(frame.t_depth) - t0
+        rec.update(t=float(np.float32(t_rel)), p_ext=None if pose is None else np.asarray(pose, np.float32),
+                   has_p_ext=pose is not None)
+        obs = make_observation_np(frame.depth, target, js.q, t_rel, pose)
+        new_state, cmd, info = step(state, obs)
+        cmd, info = command_np(cmd), info_np(info)
+        c3 = time.perf_counter()
+        rec.update(planned=True, command=cmd, info=info)
+        rec["timing"] = {"perception_ms": 1e3 * (c2 - c1), "plan_ms": 1e3 * (c3 - c2),
+                         "total_ms": 1e3 * (c3 - c0)}
+        r = wd.check_finite(**{"command.qdot": cmd["qdot"], "command.wheels": cmd["wheels"],
+                               "command.v_base": cmd["v_base"]})
+        if r:
+            return _Tick(rec, frame.depth, color, target.mask, r, True)
+        state = new_state
+        return _Tick(rec, frame.depth, color, target.mask, None, True)
+
+    try:
+        with _interrupts_as_keyboard():
+            try:
+                driver.stop()
+                t0 = float(driver.now())
+                wstate = wd.WatchdogState(t_start=t0)
+                log(hwlog.TOPIC_SESSION, t0, _session_record(driver_name, scenario, cfg, params, robot, camera,
+                                                             perception, t0, dt_plan, dt_exec, session_extra))
+                event(t0, "start", f"plan_step compiled in {compile_s:.2f} s", {"compile_s": compile_s})
+                if writer is not None:
+                    writer.flush()
+                while True:
+                    t_plan, t_exec = t0 + k * dt_plan, t0 + m * dt_exec
+                    t_next = min(t_plan, t_exec)
+                    if t_next > t0 + cfg.duration + 1e-9:
+                        status, reason = "done", "duration"
+                        break
+                    if t_grasp is not None and cfg.stop_after_grasp_s is not None and \
+                            t_next >= t_grasp + cfg.stop_after_grasp_s:
+                        status, reason = "done", "grasped"
+                        break
+                    driver.wait_until(t_next)
+                    if t_plan <= t_exec:
+                        if pext_server is not None:
+                            for ev in pext_server.poll():
+                                if ev.kind == "accepted":
+                                    socket_pose = ev.pose
+                                elif ev.kind == "cleared":
+                                    socket_pose = None
+                                event(t_plan, f"p_ext_{ev.kind}", ev.error,
+                                      {"pose": ev.pose, "peer": ev.peer})
+                        res = tick(k, t_plan)
+                        cycles += 1
+                        l0 = time.perf_counter()
+                        if res.depth is not None:
+                            log(hwlog.TOPIC_DEPTH, t_plan, hwlog.raw_image(res.depth, "32FC1", t_plan), k)
+                        if res.mask is not None:
+                            log(hwlog.TOPIC_MASK, t_plan, hwlog.raw_image(res.mask.astype(np.uint8) * 255,
+                                                                           "mono8", t_plan), k)
+                        if res.color is not None and cfg.color_every > 0 and k % cfg.color_every == 0:
+                            log(hwlog.TOPIC_COLOR, t_plan, hwlog.raw_image(res.color, "bgr8", t_plan), k)
+                        if not res.planned and res.reason is None:
+                            event(t_plan, "frame_dropped", "no new frame: previous command held")
+                        log(hwlog.TOPIC_CYCLE, t_plan, res.record, k)
+                        res.record["timing"]["log_ms"] = 1e3 * (time.perf_counter() - l0)
+                        if res.planned:
+                            planned += 1
+                            tm = res.record["timing"]
+                            timings.append([tm["perception_ms"], tm["plan_ms"], tm["total_ms"], tm["log_ms"]])
+                        if on_cycle is not None:
+                            on_cycle(k, res.record)
+                        if res.reason is not None:
+                            status, reason = "fault", res.reason
+                            break
+                        if res.planned:
+                            latest = res.record["command"]
+                            if latest["gripper"] and t_grasp is None:
+                                t_grasp = t_plan
+                        if writer is not None:
+                            writer.flush()
+                        k += 1
+                        now = res.record["now"]
+                        while now is not None and t0 + k * dt_plan < now - 1e-9:
+                            k += 1
+                            skipped += 1
+                    else:
+                        try:
+                            send(t_exec, k - 1, latest)
+                        except (KeyboardInterrupt, EndOfStream):
+                            raise
+                        except Exception as e:
+                            status, reason = "fault", f"driver exception: {type(e).__name__}: {e}"
+                            break
+                        if writer is not None:
+                            writer.flush()
+                        m += 1
+            except KeyboardInterrupt as e:
+                status, reason = "interrupted", f"interrupt: {e or 'SIGINT (Ctrl-C)'}"
+            except EndOfStream:
+                status, reason = "done", "end of recording"
+            except Exception as e:  # a bug in the loop itself: stop the robot, keep the traceback
+                status, reason = "fault", f"loop error: {type(e).__name__}: {e}"
+                event(_now_or(driver, t0), "error", traceback.format_exc())
+            _safe_stop(driver, send, event, _now_or(driver, t0), k, status, reason)
+    finally:
+        if writer is not None:
+            writer.close()
+    grasped = getattr(driver, "grasped", None)
+    return LoopResult(status=status, reason=reason, cycles=cycles, planned=planned, skipped=skipped,
+                      timings=np.asarray(timings, np.float64).reshape(-1, 4), compile_s=compile_s,
+                      log_path=None if writer is None else writer.path,
+                      grasped=None if grasped is None else bool(grasped), last_mode=int(latest["mode"]))
+
+
+def _now_or(driver: RobotDriver, default: float) -> float:
+    """driver.now(), or ``default`` when the driver cannot tell."""
+    try:
+        return float(driver.now())
+    except Exception:
+        return default
+
+
+def _safe_stop(driver, send, event, t: float, cycle: int, status: str, reason: str) -> None:
+    """driver.stop() (retried once), the zero command logged, then the stop event with its reason."""
+    err = None
+    for _ in range(2):
+        try:
+            send(t, cycle, zero_command(), stop=True)
+            err = None
+            break
+        except KeyboardInterrupt:
+            err = "interrupted during stop"
+        except Exception as e:
+            err = f"{type(e).__name__}: {e}"
+    event(t, "stop", reason, {"status": status, "stop_error": err})
+
+
+# ----------------------------------------------------------------------------- statistics
+
+def latency_stats(timings: np.ndarray) -> dict:
+    """Median and p99 (ms) of each timing column: {name: {"median": .., "p99": .., "max": ..}}."""
+    out = {}
+    for i, name in enumerate(TIMING_NAMES):
+        col = timings[:, i] if len(timings) else np.zeros(0)
+        out[name] = {"median": float(np.median(col)) if col.size else float("nan"),
+                     "p99": float(np.percentile(col, 99)) if col.size else float("nan"),
+                     "max": float(np.max(col)) if col.size else float("nan")}
+    return out
+
+
+def format_latency(timings: np.ndarray) -> str:
+    """A small table of per-cycle latency statistics."""
+    stats = latency_stats(timings)
+    lines = [f"per-cycle latency over {len(timings)} planned cycles (ms)",
+             f"{'stage':<14}{'median':>10}{'p99':>10}{'max':>10}"]
+    for name in TIMING_NAMES:
+        s = stats[name]
+        lines.append(f"{name[:-3]:<14}{s['median']:>10.3f}{s['p99']:>10.3f}{s['max']:>10.3f}")
+    return "\n".join(lines)

@@ -1,0 +1,117 @@
+"""The loop's perception stages: host CamShift, simulator ground truth, or the recorded target.
+
+A stage is a :class:`Perception`: ``fn(state, frame, camera) -> (state, TargetObs)`` with its
+initial ``state``. TargetObs fields come back as NumPy arrays with the dtypes ``plan_step`` is
+compiled for (:func:`as_target`), so the jitted step never recompiles.
+
+- :func:`camshift_perception`: ``ariojax.perception.track`` on the BGR frame (the paper's CamShift).
+  No reach check: a target beyond the arm stays "found", so the base drives to it (Exp. I).
+- :func:`ground_truth_perception`: the simulator's target segmentation (``Frame.segmentation``):
+  centre, size and angle from the mask's area moments (``cv2.moments``), median valid depth,
+  plane-fit tilt (``ariojax.perception.plane_tilt``) — the same conventions as
+  ``ariojax.perception_jax.detect_target``.
+- :func:`logged_perception`: the target recorded in a session log (``hw.replay.ReplayDriver``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from ariojax import perception
+from ariojax.params import CameraParams
+from ariojax.planner.types import TargetObs
+from hw.driver import Frame
+
+
+@dataclasses.dataclass(frozen=True)
+class Perception:
+    """A perception stage: name, ``fn(state, frame, camera) -> (state, TargetObs)``, initial state, log info."""
+
+    name: str
+    fn: Callable[[Any, Frame, CameraParams], tuple[Any, TargetObs]]
+    state: Any = None
+    info: dict = dataclasses.field(default_factory=dict)
+
+
+def as_target(t: TargetObs, camera: CameraParams) -> TargetObs:
+    """TargetObs with the exact NumPy dtypes/shapes of the compiled step (found bool, floats float32, mask bool (H, W))."""
+    mask = np.asarray(t.mask, bool)
+    if mask.shape != (camera.height, camera.width):
+        raise ValueError(f"target.mask: expected shape {(camera.height, camera.width)}, got {mask.shape}")
+    return TargetObs(found=np.bool_(bool(np.asarray(t.found))), uv=np.asarray(t.uv, np.float32).reshape(2),
+                     d=np.float32(np.asarray(t.d)), wh=np.asarray(t.wh, np.float32).reshape(2),
+                     phi=np.float32(np.asarray(t.phi)), theta=np.float32(np.asarray(t.theta)), mask=mask)
+
+
+def not_found(camera: CameraParams) -> TargetObs:
+    """A 'not found' target of the camera's shape."""
+    return TargetObs(found=np.bool_(False), uv=np.array([camera.cx, camera.cy], np.float32), d=np.float32(0.0),
+                     wh=np.zeros(2, np.float32), phi=np.float32(0.0), theta=np.float32(0.0),
+                     mask=np.zeros((camera.height, camera.width), bool))
+
+
+# ----------------------------------------------------------------------------- CamShift
+
+def camshift_perception(model: perception.ColorModel,
+                        config: perception.TrackerConfig = perception.TrackerConfig()) -> Perception:
+    """The host CamShift tracker of ``ariojax.perception`` on the frame's BGR image."""
+    def fn(state, frame: Frame, camera: CameraParams):
+        state, target = perception.track(state, frame.color, frame.depth, camera)
+        return state, as_target(target, camera)
+    info = {"config": dataclasses.asdict(config), "s_min": model.s_min, "v_min": model.v_min,
+            "hist": None if model.hist is None else np.asarray(model.hist, np.float32).tolist(),
+            "hsv_range": None if model.hsv_range is None else
+            {f.name: float(getattr(model.hsv_range, f.name)) for f in dataclasses.fields(model.hsv_range)}}
+    return Perception("camshift", fn, perception.make_tracker(model, config), info)
+
+
+def color_model_from_info(info: dict) -> tuple[perception.ColorModel, perception.TrackerConfig]:
+    """Inverse of the ``info`` of :func:`camshift_perception` (a logged session's colour model)."""
+    rng = None if info.get("hsv_range") is None else perception.ColorRange(**info["hsv_range"])
+    hist = None if info.get("hist") is None else np.asarray(info["hist"], np.float32)
+    model = perception.ColorModel(hist=hist, hsv_range=rng, s_min=info["s_min"], v_min=info["v_min"])
+    return model, perception.TrackerConfig(**info["config"])
+
+
+# ----------------------------------------------------------------------------- ground truth
+
+def target_from_mask(mask: np.ndarray, depth: np.ndarray, camera: CameraParams,
+                     min_area_px: float = 8.0) -> TargetObs:
+    """Ground-truth mask (H, W) bool + depth (H, W) m -> TargetObs (moments, median depth, plane tilt)."""
+    area = int(mask.sum())
+    d, n_d = perception.median_depth(depth, mask, camera)
+    if area < min_area_px or n_d == 0:
+        return dataclasses.replace(not_found(camera), mask=np.asarray(mask, bool))
+    m = cv2.moments(mask.astype(np.uint8), binaryImage=True)
+    a, b, c = m["mu20"] / m["m00"], m["mu11"] / m["m00"], m["mu02"] / m["m00"]
+    root = math.sqrt(max((a - c) ** 2 + 4.0 * b * b, 0.0))
+    wh = np.sqrt(12.0 * np.maximum([0.5 * (a + c + root), 0.5 * (a + c - root)], 0.0))
+    phi = 0.5 * math.atan2(2.0 * b, a - c)
+    phi = math.pi / 2 - math.fmod(math.fmod(math.pi / 2 - phi, math.pi) + math.pi, math.pi)
+    theta = perception.plane_tilt(depth, np.asarray(mask, bool), camera)  # erodes the mask itself
+    return TargetObs(found=np.bool_(True), uv=np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]], np.float32),
+                     d=np.float32(d), wh=wh.astype(np.float32), phi=np.float32(phi), theta=np.float32(theta),
+                     mask=np.asarray(mask, bool))
+
+
+def ground_truth_perception(min_area_px: float = 8.0) -> Perception:
+    """The simulator's target segmentation (``Frame.segmentation``) -> TargetObs."""
+    def fn(state, frame: Frame, camera: CameraParams):
+        if frame.segmentation is None:
+            raise ValueError("frame.segmentation: ground-truth perception needs a simulator frame with a target mask")
+        return state, as_target(target_from_mask(frame.segmentation, frame.depth, camera, min_area_px), camera)
+    return Perception("ground_truth", fn, None, {"min_area_px": float(min_area_px)})
+
+
+# ----------------------------------------------------------------------------- recorded
+
+def logged_perception(target_of: Callable[[], TargetObs]) -> Perception:
+    """The recorded target of the current replayed cycle (``target_of`` is ``ReplayDriver.recorded_target``)."""
+    def fn(state, frame: Frame, camera: CameraParams):
+        return state, as_target(target_of(), camera)
+    return Perception("logged", fn, None, {})

@@ -1,0 +1,103 @@
+"""The loop's watchdog: pure checks that turn a bad cycle into a stop reason.
+
+Every check returns ``(new_state, reason)`` with ``reason`` None when the cycle may go on, or a
+short string (``"stale frame: ..."``) that the loop logs before it calls ``driver.stop()``. Reason
+prefixes (stable, tests and log readers rely on them): ``stale frame``, ``frozen camera``,
+``non-finite``, ``deadline``, ``driver exception``, ``invalid input``, ``interrupt``.
+
+Rules (all bounds in :class:`WatchdogConfig`):
+- stale frame: the newest frame is older than ``stale_periods`` planner periods (a dropped frame
+  within that age only holds the previous command);
+- frozen camera: the same frame (same ``seq`` or same timestamp) returned ``frozen_repeats`` times
+  in a row, or bit-identical pixels with new timestamps ``frozen_pixel_repeats`` times in a row;
+- deadline: a planner cycle reads its inputs more than ``deadline_periods`` periods after its tick
+  (a slow previous cycle or a blocking driver) ``max_missed`` times in a row, or once more than
+  ``max_overrun_periods`` periods after it;
+- non-finite: a NaN/inf in the frame, joints, odometry, target observation or command.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+
+import numpy as np
+
+from hw.driver import Frame
+
+
+@dataclasses.dataclass(frozen=True)
+class WatchdogConfig:
+    """Bounds of the watchdog's rules (see the module docstring)."""
+
+    stale_periods: float = 2.0
+    frozen_repeats: int = 3
+    frozen_pixel_repeats: int = 8
+    deadline_periods: float = 0.5
+    max_missed: int = 3
+    max_overrun_periods: float = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class WatchdogState:
+    """Memory of the checks: session start, last frame time/seq/digest, repeat counters, missed deadlines."""
+
+    t_start: float = 0.0
+    last_t: float | None = None
+    last_seq: int | None = None
+    last_digest: bytes | None = None
+    same_frame: int = 0
+    same_pixels: int = 0
+    missed: int = 0
+
+
+def frame_digest(frame: Frame) -> bytes:
+    """A 16-byte digest of a frame's pixels (depth and colour)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.ascontiguousarray(frame.depth).tobytes())
+    h.update(np.ascontiguousarray(frame.color).tobytes())
+    return h.digest()
+
+
+def check_frame(state: WatchdogState, frame: Frame | None, now: float, dt_plan: float,
+                cfg: WatchdogConfig) -> tuple[WatchdogState, str | None]:
+    """Stale / frozen test of this tick's frame (None = nothing new arrived)."""
+    stale_after = cfg.stale_periods * dt_plan
+    if frame is None:
+        age = now - (state.t_start if state.last_t is None else state.last_t)
+        return state, (f"stale frame: no new frame for {age:.3f} s (> {stale_after:.3f} s)"
+                       if age > stale_after else None)
+    t = float(frame.t_depth)
+    age = now - t
+    if age > stale_after:
+        return state, f"stale frame: timestamp {t:.3f} s is {age:.3f} s old (> {stale_after:.3f} s)"
+    same_frame = state.same_frame + 1 if (frame.seq == state.last_seq or t == state.last_t) else 0
+    digest = frame_digest(frame)
+    same_pixels = state.same_pixels + 1 if digest == state.last_digest else 0
+    new = dataclasses.replace(state, last_t=t, last_seq=frame.seq, last_digest=digest,
+                              same_frame=same_frame, same_pixels=same_pixels)
+    if same_frame >= cfg.frozen_repeats:
+        return new, f"frozen camera: frame seq {frame.seq} / t {t:.3f} s repeated {same_frame} times"
+    if same_pixels >= cfg.frozen_pixel_repeats:
+        return new, f"frozen camera: identical pixels {same_pixels} times in a row"
+    return new, None
+
+
+def check_deadline(state: WatchdogState, now: float, t_tick: float, dt_plan: float,
+                   cfg: WatchdogConfig) -> tuple[WatchdogState, str | None]:
+    """Missed-deadline test at a cycle's start: it reads its inputs at ``now`` for the tick due at ``t_tick``."""
+    late = now - t_tick
+    missed = state.missed + 1 if late > cfg.deadline_periods * dt_plan else 0
+    new = dataclasses.replace(state, missed=missed)
+    if late > cfg.max_overrun_periods * dt_plan:
+        return new, f"deadline: cycle started {late:.3f} s after its tick (> {cfg.max_overrun_periods * dt_plan:.3f} s)"
+    if missed >= cfg.max_missed:
+        return new, f"deadline: {missed} consecutive cycles started > {cfg.deadline_periods * dt_plan:.3f} s late"
+    return new, None
+
+
+def check_finite(**arrays) -> str | None:
+    """``non-finite`` reason naming every given array/scalar holding NaN or inf, else None."""
+    bad = [k for k, v in arrays.items()
+           if v is not None and not np.all(np.isfinite(np.asarray(v, dtype=np.float64)))]
+    return f"non-finite: {', '.join(bad)}" if bad else None
