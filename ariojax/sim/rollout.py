@@ -1,0 +1,333 @@
+"""The closed loop: render -> perceive -> plan_step -> queued commands -> actuated MJX physics.
+
+``make_rollout(world, camera, config)`` returns ``rollout(scene, params, key) -> (Metrics,
+Trajectory)``, a pure function of a single scene; ``jax.jit(jax.vmap(rollout, in_axes=(0, None, 0)))``
+runs a batch of scenes (``in_axes=(None, 0, 0)`` a batch of PlannerParams, ``(0, 0, 0)`` both).
+Inside, ``scene_model`` writes the scene's sizes and colours into the MJX model, so under vmap those
+model fields are batched and one compiled model serves the batch.
+
+Loop structure (DESIGN.md section 4): an outer ``lax.scan`` over planner ticks and an inner
+``lax.scan`` over the physics substeps of one tick (n_sub = dt_plan / timestep, static), so the
+planner is traced once. One tick at time t_i = i dt_plan:
+1. refresh the kinematics at the current joints and mocap poses (``mjx.kinematics``, ``camlight``);
+2. render the wrist camera (``render.render``), apply the sensor model (``sensor.sense_depth``),
+   perceive the target (``perceive(rgb, depth, seg)``, default the segmentation detector of
+   ``observe``) and add detection noise;
+3. the observation (depth, target, q, t) goes into a ring buffer; the planner receives the one from
+   ``Sensor.delay_ticks`` ticks earlier (observation latency; before that many ticks exist, the
+   first frame);
+4. ``plan_step`` (never reimplemented here); its command is queued to start after the command
+   latency (Scene.cmd_latency, or PlannerParams.alpha when negative) and held for dt_exec
+   (``actuation``; with dt_exec 0.3 s > dt_plan 0.25 s a new command replaces the old one at the
+   next tick);
+5. n_sub physics substeps (``mjx.step``, implicitfast, dt 0.01 from the model): controls from the
+   executing command, mocap poses from the scripted paths (or the gripper, once the target is
+   attached: ``grasp``), then grasp test, contacts, clearances and path length (``metrics``).
+Recording: one Trajectory row per ``record_every`` ticks (positions at the start of the tick and
+that tick's planner output); with ``record_frames`` also the wrist camera's measured depth and RGB.
+Timing notes: after ``mjx.step`` the kinematics in ``Data`` are those at the start of the step, so
+the per-substep tests use consistent poses at that time, and an attached target follows the gripper
+with one substep (10 ms) of lag.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
+from ariojax.planner.step import init_state, plan_step
+from ariojax.planner.types import Observation, empty_target
+from ariojax.sim import actuation, grasp, metrics as mt
+from ariojax.sim.geometry import support_halfwidth, surface_samples
+from ariojax.sim.observe import detection_noise, segmentation_perception
+from ariojax.sim.paths import path_position, path_quat
+from ariojax.sim.render import render
+from ariojax.sim.scene import SHAPES, Scene, World, park_position, scene_model
+from ariojax.sim.sensor import sense_depth
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutConfig:
+    """Static settings of a rollout (they fix shapes and loop lengths).
+
+    horizon_s: episode length; dt_plan: planner period (must equal PlannerParams.dt_plan, a multiple
+    of the model timestep); max_delay_ticks: capacity of the observation ring buffer (Sensor.delay_ticks
+    <= this); cmd_slots: command queue length (latency <= (cmd_slots - 1) dt_plan); record_every:
+    trajectory decimation in ticks; record_frames: keep the measured depth/RGB per recorded tick;
+    min_target_px, fit_theta: the default detector's settings.
+    """
+
+    horizon_s: float = 20.0
+    dt_plan: float = 0.25
+    max_delay_ticks: int = 2
+    cmd_slots: int = 4
+    record_every: int = 1
+    record_frames: bool = False
+    min_target_px: int = 3
+    fit_theta: bool = True
+
+    @property
+    def n_ticks(self) -> int:
+        return int(round(self.horizon_s / self.dt_plan))
+
+    def n_sub(self, timestep: float) -> int:
+        return int(round(self.dt_plan / timestep))
+
+
+@pytree_dataclass
+class GraspState:
+    """Target attachment: attached, released () bool; rel_pos (3,), rel_quat (4,) pose in the gripper
+    frame; hold_pos (3,), hold_quat (4,) pose where it was released; z_attach () height at attachment."""
+
+    attached: Any
+    released: Any
+    rel_pos: Any
+    rel_quat: Any
+    hold_pos: Any
+    hold_quat: Any
+    z_attach: Any
+
+
+@pytree_dataclass
+class Trajectory:
+    """Recorded ticks (leading axis T = n_ticks / record_every).
+
+    t (T,); p_grip (T, 3), p_target (T, 3) world; base (T, 3) [x, y, yaw]; v_p (T, 6), v_att (T, 6),
+    v_rep (T, 3) in B0 (world axes); mode, escape_action (T,) int32; d_min (T,); found, close,
+    attached (T,) bool; qpos (T, nq), mocap_pos (T, nmocap, 3), mocap_quat (T, nmocap, 4) for
+    replay; depth (T, H, W) and rgb (T, H, W, 3) with record_frames, else (T, 0, 0) / (T, 0, 0, 3).
+    """
+
+    t: Any
+    p_grip: Any
+    p_target: Any
+    base: Any
+    v_p: Any
+    v_att: Any
+    v_rep: Any
+    mode: Any
+    escape_action: Any
+    d_min: Any
+    found: Any
+    close: Any
+    attached: Any
+    qpos: Any
+    mocap_pos: Any
+    mocap_quat: Any
+    depth: Any
+    rgb: Any
+
+
+def quat_to_mat(q) -> jnp.ndarray:
+    """Rotation matrix (3, 3) of a unit wxyz quaternion (4,)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.stack([
+        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])])
+
+
+def check_rollout_inputs(world: World, config: RolloutConfig, scene: Scene, params: PlannerParams) -> None:
+    """Host checks the jitted rollout cannot make (static substep count, buffer capacities)."""
+    ts = float(world.mj_model.opt.timestep)
+    n_sub = config.dt_plan / ts
+    if abs(n_sub - round(n_sub)) > 1e-6 or round(n_sub) < 1:
+        raise ValueError(f"RolloutConfig.dt_plan = {config.dt_plan} is not a multiple of the model timestep {ts}")
+    dtp = np.asarray(jax.device_get(params.dt_plan), float)
+    if np.any(np.abs(dtp - config.dt_plan) > 1e-6):
+        raise ValueError(f"PlannerParams.dt_plan = {dtp.tolist()} differs from RolloutConfig.dt_plan = "
+                         f"{config.dt_plan} (the substep count is static: build the rollout with that dt_plan)")
+    delay = np.asarray(jax.device_get(scene.sensor.delay_ticks))
+    if np.any(delay < 0) or np.any(delay > config.max_delay_ticks):
+        raise ValueError(f"scene.sensor.delay_ticks = {delay.tolist()} outside [0, RolloutConfig.max_delay_ticks"
+                         f" = {config.max_delay_ticks}]")
+    lat_scene = np.asarray(jax.device_get(scene.cmd_latency), float)
+    alpha = np.asarray(jax.device_get(params.alpha), float)
+    lat = np.where(lat_scene[..., None] >= 0, lat_scene[..., None], np.reshape(alpha, (1, -1)))
+    cap = (config.cmd_slots - 1) * config.dt_plan
+    if np.any(lat > cap + 1e-6):
+        raise ValueError(f"command latency {float(np.max(lat))} s (scene.cmd_latency or PlannerParams.alpha) "
+                         f"exceeds the queue capacity (cmd_slots - 1) dt_plan = {cap} s")
+
+
+def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = RolloutConfig(),
+                 perceive: Callable | None = None) -> Callable:
+    """The episode function ``rollout(scene, params, key) -> (Metrics, Trajectory)`` (module docstring).
+
+    ``camera``: the wrist camera's CameraParams at the render resolution (e.g.
+    ``ariojax.robot.load_camera_params(width=80, height=60, color_scale=1.0)``): used for the rays and
+    passed to ``plan_step``. ``perceive``: (rgb, depth, seg) -> TargetObs.
+    """
+    m = world.mj_model
+    idx = world.index
+    robot = world.robot
+    n_sub = config.n_sub(float(m.opt.timestep))
+    n_ticks = config.n_ticks
+    L = config.max_delay_ticks + 1
+    if perceive is None:
+        perceive = segmentation_perception(world.target_geom, camera, config.min_target_px, config.fit_theta)
+    region = grasp.grasp_region(m, world.grip_body, [g for g in idx.gripper_geoms
+                                                     if m.geom(int(g)).name.startswith("finger_")],
+                                idx.finger_qpos)
+    # gripper surface samples (for min_gripper_clearance), in each gripper geom's frame
+    samp_local, samp_rad, samp_geom = [], [], []
+    shape_name = {int(v): k for k, v in SHAPES.items()}
+    for g in idx.gripper_geoms:
+        g = int(g)
+        shape = shape_name.get(int(m.geom_type[g]), None)
+        if shape is None or m.geom_contype[g] == 0:
+            continue
+        p, r = surface_samples(shape, m.geom_size[g])
+        samp_local.append(p)
+        samp_rad.append(r)
+        samp_geom.append(np.full(len(p), g))
+    samp_local = jnp.asarray(np.concatenate(samp_local), jnp.float32)
+    samp_rad = jnp.asarray(np.concatenate(samp_rad), jnp.float32)
+    samp_geom = np.concatenate(samp_geom).astype(np.int32)
+    robot_geoms = idx.collision_robot_geoms
+    gripper_geoms = np.intersect1d(idx.gripper_geoms, robot_geoms)
+    rest_geoms = np.setdiff1d(robot_geoms, gripper_geoms)
+    obstacle_geoms = world.obstacle_geoms
+    obs_shapes = world.spec.obstacle_shapes
+    t_shape = world.spec.target_shape
+    park = jnp.asarray(np.stack([park_position(i) for i in range(world.spec.n_obstacles)])
+                       if world.spec.n_obstacles else np.zeros((0, 3)), jnp.float32)
+    n_obs = world.spec.n_obstacles
+    gb = world.grip_body
+    site = idx.grip_site
+    cam = idx.wrist_cam
+    nu = m.nu
+
+    def mocap_poses(scene: Scene, t, gs: GraspState, grip_pos, grip_rot, grip_quat):
+        """(mocap_pos (nmocap, 3), mocap_quat (nmocap, 4), target pos, target quat) at time t."""
+        tp, tq = path_position(scene.target.path, t), path_quat(scene.target.path, t)
+        cp, cq = grasp.carried_pose(grip_pos, grip_rot, grip_quat, gs.rel_pos, gs.rel_quat)
+        tp = jnp.where(gs.attached, cp, jnp.where(gs.released, gs.hold_pos, tp))
+        tq = jnp.where(gs.attached, cq, jnp.where(gs.released, gs.hold_quat, tq))
+        pos = jnp.zeros((m.nmocap, 3), jnp.float32)
+        quat = jnp.zeros((m.nmocap, 4), jnp.float32).at[:, 0].set(1.0)
+        table_pos = jnp.where(scene.table.active, path_position(scene.table.path, t),
+                              jnp.array([100.0, 0.0, -50.0], jnp.float32))
+        pos = pos.at[world.table_mocap].set(table_pos).at[world.target_mocap].set(tp)
+        quat = quat.at[world.table_mocap].set(path_quat(scene.table.path, t)).at[world.target_mocap].set(tq)
+        if n_obs:
+            op = jax.vmap(path_position, in_axes=(0, None))(scene.obstacles.path, t)
+            oq = jax.vmap(path_quat, in_axes=(0, None))(scene.obstacles.path, t)
+            op = jnp.where(scene.obstacles.active[:, None], op, park)
+            pos = pos.at[world.obstacle_mocap].set(op)
+            quat = quat.at[world.obstacle_mocap].set(oq)
+        return pos, quat, tp, tq
+
+    def grip_frame(d):
+        return d.xpos[gb], d.xmat[gb], d.xquat[gb]
+
+    def rollout(scene: Scene, params: PlannerParams, key):
+        model = scene_model(world, scene)
+        latency = jnp.where(scene.cmd_latency >= 0, scene.cmd_latency, params.alpha)
+        delay = jnp.clip(scene.sensor.delay_ticks, 0, L - 1)
+        t_size = scene.target.size
+
+        # initial data: joints from the scene, fingers open, servos at rest
+        d = world.data0
+        qpos = jnp.asarray(m.qpos0, jnp.float32)
+        qpos = qpos.at[idx.base_xy_qpos].set(scene.base[:2]).at[idx.chain_qpos[0]].set(scene.base[2])
+        qpos = qpos.at[idx.chain_qpos[1:]].set(scene.q_arm).at[idx.finger_qpos].set(region.open_max)
+        ctrl = jnp.zeros(nu, jnp.float32).at[idx.finger_act].set(region.open_max)
+        gs = GraspState(attached=jnp.asarray(False), released=jnp.asarray(False), rel_pos=jnp.zeros(3),
+                        rel_quat=jnp.array([1.0, 0, 0, 0]), hold_pos=jnp.zeros(3),
+                        hold_quat=jnp.array([1.0, 0, 0, 0]), z_attach=jnp.asarray(0.0))
+        mp, mq, _, _ = mocap_poses(scene, 0.0, gs, jnp.zeros(3), jnp.eye(3), jnp.array([1.0, 0, 0, 0]))
+        d = d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), ctrl=ctrl, mocap_pos=mp, mocap_quat=mq,
+                      time=jnp.asarray(0.0, d.time.dtype))
+        d = mjx.camlight(model, mjx.kinematics(model, d))
+
+        obs_shapes_sizes = scene.obstacles.size
+
+        def substep(carry, _):
+            d, gs, queue, met, p_prev = carry
+            t = d.time
+            qdot, v, w, close = actuation.executing(queue, t, params.dt_exec)
+            g_pos, g_rot, g_quat = grip_frame(d)
+            mp, mq, tp, tq = mocap_poses(scene, t, gs, g_pos, g_rot, g_quat)
+            t_rot = quat_to_mat(tq)
+            half = support_halfwidth(t_shape, t_size, t_rot, g_rot[:, 1])
+            finger = jnp.where(close, jnp.where(gs.attached, jnp.clip(half, 0.0, region.open_max), 0.0),
+                               region.open_max)
+            yaw = d.qpos[idx.chain_qpos[0]]
+            ctrl = actuation.controls(qdot, v, w, finger, yaw, nu, idx.chain_act, idx.base_xy_act, idx.finger_act)
+            d = mjx.step(model, d.replace(ctrl=ctrl, mocap_pos=mp, mocap_quat=mq))
+            # after the step, d's kinematics are those at time t (start of the step)
+            g_pos, g_rot, g_quat = grip_frame(d)
+            opening = jnp.min(d.qpos[idx.finger_qpos])
+            inside = grasp.in_grasp_region(region, g_pos, g_rot, t_shape, t_size, tp, t_rot, opening)
+            attach = close & ~gs.attached & inside
+            rp, rq = grasp.relative_pose(g_pos, g_rot, g_quat, tp, tq)
+            release = gs.attached & ~close
+            gs = GraspState(attached=(gs.attached | attach) & close, released=(gs.released & ~attach) | release,
+                            rel_pos=jnp.where(attach, rp, gs.rel_pos), rel_quat=jnp.where(attach, rq, gs.rel_quat),
+                            hold_pos=jnp.where(release, tp, gs.hold_pos), hold_quat=jnp.where(release, tq, gs.hold_quat),
+                            z_attach=jnp.where(attach, tp[2], gs.z_attach))
+            success = gs.attached & (tp[2] - gs.z_attach >= scene.lift_height)
+            contacts = mt.contact_flags(d._impl.contact, gripper_geoms, rest_geoms, robot_geoms, obstacle_geoms,
+                                        world.table_geom)
+            e_pos = d.site_xpos[site]
+            samples = d.geom_xpos[samp_geom] + jnp.einsum("pij,pj->pi", d.geom_xmat[samp_geom], samp_local)
+            if n_obs:
+                c_e, c_g = mt.clearances(e_pos, samples, samp_rad, obs_shapes, obs_shapes_sizes,
+                                         d.geom_xpos[obstacle_geoms], d.geom_xmat[obstacle_geoms],
+                                         scene.obstacles.active)
+            else:
+                c_e = c_g = jnp.asarray(mt.NO_OBSTACLE_DIST, jnp.float32)
+            met = mt.update_substep(met, t, e_pos - p_prev, contacts, c_e, c_g, gs.attached, success)
+            return (d, gs, queue, met, e_pos), None
+
+        def tick(carry, i):
+            d, gs, queue, met, pstate, buf, key, prev_mode = carry
+            t = d.time
+            key, k_depth, k_det = jax.random.split(key, 3)
+            g_pos, g_rot, g_quat = grip_frame(d)
+            mp, mq, tp, _ = mocap_poses(scene, t, gs, g_pos, g_rot, g_quat)
+            d = mjx.camlight(model, mjx.kinematics(model, d.replace(mocap_pos=mp, mocap_quat=mq)))
+            frame = render(model, d, cam, camera)
+            depth = sense_depth(frame.depth, k_depth, scene.sensor)
+            target = detection_noise(perceive(frame.rgb, depth, frame.seg), k_det, scene.sensor)
+            q = d.qpos[idx.chain_qpos]
+            now = Observation(depth=depth, target=target, q=q, t=t, p_ext=scene.p_ext, has_p_ext=scene.has_p_ext)
+            slot = i % L
+            buf = jax.tree.map(lambda b, x: jnp.where(i == 0, jnp.broadcast_to(x, b.shape), b.at[slot].set(x)),
+                               buf, now)
+            obs = jax.tree.map(lambda b: b[(i - delay) % L], buf)
+            pstate, cmd, info = plan_step(pstate, obs, params, robot, camera)
+            queue = actuation.push(queue, cmd, t + latency, robot)
+            e_prev = d.site_xpos[site]
+            rec = Trajectory(
+                t=t, p_grip=e_prev, p_target=tp,
+                base=jnp.stack([d.qpos[idx.base_xy_qpos[0]], d.qpos[idx.base_xy_qpos[1]], d.qpos[idx.chain_qpos[0]]]),
+                v_p=info.v_p, v_att=info.v_att, v_rep=info.v_rep, mode=cmd.mode, escape_action=info.escape_action,
+                d_min=info.d_min, found=obs.target.found, close=cmd.gripper, attached=gs.attached, qpos=d.qpos,
+                mocap_pos=mp, mocap_quat=mq,
+                depth=depth if config.record_frames else jnp.zeros((0, 0), jnp.float32),
+                rgb=frame.rgb if config.record_frames else jnp.zeros((0, 0, 3), jnp.uint8))
+            (d, gs, queue, met, _), _ = jax.lax.scan(substep, (d, gs, queue, met, e_prev), None, length=n_sub)
+            met = mt.update_tick(met, prev_mode, cmd.mode, obs.target.found, info.sanitized)
+            return (d, gs, queue, met, pstate, buf, key, cmd.mode), rec
+
+        empty = Observation(depth=jnp.zeros((L, camera.height, camera.width), jnp.float32),
+                            target=jax.tree.map(lambda x: jnp.broadcast_to(x, (L,) + jnp.shape(x)),
+                                                empty_target(camera)),
+                            q=jnp.zeros((L, 6), jnp.float32), t=jnp.zeros(L, jnp.float32),
+                            p_ext=jnp.zeros((L, 6), jnp.float32), has_p_ext=jnp.zeros(L, bool))
+        pstate = init_state(robot)
+        carry = (d, gs, actuation.empty_queue(config.cmd_slots), mt.initial_metrics(), pstate, empty, key,
+                 jnp.asarray(pstate.mode, jnp.int32))
+        carry, recs = jax.lax.scan(tick, carry, jnp.arange(n_ticks))
+        recs = jax.tree.map(lambda x: x[::config.record_every], recs)
+        return carry[3], recs
+
+    return rollout
