@@ -1,0 +1,138 @@
+"""plan_step: the one entry point per frame (DESIGN.md section 2), composing Secs. III-A to IV.
+
+Order: sanitize the inputs -> forward kinematics (R_wrist, E_R) and the Jacobian -> attractive vector
+(eqs 1-3) -> repulsive vector (eqs 4-6) and pivot -> local-minimum escape (Table I) -> motion decision
+(eqs 7-10, phases, base motion) -> joint rates (eq 11, scaling, range clip) -> wheel speeds -> a final
+guard that replaces any non-finite command by zeros (gripper kept).
+
+The camera: ``plan_step`` takes an optional ``camera`` (CameraParams, static sizes); when it is
+``None`` it is ``camera_params(W, H)`` from the depth image's shape with the DS325 field of view
+(74 x 58 degrees). Pass the wrist camera's own numbers (``ariojax.robot.load_camera_params``) when the
+depth comes from that model.
+
+Sanitizing (flagged in ``StepInfo.sanitized``): non-finite depth pixels -> 0 (invalid); a non-finite
+joint position -> that joint's home value; a non-finite time -> the previous step's time; a non-finite
+external command -> no external command; a target with a non-finite centre, depth or angle -> not
+found. Fixed shapes, no Python branching on traced values: jittable and vmappable over any leading
+axis of ``obs``, ``state`` and ``params``; never raises inside jit.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ariojax.kinematics import forward_kinematics, jacobian, so3_log
+from ariojax.params import CameraParams, PlannerParams, RobotParams, camera_params, replace
+from ariojax.planner.attractive import attractive_vector
+from ariojax.planner.control import joint_rates, wheel_speeds
+from ariojax.planner.decision import decide
+from ariojax.planner.escape import escape
+from ariojax.planner.repulsive import pivot, repulsive_vector
+from ariojax.planner.types import (AttractiveState, Command, EscapeAction, Mode, Observation, PivotState,
+                                   PlannerState, StepInfo, TargetObs)
+
+
+def init_state(robot: RobotParams) -> PlannerState:
+    """The state before the first frame: SEARCH, no memories, gripper open."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return PlannerState(
+        att=AttractiveState(s_att=jnp.zeros(6, jnp.float32), e_r=jnp.zeros(6, jnp.float32), t=f32(0.0),
+                            valid=jnp.asarray(False)),
+        pivot=PivotState(v_rep_r=jnp.zeros(3, jnp.float32), t=f32(0.0), valid=jnp.asarray(False)),
+        mode=jnp.asarray(Mode.SEARCH, jnp.int32), escape_action=jnp.asarray(EscapeAction.NONE, jnp.int32),
+        escape_until=f32(0.0), grasp_point=jnp.zeros(3, jnp.float32), step=jnp.asarray(0, jnp.int32),
+        escape_v_p=jnp.zeros(6, jnp.float32), lifted=jnp.asarray(False))
+
+
+def _finite_or(x, fallback):
+    """(x with non-finite entries replaced by fallback, whether any was replaced)."""
+    ok = jnp.isfinite(x)
+    return jnp.where(ok, x, fallback), ~jnp.all(ok)
+
+
+def sanitize_target(target: TargetObs, camera: CameraParams) -> tuple[TargetObs, jnp.ndarray]:
+    """A target with non-finite uv, d, wh, phi or theta becomes 'not found' with neutral values."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    uv, d, wh, phi, theta = f32(target.uv), f32(target.d), f32(target.wh), f32(target.phi), f32(target.theta)
+    finite = (jnp.all(jnp.isfinite(uv)) & jnp.isfinite(d) & jnp.all(jnp.isfinite(wh))
+              & jnp.isfinite(phi) & jnp.isfinite(theta))
+    found = jnp.asarray(target.found, bool) & finite & (d > 0)
+    centre = jnp.stack([jnp.asarray(camera.cx, jnp.float32), jnp.asarray(camera.cy, jnp.float32)])
+    clean = TargetObs(found=found, uv=jnp.where(finite, uv, centre), d=jnp.where(finite, d, 0.0),
+                      wh=jnp.where(finite, wh, 0.0), phi=jnp.where(finite, phi, 0.0),
+                      theta=jnp.where(finite, theta, 0.0), mask=jnp.asarray(target.mask, bool) & found)
+    return clean, ~finite
+
+
+def sanitize_observation(obs: Observation, state: PlannerState, robot: RobotParams,
+                         camera: CameraParams) -> tuple[Observation, jnp.ndarray]:
+    """Observation with every non-finite input replaced by a safe value, and the flag () bool."""
+    depth, bad_depth = _finite_or(jnp.asarray(obs.depth, jnp.float32), 0.0)
+    q, bad_q = _finite_or(jnp.asarray(obs.q, jnp.float32), robot.q_home)
+    t_prev = jnp.where(jnp.isfinite(state.pivot.t), state.pivot.t, 0.0)
+    t, bad_t = _finite_or(jnp.asarray(obs.t, jnp.float32), t_prev)
+    p_ext = jnp.asarray(obs.p_ext, jnp.float32)
+    bad_p = ~jnp.all(jnp.isfinite(p_ext))
+    has_p_ext = jnp.asarray(obs.has_p_ext, bool) & ~bad_p
+    target, bad_target = sanitize_target(obs.target, camera)
+    clean = Observation(depth=depth, target=target, q=q, t=t, p_ext=jnp.where(has_p_ext, p_ext, 0.0),
+                        has_p_ext=has_p_ext)
+    return clean, bad_depth | bad_q | bad_t | (bad_p & jnp.asarray(obs.has_p_ext, bool)) | bad_target
+
+
+def _finite_tree(tree):
+    """(tree with non-finite float leaves set to 0, whether any was)."""
+    leaves, treedef = jax.tree.flatten(tree)
+    bad = jnp.asarray(False)
+    out = []
+    for x in leaves:
+        x = jnp.asarray(x)
+        if jnp.issubdtype(x.dtype, jnp.floating):
+            ok = jnp.isfinite(x)
+            bad = bad | ~jnp.all(ok)
+            x = jnp.where(ok, x, 0.0)
+        out.append(x)
+    return jax.tree.unflatten(treedef, out), bad
+
+
+def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robot: RobotParams,
+              camera: CameraParams | None = None) -> tuple[PlannerState, Command, StepInfo]:
+    """One planner step: (state, obs) -> (new state, Command, StepInfo); see the module docstring."""
+    if camera is None:
+        h, w = jnp.shape(obs.depth)[-2:]
+        camera = camera_params(int(w), int(h))
+    obs, bad_in = sanitize_observation(obs, state, robot, camera)
+    q, t, target = obs.q, obs.t, obs.target
+
+    kin = forward_kinematics(q, robot)
+    r_wrist = kin.r_cam
+    e_r = jnp.concatenate([kin.p_grip, so3_log(kin.r_grip)])
+    jac = jacobian(q, robot)
+
+    v_attf, s_attf, att = attractive_vector(target, robot.e_cam, r_wrist, e_r, t, state.att, params, camera)
+    v_rep_cam, d_min, n_px = repulsive_vector(obs.depth, target.mask, params, camera, robot.e_cam)
+    v_repf, piv = pivot(r_wrist @ v_rep_cam, t, state.pivot, params)
+    esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera)
+
+    dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t, obs.p_ext,
+                 obs.has_p_ext, robot, params, camera)
+    qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
+    wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)
+
+    bad_out = ~(jnp.all(jnp.isfinite(qdot)) & jnp.all(jnp.isfinite(wheels)) & jnp.all(jnp.isfinite(dec.v_base)))
+    ok = ~bad_out
+    qdot, wheels, v_base = (jnp.where(ok, x, 0.0) for x in (qdot, wheels, dec.v_base))
+    command = Command(qdot=qdot, wheels=wheels, v_base=v_base, gripper=dec.gripper, mode=dec.mode)
+
+    new_state = PlannerState(att=att, pivot=piv, mode=dec.mode, escape_action=dec.escape_action,
+                             escape_until=dec.escape_until, grasp_point=dec.grasp_point,
+                             step=jnp.asarray(state.step, jnp.int32) + 1, escape_v_p=dec.escape_v_p,
+                             lifted=dec.lifted)
+    new_state, bad_state = _finite_tree(new_state)
+    info = StepInfo(v_att=v_attf, v_rep=v_repf, v_p=dec.v_p, d_min=d_min, n_obstacle_px=n_px,
+                    escape_action=dec.escape_action, local_minimum=jnp.asarray(esc.local_minimum, bool),
+                    phi_gap=esc.phi_gap, w_gap=esc.w_gap, manipulability=w, sanitized=jnp.asarray(False))
+    info, bad_info = _finite_tree(info)
+    info = replace(info, sanitized=bad_in | bad_out | bad_state | bad_info)
+    return new_state, command, info

@@ -1,0 +1,185 @@
+"""Benchmark: jitted plan_step vs the NumPy reference plan_step, single calls on the CPU.
+
+Prints one JSON object a line (DESIGN.md section 6 keys): bench, device, resolution, case, median_ms
+(>= 200 jitted single calls, each ``block_until_ready``), reference_median_ms (the NumPy reference on
+the same inputs, same run), speedup_vs_reference, compile_s, threads.
+
+Cases (constructed depth images, ARIO at its home pose):
+- ``approach``: table plane, a found target, an obstacle inside C beside the gripper (attraction,
+  repulsion and pivot run; no local minimum) - the usual frame;
+- ``escape``: a wall of obstacle pixels straight ahead with the target behind it, so the local
+  minimum is detected and the gap analysis runs (the worst case).
+
+Run: ``python benchmarks/bench_plan_step.py`` (``--cores 1`` pins the process to one core before
+JAX starts; ``--parts`` also times the pieces of plan_step separately).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def _pin(cores: int) -> int:
+    if cores > 0 and hasattr(os, "sched_setaffinity"):
+        avail = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, set(avail[:cores]))
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def make_case(case: str, width: int, height: int, robot, seed: int = 0):
+    """(camera, state, obs) of a constructed frame at the given resolution (see the module docstring)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ariojax.params import camera_params
+    from ariojax.planner.step import init_state
+    from ariojax.planner.types import Observation, TargetObs
+
+    cam = camera_params(width, height)
+    rng = np.random.default_rng(seed)
+    vv, uu = np.mgrid[0:height, 0:width].astype(np.float32)
+    sx, sy = width / 320.0, height / 240.0
+    depth = np.where(vv > 0.45 * height, 0.85 - 0.3 * (vv / height - 0.45), 0.0)        # table, far
+    depth = depth + rng.normal(0, 0.002, depth.shape) * (depth > 0)
+    tu, tv = 0.55 * width, 0.5 * height
+    mask = (np.abs(uu - tu) < 18 * sx) & (np.abs(vv - tv) < 28 * sy)
+    depth = np.where(mask, 0.45, depth)
+    if case == "approach":
+        obstacle = (uu > 0.25 * width) & (uu < 0.42 * width) & (np.abs(vv - 0.5 * height) < 40 * sy)
+        depth = np.where(obstacle, 0.22, depth)
+    elif case == "escape":
+        wall = (np.abs(uu - 0.5 * width) < 70 * sx) & (np.abs(vv - 0.5 * height) < 60 * sy) & ~mask
+        depth = np.where(wall | ((np.abs(uu - tu) < 24 * sx) & (np.abs(vv - tv) < 34 * sy) & ~mask), 0.2, depth)
+    else:
+        raise ValueError(f"unknown case {case!r}")
+    depth[rng.random(depth.shape) < 0.01] = 0.0                                           # dropped pixels
+    target = TargetObs(found=jnp.asarray(True), uv=jnp.asarray([tu, tv], jnp.float32),
+                       d=jnp.asarray(0.45, jnp.float32), wh=jnp.asarray([36 * sx, 56 * sy], jnp.float32),
+                       phi=jnp.asarray(0.1, jnp.float32), theta=jnp.asarray(0.0, jnp.float32),
+                       mask=jnp.asarray(mask))
+    obs = Observation(depth=jnp.asarray(depth, jnp.float32), target=target, q=jnp.asarray(robot.q_home),
+                      t=jnp.asarray(1.0, jnp.float32), p_ext=jnp.zeros(6, jnp.float32),
+                      has_p_ext=jnp.asarray(False))
+    return cam, init_state(robot), obs
+
+
+def _to_numpy(tree):
+    import jax
+    import numpy as np
+    return jax.tree.map(lambda x: np.asarray(x), tree)
+
+
+def _median_ms(fn, n: int) -> float:
+    import numpy as np
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, parts: bool) -> list[dict]:
+    import jax
+
+    from ariojax.params import PlannerParams
+    from ariojax.planner.step import plan_step
+    from ariojax.reference.step import plan_step as ref_plan_step
+    from ariojax.robot import load_robot_params
+
+    robot = load_robot_params()
+    params = PlannerParams()
+    cam, state, obs = make_case(case, width, height, robot)
+    step = jax.jit(lambda s, o, p: plan_step(s, o, p, robot, cam))
+    t0 = time.perf_counter()
+    jax.block_until_ready(step(state, obs, params))
+    compile_s = time.perf_counter() - t0
+    for _ in range(20):
+        jax.block_until_ready(step(state, obs, params))
+    med = _median_ms(lambda: jax.block_until_ready(step(state, obs, params)), n)
+
+    np_state, np_obs = _to_numpy(state), _to_numpy(obs)
+    np_robot, np_params = _to_numpy(robot), params
+    ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
+    ref_med = _median_ms(lambda: ref_plan_step(np_state, np_obs, np_params, np_robot, cam), n_ref)
+
+    _, cmd, info = step(state, obs, params)
+    row = dict(bench="plan_step", device=jax.devices()[0].device_kind, resolution=f"{width}x{height}",
+               case=case, batch=1, median_ms=round(med, 4), reference_median_ms=round(ref_med, 3),
+               speedup_vs_reference=round(ref_med / med, 1), compile_s=round(compile_s, 2), threads=threads,
+               n_calls=n, mode=int(cmd.mode), local_minimum=bool(info.local_minimum),
+               n_obstacle_px=int(info.n_obstacle_px))
+    rows = [row]
+    if parts:
+        rows += _bench_parts(width, height, case, robot, params, cam, state, obs, n)
+    return rows
+
+
+def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list[dict]:
+    """Time the pieces of plan_step alone (jitted), for profiling."""
+    import jax
+    import jax.numpy as jnp
+
+    from ariojax.kinematics import forward_kinematics, jacobian
+    from ariojax.planner.attractive import attractive_vector
+    from ariojax.planner.control import joint_rates
+    from ariojax.planner.escape import escape
+    from ariojax.planner.repulsive import repulsive_vector
+
+    kin = forward_kinematics(obs.q, robot)
+    r_wrist = kin.r_cam
+    e_r = jnp.concatenate([kin.p_grip, jnp.zeros(3)])
+    v_repf = r_wrist @ jnp.asarray([0.0, 0.0, -0.2])
+    v_attf = r_wrist @ jnp.asarray([0.0, 0.0, 0.2])
+    pieces = {
+        "kinematics+jacobian": (lambda q: (forward_kinematics(q, robot), jacobian(q, robot)), (obs.q,)),
+        "attractive": (lambda t, s: attractive_vector(t, robot.e_cam, r_wrist, e_r, obs.t, s, params, cam),
+                       (obs.target, state.att)),
+        "repulsive": (lambda d, m: repulsive_vector(d, m, params, cam, robot.e_cam), (obs.depth, obs.target.mask)),
+        "escape": (lambda d, t: escape(d, t, v_repf, jnp.concatenate([v_attf, jnp.zeros(3)]), r_wrist, robot.e_cam,
+                                       robot.gripper_width, params, cam), (obs.depth, obs.target)),
+        "joint_rates": (lambda q: joint_rates(jacobian(q, robot), jnp.ones(6) * 0.1, q, robot, params), (obs.q,)),
+        "sanitize_depth": (lambda d: (jnp.where(jnp.isfinite(d), d, 0.0), ~jnp.all(jnp.isfinite(d))), (obs.depth,)),
+    }
+    rows = []
+    for name, (fn, args) in pieces.items():
+        f = jax.jit(fn)
+        jax.block_until_ready(f(*args))
+        for _ in range(10):
+            jax.block_until_ready(f(*args))
+        med = _median_ms(lambda: jax.block_until_ready(f(*args)), n)
+        rows.append(dict(bench="plan_step_part", part=name, resolution=f"{width}x{height}", case=case,
+                         median_ms=round(med, 4)))
+    return rows
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=300, help="jitted calls timed (>= 200)")
+    ap.add_argument("--n-ref", type=int, default=30, help="NumPy reference calls timed")
+    ap.add_argument("--cores", type=int, default=1, help="pin to this many cores before JAX starts (0: all)")
+    ap.add_argument("--resolutions", default="320x240,160x120")
+    ap.add_argument("--cases", default="approach,escape")
+    ap.add_argument("--parts", action="store_true", help="also time the pieces of plan_step")
+    args = ap.parse_args(argv)
+    threads = _pin(args.cores)
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    flag = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+    if flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+    for res in args.resolutions.split(","):
+        w, h = (int(x) for x in res.lower().split("x"))
+        for case in args.cases.split(","):
+            for row in bench(w, h, case, max(args.n, 200), args.n_ref, threads, args.parts):
+                print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
