@@ -68,11 +68,15 @@
     <material name="wheel_mat" rgba="0.05 0.05 0.05 1"/>
   </asset>
 
+  <!-- robot defaults live in class "ario" (childclass of the base body), so geoms a scene adds
+       to the world (e.g. with MjSpec) keep MuJoCo's defaults, not the robot's group/contype -->
   <default>
-    <geom group="2" contype="1" conaffinity="0" material="arm_mat"/>
-    <joint armature="0.01" damping="0.1"/>
-    <default class="visual">
-      <geom contype="0" conaffinity="0"/>
+    <default class="ario">
+      <geom group="2" contype="1" conaffinity="0" material="arm_mat"/>
+      <joint armature="0.01" damping="0.1"/>
+      <default class="ario_visual">
+        <geom contype="0" conaffinity="0"/>
+      </default>
     </default>
   </default>
 
@@ -82,7 +86,7 @@
           material="floor_mat"/>
 
     <!-- base: chassis 0.50 x 0.44 x 0.22 m, 30 kg; mast to 0.70 m -->
-    <body name="base" pos="0 0 0">
+    <body name="base" pos="0 0 0" childclass="ario">
       <joint name="base_x" type="slide" axis="1 0 0" limited="false" damping="0" armature="0"/>
       <joint name="base_y" type="slide" axis="0 1 0" limited="false" damping="0" armature="0"/>
       <joint name="base_yaw" type="hinge" axis="0 0 1" limited="false" damping="0" armature="0"/>
@@ -90,13 +94,13 @@
             material="base_mat"/>
       <geom name="base_mast" type="box" size="0.06 0.06 0.21" pos="0.10 0 0.49" mass="4"
             material="base_mat"/>
-      <geom name="base_wheel_left" class="visual" type="ellipsoid" size="0.08 0.025 0.08"
+      <geom name="base_wheel_left" class="ario_visual" type="ellipsoid" size="0.08 0.025 0.08"
             pos="0 0.20 0.08" mass="1" material="wheel_mat"/>
-      <geom name="base_wheel_right" class="visual" type="ellipsoid" size="0.08 0.025 0.08"
+      <geom name="base_wheel_right" class="ario_visual" type="ellipsoid" size="0.08 0.025 0.08"
             pos="0 -0.20 0.08" mass="1" material="wheel_mat"/>
-      <geom name="base_caster_front" class="visual" type="sphere" size="0.03"
+      <geom name="base_caster_front" class="ario_visual" type="sphere" size="0.03"
             pos="0.20 0 0.03" mass="0.2" material="wheel_mat"/>
-      <geom name="base_caster_rear" class="visual" type="sphere" size="0.03"
+      <geom name="base_caster_rear" class="ario_visual" type="sphere" size="0.03"
             pos="-0.20 0 0.03" mass="0.2" material="wheel_mat"/>
 
       <!-- arm: each hinge at its body origin -->
