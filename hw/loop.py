@@ -71,9 +71,9 @@ class LoopResult:
 
     status 'done' | 'fault' | 'interrupted'; reason (a watchdog reason, 'duration', 'grasped',
     'end of recording'); cycles planner ticks handled, planned those that ran plan_step, skipped
-    ticks missed by running late; timings (n, 4) ms per planned cycle [perception, plan_step,
-    total, log]; commands (n, 6) qdot of each planned cycle; compile_s; log_path or None;
-    grasped (the driver's verdict when it has one, else None); last_mode.
+    ticks missed by running late; timings (n, 5) ms per planned cycle (TIMING_NAMES: driver
+    reads, perception, plan_step, total = from the inputs in hand to the command ready, log
+    write); compile_s; log_path or None; grasped (the driver's verdict when it has one, else None); last_mode.
     """
 
     status: str
@@ -88,7 +88,7 @@ class LoopResult:
     last_mode: int
 
 
-TIMING_NAMES = ("perception_ms", "plan_ms", "total_ms", "log_ms")
+TIMING_NAMES = ("read_ms", "perception_ms", "plan_ms", "total_ms", "log_ms")
 
 
 # ----------------------------------------------------------------------------- the jitted step
@@ -234,7 +234,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
         rec = {"cycle": k, "t_tick": t_tick, "now": None, "t": None, "planned": False, "frame": None, "q": None,
                "odom": None, "target": None, "p_ext": None, "has_p_ext": False, "command": None, "info": None,
                "timing": {}, "reason": None}
-        c0 = time.perf_counter()
+        r0 = time.perf_counter()
         try:
             frame = driver.read_frame()
             js = driver.read_joints()
@@ -246,6 +246,8 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
             rec["reason"] = f"driver exception: {type(e).__name__}: {e}"
             rec["driver_error"] = f"{type(e).__name__}: {e}"
             return _Tick(rec, None, None, None, rec["reason"], False)
+        c0 = time.perf_counter()
+        rec["timing"] = {"read_ms": 1e3 * (c0 - r0)}
         rec["now"] = now
         rec["q"] = None if js is None else np.asarray(js.q)
         rec["odom"] = None if od is None else [od.x, od.y, od.yaw]
@@ -276,7 +278,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
         if r:
             return stop_tick(r)
         if frame is None:
-            rec["timing"] = {"total_ms": 1e3 * (time.perf_counter() - c0)}
+            rec["timing"]["total_ms"] = 1e3 * (time.perf_counter() - c0)
             return _Tick(rec, None, None, None, None, False)
 
         c1 = time.perf_counter()
@@ -298,8 +300,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
         cmd, info = command_np(cmd), info_np(info)
         c3 = time.perf_counter()
         rec.update(planned=True, command=cmd, info=info)
-        rec["timing"] = {"perception_ms": 1e3 * (c2 - c1), "plan_ms": 1e3 * (c3 - c2),
-                         "total_ms": 1e3 * (c3 - c0)}
+        rec["timing"].update(perception_ms=1e3 * (c2 - c1), plan_ms=1e3 * (c3 - c2), total_ms=1e3 * (c3 - c0))
         r = wd.check_finite(**{"command.qdot": cmd["qdot"], "command.wheels": cmd["wheels"],
                                "command.v_base": cmd["v_base"]})
         if r:
@@ -355,7 +356,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
                         if res.planned:
                             planned += 1
                             tm = res.record["timing"]
-                            timings.append([tm["perception_ms"], tm["plan_ms"], tm["total_ms"], tm["log_ms"]])
+                            timings.append([tm[n] for n in TIMING_NAMES])
                         if on_cycle is not None:
                             on_cycle(k, res.record)
                         if res.reason is not None:
@@ -396,7 +397,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
             writer.close()
     grasped = getattr(driver, "grasped", None)
     return LoopResult(status=status, reason=reason, cycles=cycles, planned=planned, skipped=skipped,
-                      timings=np.asarray(timings, np.float64).reshape(-1, 4), compile_s=compile_s,
+                      timings=np.asarray(timings, np.float64).reshape(-1, len(TIMING_NAMES)), compile_s=compile_s,
                       log_path=None if writer is None else writer.path,
                       grasped=None if grasped is None else bool(grasped), last_mode=int(latest["mode"]))
 

@@ -53,13 +53,13 @@ def validate_pose(value, robot: RobotParams, name: str = "p_ext") -> np.ndarray:
     p = np.asarray(value, np.float64)
     if not np.all(np.isfinite(p)):
         raise ValueError(f"{name}: non-finite value in {p.tolist()}")
+    if p[2] < 0.0:
+        raise ValueError(f"{name}: position z = {p[2]!r} m is below the floor")
     reach = float(arm_reach(robot))
     dist = shoulder_distance(p[:3], robot)
     if dist > reach:
         raise ValueError(f"{name}: position {p[:3].tolist()} is {dist:.3f} m from the shoulder, "
                          f"beyond the arm's reach {reach:.3f} m")
-    if p[2] < 0.0:
-        raise ValueError(f"{name}: position z = {p[2]!r} m is below the floor")
     if float(np.linalg.norm(p[3:])) > math.pi + 1e-9:
         raise ValueError(f"{name}: rotation vector {p[3:].tolist()} is longer than pi")
     return p

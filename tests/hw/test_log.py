@@ -1,0 +1,132 @@
+"""hw.log: MCAP session files round-trip bit-exactly, survive a crashed writer, and read with the stock reader."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from hw import log as hwlog
+
+
+def _special_depth(h=6, w=8):
+    rng = np.random.default_rng(1)
+    d = rng.uniform(0.1, 1.2, (h, w)).astype(np.float32)
+    d[0, 0], d[0, 1], d[0, 2], d[0, 3] = np.nan, np.inf, -0.0, 0.0
+    d[1, 0] = np.float32(1e-42)  # a denormal
+    return d
+
+
+def test_images_round_trip_bit_exact(tmp_path):
+    depth = _special_depth()
+    color = np.random.default_rng(2).integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    mask = np.zeros((6, 8), np.uint8)
+    mask[2:4, 3:6] = 255
+    w = hwlog.SessionWriter(tmp_path, fsync=False)
+    w.image(hwlog.TOPIC_DEPTH, 1.25, depth, "32FC1", seq=3)
+    w.image(hwlog.TOPIC_COLOR, 1.25, color, "bgr8", seq=3)
+    w.image(hwlog.TOPIC_MASK, 1.25, mask, "mono8", seq=3)
+    w.close()
+    c = hwlog.read_log(tmp_path)
+    assert c.complete and c.error is None
+    got = {m.topic: m for m in c.messages}
+    d2 = hwlog.decode_image(got[hwlog.TOPIC_DEPTH].payload)
+    assert d2.dtype == np.float32 and d2.view(np.uint32).tobytes() == depth.view(np.uint32).tobytes()
+    assert np.array_equal(hwlog.decode_image(got[hwlog.TOPIC_COLOR].payload), color)
+    assert np.array_equal(hwlog.decode_image(got[hwlog.TOPIC_MASK].payload), mask)
+    p = got[hwlog.TOPIC_DEPTH].payload
+    assert (p["width"], p["height"], p["encoding"], p["step"]) == (8, 6, "32FC1", 32)
+    assert p["timestamp"] == {"sec": 1, "nsec": 250_000_000}
+    assert got[hwlog.TOPIC_DEPTH].sequence == 3 and got[hwlog.TOPIC_DEPTH].log_time == 1_250_000_000
+
+
+def test_json_floats_exact_and_nonfinite_listed(tmp_path):
+    q = (np.arange(6, dtype=np.float32) + np.float32(1 / 3)) * np.float32(0.7)
+    q64 = np.array([np.pi, np.e, 1e-300, -2.5, 0.1, 1 / 3])
+    w = hwlog.SessionWriter(tmp_path, fsync=False)
+    w.write(hwlog.TOPIC_CYCLE, 0.5, {"cycle": 0, "q": q, "odom": q64, "info": {"d_min": np.float32(np.nan)},
+                                     "t": float("inf")})
+    w.close()
+    (m,) = hwlog.read_log(tmp_path).messages
+    assert np.array_equal(np.asarray(m.payload["q"], np.float32), q)
+    assert np.array_equal(np.asarray(m.payload["odom"]), q64)
+    assert m.payload["info"]["d_min"] is None and m.payload["t"] is None
+    assert m.payload["nonfinite"] == ["info.d_min", "t"]
+
+
+def _write_cycles_then_die(path, n, die):
+    """A child process writes n flushed cycles, then dies without closing (os._exit) if die."""
+    code = textwrap.dedent(f"""
+        import os, numpy as np
+        from hw import log as hwlog
+        w = hwlog.SessionWriter({str(path)!r})
+        w.write(hwlog.TOPIC_SESSION, 0.0, {{"driver": "test"}})
+        for k in range({n}):
+            w.write(hwlog.TOPIC_CYCLE, 0.25 * k, {{"cycle": k}}, seq=k)
+            w.image(hwlog.TOPIC_DEPTH, 0.25 * k, np.full((6, 8), k, np.float32), "32FC1", seq=k)
+            w.flush()
+        if {die}:
+            w.write(hwlog.TOPIC_CYCLE, 99.0, {{"cycle": -1}}, seq=99)  # unflushed: may be lost
+            os._exit(3)
+        w.close()
+    """)
+    env = dict(os.environ, PYTHONPATH=os.getcwd())
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+
+
+def test_crashed_writer_keeps_every_flushed_cycle(tmp_path):
+    r = _write_cycles_then_die(tmp_path, 7, die=True)
+    assert r.returncode == 3, r.stderr
+    c = hwlog.read_log(tmp_path)
+    assert not c.complete
+    cycles = [m.payload["cycle"] for m in c.topic(hwlog.TOPIC_CYCLE)]
+    assert cycles[:7] == list(range(7))
+    depths = c.topic(hwlog.TOPIC_DEPTH)
+    assert [float(hwlog.decode_image(m.payload)[0, 0]) for m in depths] == [float(k) for k in range(7)]
+
+
+def test_truncated_file_reads_up_to_the_damage(tmp_path):
+    r = _write_cycles_then_die(tmp_path, 5, die=False)
+    assert r.returncode == 0, r.stderr
+    full = (tmp_path / hwlog.SESSION_FILE).read_bytes()
+    c_full = hwlog.read_log(tmp_path)
+    assert c_full.complete and len(c_full.topic(hwlog.TOPIC_CYCLE)) == 5
+    for cut in (len(full) - 10, len(full) // 2, 40):
+        p = tmp_path / f"cut{cut}.mcap"
+        p.write_bytes(full[:cut])
+        c = hwlog.read_log(p)
+        assert not c.complete and c.error
+        got = [m.payload["cycle"] for m in c.topic(hwlog.TOPIC_CYCLE)]
+        assert got == list(range(len(got)))  # a prefix, in order, nothing garbled
+    assert len(hwlog.read_log(tmp_path / f"cut{len(full) - 10}.mcap").topic(hwlog.TOPIC_CYCLE)) == 5
+
+
+def test_stock_mcap_reader_and_foxglove_schemas(tmp_path):
+    w = hwlog.SessionWriter(tmp_path, fsync=False)
+    w.write(hwlog.TOPIC_SESSION, 0.0, {"driver": "x"})
+    w.image(hwlog.TOPIC_DEPTH, 0.0, np.ones((2, 3), np.float32), "32FC1")
+    w.write(hwlog.TOPIC_CYCLE, 0.0, {"cycle": 0})
+    w.close()
+    with open(tmp_path / hwlog.SESSION_FILE, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 3
+        seen = {}
+        for schema, channel, message in reader.iter_messages():
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            seen[channel.topic] = (json.loads(schema.data), json.loads(message.data))
+    schema, msg = seen[hwlog.TOPIC_DEPTH]
+    assert schema["title"] == "foxglove.RawImage"
+    assert set(schema["properties"]) == {"timestamp", "frame_id", "width", "height", "encoding", "step", "data"}
+    assert schema["properties"]["data"]["contentEncoding"] == "base64"
+    assert set(msg) == set(schema["properties"])
+    assert seen[hwlog.TOPIC_CYCLE][0]["title"] == "ariojax.Cycle"
+
+
+def test_raw_image_rejects_wrong_channels():
+    with pytest.raises(ValueError, match="bgr8"):
+        hwlog.raw_image(np.zeros((4, 4), np.uint8), "bgr8", 0.0)
