@@ -205,7 +205,17 @@ def test_home_pose_holds_still(model):
     np.testing.assert_allclose(data.qpos, q0, atol=2e-3)
 
 
-def test_model_loads_and_steps_in_mjx(model):
+def test_model_loads_in_mjx(model):
+    from mujoco import mjx
+    mx = mjx.put_model(model)
+    dx = mjx.make_data(mx)
+    assert dx.qpos.shape == (model.nq,) and mx.nmat >= 1
+    assert mx.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+
+
+@pytest.mark.slow
+def test_model_steps_in_mjx_like_mujoco(model):
+    """20 jitted mjx.step from home under velocity commands stay finite and follow MuJoCo."""
     from mujoco import mjx
     mx = mjx.put_model(model)
     data = mujoco.MjData(model)
