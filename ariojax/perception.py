@@ -32,11 +32,12 @@ import numpy as np
 
 from ariojax.params import CameraParams
 from ariojax.perception_jax import (PLANE_COND_EPS, PLANE_MIN_PX, ColorRange, ReachCheck, arm_reach,
-                                    make_reach_check, red_range, shoulder_position)
+                                    make_reach_check, reach_check_at, red_range,
+                                    shoulder_position)
 from ariojax.planner.types import TargetObs
 
 __all__ = ["ColorModel", "TrackerConfig", "TrackerState", "ColorRange", "ReachCheck", "arm_reach",
-           "make_reach_check", "shoulder_position", "red_range", "make_color_model", "back_project",
+           "make_reach_check", "reach_check_at", "shoulder_position", "red_range", "make_color_model", "back_project",
            "check_frame", "color_shape", "detect_window", "make_tracker", "track", "depth_mask",
            "median_depth", "plane_tilt", "rect_phi", "target_in_reach"]
 

@@ -38,8 +38,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ariojax.camera import backproject, color_to_depth_uv, pixel_grid, valid_depth_mask
+from ariojax.kinematics import forward_kinematics
 from ariojax.params import CameraParams, RobotParams, leaf, pytree_dataclass
 from ariojax.planner.types import TargetObs
 
@@ -77,13 +79,33 @@ def red_range() -> ColorRange:
 
 # ----------------------------------------------------------------------------- colour
 
+def _rgb_to_hsv_u8(rgb) -> jnp.ndarray:
+    """OpenCV's 8-bit fixed-point RGB -> HSV (``hsv_shift`` 12 division tables), bit-exact."""
+    x = rgb.astype(jnp.int32)
+    r, g, b = x[..., 0], x[..., 1], x[..., 2]
+    v = jnp.max(x, axis=-1)
+    diff = v - jnp.min(x, axis=-1)
+    i = np.arange(256, dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        sdiv = np.where(i > 0, np.round((255 << 12) / i), 0).astype(np.int32)
+        hdiv = np.where(i > 0, np.round((180 << 12) / (6.0 * i)), 0).astype(np.int32)
+    s = jnp.right_shift(diff * jnp.asarray(sdiv)[v] + (1 << 11), 12)
+    h = jnp.where(v == r, g - b, jnp.where(v == g, b - r + 2 * diff, r - g + 4 * diff))
+    h = jnp.right_shift(h * jnp.asarray(hdiv)[diff] + (1 << 11), 12)
+    h = jnp.where(h < 0, h + 180, h)
+    return jnp.stack([h, s, v], axis=-1).astype(jnp.float32)
+
+
 def rgb_to_hsv(rgb) -> jnp.ndarray:
     """(..., 3) RGB (uint8, or float in [0, 1]) -> (..., 3) float32 HSV in OpenCV 8-bit units.
 
-    Matches ``cv2.cvtColor(..., COLOR_RGB2HSV)`` on uint8 input (H, S rounded to integers).
+    uint8 input: bit-exact ``cv2.cvtColor(..., COLOR_RGB2HSV)`` (its fixed-point arithmetic).
+    Float input: the same quantities unrounded (V = 255 max, S = 255 (max - min) / max, H = deg / 2).
     """
     rgb = jnp.asarray(rgb)
-    x = rgb.astype(jnp.float32) if rgb.dtype == jnp.uint8 else rgb.astype(jnp.float32) * 255.0
+    if rgb.dtype == jnp.uint8:
+        return _rgb_to_hsv_u8(rgb)
+    x = rgb.astype(jnp.float32) * 255.0
     r, g, b = x[..., 0], x[..., 1], x[..., 2]
     v = jnp.max(x, axis=-1)
     c = v - jnp.min(x, axis=-1)
@@ -92,12 +114,7 @@ def rgb_to_hsv(rgb) -> jnp.ndarray:
     h = jnp.where(v == r, 60.0 * (g - b) / cs,
                   jnp.where(v == g, 120.0 + 60.0 * (b - r) / cs, 240.0 + 60.0 * (r - g) / cs))
     h = jnp.where(c > 0, h, 0.0)
-    h = jnp.where(h < 0, h + 360.0, h)
-    if rgb.dtype == jnp.uint8:
-        h = jnp.mod(jnp.round(h / 2.0), 180.0)
-        s = jnp.round(s)
-    else:
-        h = jnp.mod(h / 2.0, 180.0)
+    h = jnp.mod(jnp.where(h < 0, h + 360.0, h) / 2.0, 180.0)
     return jnp.stack([h, s, v], axis=-1)
 
 
@@ -199,12 +216,14 @@ def plane_tilt(depth, mask, camera: CameraParams) -> jnp.ndarray:
 # ----------------------------------------------------------------------------- reach
 
 def arm_reach(robot: RobotParams) -> jnp.ndarray:
-    """Reach () = sum of the link lengths from the shoulder: |body_pos[2:]| summed + |grip_pos|.
+    """Reach () = sum of the link lengths past the shoulder: sum |body_pos[3:]| + |grip_pos|.
 
-    An upper bound (triangle inequality) on the shoulder-to-gripper distance over all q, with the
-    shoulder at the shoulder-yaw body's origin (``arm_mount``). Vmappable over robots.
+    The shoulder is ``arm_mount``, the shoulder-pitch body's origin (body 2; ``ariojax.robot``), so
+    the links are the offsets of bodies 3..5 and of the grip site: by the triangle inequality an
+    upper bound on the shoulder-to-gripper distance over all q (reached with the links aligned;
+    ARIO at q = 0: 0.67 m). Vmappable over robots.
     """
-    links = jnp.linalg.norm(jnp.asarray(robot.body_pos)[..., 2:, :], axis=-1)
+    links = jnp.linalg.norm(jnp.asarray(robot.body_pos)[..., 3:, :], axis=-1)
     return jnp.sum(links, axis=-1) + jnp.linalg.norm(jnp.asarray(robot.grip_pos), axis=-1)
 
 
@@ -216,11 +235,17 @@ def shoulder_position(base_yaw, robot: RobotParams) -> jnp.ndarray:
 
 
 def make_reach_check(p_cam, r_cam, q, robot: RobotParams, reach=None) -> ReachCheck:
-    """ReachCheck from the camera pose in B0 (``kinematics.forward_kinematics``), q (6,) and the robot."""
+    """ReachCheck from a camera pose in B0 (p_cam (3,), r_cam (3, 3)), q (6,) and the robot."""
     reach = arm_reach(robot) if reach is None else reach
     return ReachCheck(p_cam=jnp.asarray(p_cam, jnp.float32), r_cam=jnp.asarray(r_cam, jnp.float32),
                       shoulder=shoulder_position(jnp.asarray(q)[0], robot).astype(jnp.float32),
                       reach=jnp.asarray(reach, jnp.float32))
+
+
+def reach_check_at(q, robot: RobotParams, reach=None) -> ReachCheck:
+    """ReachCheck at joint positions q (6,): the camera pose from ``kinematics.forward_kinematics``."""
+    kin = forward_kinematics(jnp.asarray(q, jnp.float32), robot)
+    return make_reach_check(kin.p_cam, kin.r_cam, q, robot, reach)
 
 
 def in_reach(uv, d, camera: CameraParams, check: ReachCheck) -> jnp.ndarray:

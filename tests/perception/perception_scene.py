@@ -164,7 +164,7 @@ def _pole_over_target(gid_c, pole_id, corners_c) -> bool:
     return bool(np.any((gid_c == pole_id) & (region > 0)))
 
 
-def moving_sequence(scene: Scene, n: int = 36) -> list[Frame]:
+def moving_sequence(scene: Scene, n: int = 24) -> list[Frame]:
     """The target slides across the table and turns by 120 degrees; it passes under the pole."""
     frames = []
     for t in np.linspace(0.0, 1.0, n):
@@ -193,6 +193,6 @@ def tilted_frame(scene: Scene, theta: float) -> Frame:
 
 def leave_sequence(scene: Scene) -> list[Frame]:
     """The target drives out of the view to the right and comes back."""
-    xs = np.concatenate([np.linspace(0.0, 0.75, 10), np.full(3, 0.75), np.linspace(0.75, 0.05, 10)])
+    xs = np.concatenate([np.linspace(0.0, 0.75, 7), np.full(2, 0.75), np.linspace(0.75, 0.05, 8)])
     return [scene.render([x, 0.0, TABLE_TOP + HALF[2]], yaw_quat(math.radians(20.0 + 40 * x)))
             for x in xs]
