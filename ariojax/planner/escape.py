@@ -1,0 +1,361 @@
+"""Sec. III-C: the local-minimum test, the gap analysis (area moments) and the Table I escape action.
+
+Reading (DESIGN.md section 3, "Local minimum and escape"):
+
+- **Local minimum** is suspected when the target is found, at least ``lm_min_px`` obstacle pixels
+  of C \\ T lie in front of the target (depth < target depth - ``depth_margin``), V_repf (taken into
+  the camera frame) points within ``lm_angle`` of the camera's -z, and V_repf opposes the
+  translation of V_attf (negative dot product).
+- **Obstacle pixels** for the gap analysis: valid depth < target depth - ``depth_margin``, outside
+  the target mask. The **window** is the axis-aligned box of half size ``gap_window * W`` pixels
+  centred at the target's pixel centre.
+- **Gap candidates**: free (non-obstacle) pixels of the window that lie *between* obstacle pixels of
+  the window: an obstacle pixel of the window to the left and to the right in the same row, or above
+  and below in the same column. This implies "inside the obstacles' bounding box" (the brief's rule)
+  and additionally keeps the free corners of that box out when the obstacles are rotated bars of
+  finite length (the corners would otherwise join the gap between the bars into one region).
+- **Connected components** (4-connectivity) by label propagation on parent pointers with hooking
+  and pointer jumping (FastSV, :func:`connected_components`); it stops when nothing changes or
+  after ``cc_iters`` iterations (static bound; ``lax.while_loop``). For speed the labelling runs on a coarse grid of
+  ``block x block`` pixel cells (``block = max(1, W // params.cc_grid)``: 4 at 320x240, 2 at
+  160x120, 1 at 80x60): a cell is free when all its pixels are candidates (obstacles are
+  ``or``-pooled). Moments are then summed over the *full-resolution* candidate pixels: a cell's
+  pixels take the cell's label, or, for a partly blocked cell, the smallest label among its 3x3
+  neighbour cells. Consequences at ``block > 1``: a gap narrower than about 2-3 blocks has no free
+  cell and is not seen; two gaps separated by an obstacle wall thinner than a block can exchange the
+  pixels of the cells that straddle the wall. At ``block = 1`` the labelling is exact.
+- **Moments** of the largest component (area m00): m00, m10, m01 and the central mu20, mu11, mu02
+  in pixel coordinates (u right = column, v down = row, pixel centres at integers, as OpenCV). The
+  paper computes them from the contour by Green's formula; the area sums of the filled region are
+  the same quantity. ``phi_gap = 0.5 atan2(2 mu11, mu20 - mu02)`` (the major axis' angle from +u
+  toward +v = a rotation about the optical +z axis), ``w_px = sqrt(12 lambda_min / m00)`` (exact
+  for a rectangle), ``w_gap = w_px * z_obs / sqrt(fx fy)`` with ``z_obs`` the mean depth of the
+  window's obstacle pixels.
+- **Table I**: ROTATE when a gap is found and ``w_gap > gripper_width + gap_margin``:
+  ``V_p = [0, 0, 0, R_wrist [0, 0, phi_gap] / dt_plan]`` with the rotation clipped to
+  ``omega_max`` (eq 7). Otherwise UP, LEFT or RIGHT from the distances of E's projection to the
+  window's obstacle pixels' top row, left column and right column, in metres at ``z_obs``
+  (``d_top = (v_E - v_min) z_obs / fy``, ``d_left = (u_E - u_min) z_obs / fx``,
+  ``d_right = (u_max - u_E) z_obs / fx``, each >= 0): UP if ``d_top < d_e`` or both side distances
+  exceed ``d_side``, else the nearer side (LEFT on a tie); never down. Camera-frame displacement
+  UP = (0, -d_top, 0) (optical y points down), LEFT = (-d_left, 0, 0), RIGHT = (d_right, 0, 0),
+  rotated into B0 by R_wrist, divided by dt_plan and clipped to v_max: ``V_p = [v, 0, 0, 0]``
+  (eq 8). No obstacle pixel in the window gives zero distances (UP by zero).
+
+Fixed shapes, no Python branching on traced values, never NaN; vmappable over inputs and params.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from ariojax.camera import e_depth_space, pixel_grid, sanitize_depth
+from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
+from ariojax.planner.types import EscapeAction, TargetObs
+
+DEPTH_MARGIN = 0.02  # m: a pixel is "in front of the target" when nearer than target depth minus this
+
+
+@pytree_dataclass
+class Gap:
+    """The largest gap: found () bool; m00, m10, m01, mu20, mu11, mu02 () px moments;
+    phi_gap () rad (major axis from +u toward +v); w_px () width in pixels."""
+
+    found: Any
+    m00: Any
+    m10: Any
+    m01: Any
+    mu20: Any
+    mu11: Any
+    mu02: Any
+    phi_gap: Any
+    w_px: Any
+
+
+@pytree_dataclass
+class EscapeResult:
+    """Table I outcome: local_minimum () bool; action () int32 (EscapeAction); v_p (6,) in B0
+    (eqs 7, 8); phi_gap () rad; w_gap () m; d_top, d_left, d_right () m; gap_found () bool."""
+
+    local_minimum: Any
+    action: Any
+    v_p: Any
+    phi_gap: Any
+    w_gap: Any
+    d_top: Any
+    d_left: Any
+    d_right: Any
+    gap_found: Any
+
+
+# ----------------------------------------------------------------------------- small helpers
+
+def _safe_norm(x) -> jnp.ndarray:
+    """|x| over the last axis with finite value and gradient at 0."""
+    s = jnp.sum(x * x, axis=-1)
+    pos = s > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
+
+
+def _clip_norm(x, max_norm) -> jnp.ndarray:
+    """x scaled down to norm <= max_norm (direction kept)."""
+    n = _safe_norm(x)
+    scale = jnp.where(n > max_norm, max_norm / jnp.where(n > 0, n, 1.0), 1.0)
+    return x * scale
+
+
+def _safe_div(a, b) -> jnp.ndarray:
+    """a / b, 0 where b == 0."""
+    nz = b != 0
+    return jnp.where(nz, a / jnp.where(nz, b, 1.0), 0.0)
+
+
+def cc_block(params: PlannerParams, camera: CameraParams) -> int:
+    """Static cell size of the coarse labelling grid: max(1, W // params.cc_grid)."""
+    return max(1, int(camera.width) // max(1, int(params.cc_grid)))
+
+
+# ----------------------------------------------------------------------------- local-minimum test
+
+def in_ellipsoid_c(depth, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
+    """Eq (4)'s region: (H, W) bool, valid pixel whose point (Flacco: moved to E's depth if nearer)
+    satisfies sum(((o - e)_i / a_i)^2) < 1."""
+    d, valid = sanitize_depth(depth, camera)
+    e = jnp.asarray(e_cam, jnp.float32)
+    u, v = pixel_grid(camera)
+    z = jnp.maximum(d, e[2])
+    # component-wise (an (H, W, 3) stack is ~10x slower on XLA CPU)
+    x = (u - camera.cx) * z / camera.fx
+    y = (v - camera.cy) * z / camera.fy
+    q = ((x - e[0]) / params.c_ax) ** 2 + ((y - e[1]) / params.c_ay) ** 2 + ((z - e[2]) / params.c_az) ** 2
+    return valid & (q < 1.0)
+
+
+def front_obstacle_px(depth, target: TargetObs, e_cam, params: PlannerParams,
+                      camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
+    """Number () float32 of pixels of C \\ T nearer than the target (depth < d_T - margin)."""
+    d, _ = sanitize_depth(depth, camera)
+    front = in_ellipsoid_c(depth, e_cam, params, camera) & ~jnp.asarray(target.mask, bool)
+    front = front & (d < jnp.asarray(target.d, jnp.float32) - depth_margin)
+    return jnp.sum(front, dtype=jnp.float32)
+
+
+def local_minimum(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam,
+                  params: PlannerParams, camera: CameraParams,
+                  depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
+    """Sec. III-C test () bool: target found, behind >= lm_min_px pixels of C, V_repf near -z_cam, opposing V_attf."""
+    v_cam = jnp.asarray(r_wrist, jnp.float32).T @ jnp.asarray(v_repf_b, jnp.float32)
+    n = _safe_norm(v_cam)
+    along_minus_z = (n > 1e-9) & (-v_cam[2] > jnp.cos(params.lm_angle) * n)
+    opposing = jnp.dot(jnp.asarray(v_repf_b, jnp.float32), jnp.asarray(v_attf_b, jnp.float32)[:3]) < 0
+    behind = front_obstacle_px(depth, target, e_cam, params, camera, depth_margin) >= params.lm_min_px
+    return jnp.asarray(target.found, bool) & behind & along_minus_z & opposing
+
+
+# ----------------------------------------------------------------------------- gap analysis
+
+def obstacle_mask(depth, target: TargetObs, camera: CameraParams,
+                  depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
+    """(H, W) bool: valid depth < target depth - margin, outside the target mask."""
+    d, valid = sanitize_depth(depth, camera)
+    return valid & (d < jnp.asarray(target.d, jnp.float32) - depth_margin) & ~jnp.asarray(target.mask, bool)
+
+
+def gap_window(uv, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
+    """(H, W) bool: |u - u_T| <= h and |v - v_T| <= h, h = gap_window * W pixels."""
+    u, v = pixel_grid(camera)
+    uv = jnp.asarray(uv, jnp.float32)
+    half = params.gap_window * camera.width
+    return (jnp.abs(u - uv[0]) <= half) & (jnp.abs(v - uv[1]) <= half)
+
+
+def obstacle_profiles(obstacle, window):
+    """Per row the first/last obstacle column (H,) and per column the first/last obstacle row (W,)
+    of the window's obstacle pixels; W / -1 (rows) and H / -1 (columns) where there is none."""
+    # materialised once: otherwise XLA fuses the whole depth -> mask chain into each reduction
+    obs = jax.lax.optimization_barrier(jnp.asarray(obstacle, bool) & jnp.asarray(window, bool))
+    h, w = obs.shape
+    row = jnp.arange(h, dtype=jnp.int32)[:, None]
+    col_t = jnp.arange(w, dtype=jnp.int32)[:, None]
+    obs_t = obs.T  # reductions over the major axis are the fast ones on XLA CPU
+    return (jnp.min(jnp.where(obs_t, col_t, w), axis=0), jnp.max(jnp.where(obs_t, col_t, -1), axis=0),
+            jnp.min(jnp.where(obs, row, h), axis=0), jnp.max(jnp.where(obs, row, -1), axis=0))
+
+
+def gap_candidates(obstacle, window) -> jnp.ndarray:
+    """(H, W) bool: free window pixels with window obstacles left and right (row) or above and below (column)."""
+    row_min, row_max, col_min, col_max = obstacle_profiles(obstacle, window)
+    h, w = row_min.shape[0], col_min.shape[0]
+    col = jnp.arange(w, dtype=jnp.int32)[None, :]
+    row = jnp.arange(h, dtype=jnp.int32)[:, None]
+    between = (((row_min[:, None] < col) & (col < row_max[:, None]))
+               | ((col_min[None, :] < row) & (row < col_max[None, :])))
+    return jnp.asarray(window, bool) & ~jnp.asarray(obstacle, bool) & between
+
+
+def connected_components(mask, cc_iters: int) -> jnp.ndarray:
+    """4-connected labels (h, w) int32 of a bool mask: each component's smallest flat index, h*w off the mask.
+
+    FastSV-style (Zhang, Azad, Hu 2020) on parent pointers f: grandparents gp = f[f]; mn = min of
+    gp over the pixel and its 4 neighbours; hook f[f[p]] <- min(., mn[p]) (scatter-min), then
+    f <- min(f, mn, gp). Labels only decrease and stay inside their component; the fixed point is
+    the component minimum. About 10 iterations for strips, random blobs and spirals at 80x60;
+    stops early when nothing changes, at the latest after ``cc_iters`` (static) iterations (an
+    unconverged component is split into several labels, never merged with another).
+    """
+    mask = jnp.asarray(mask, bool)
+    h, w = mask.shape
+    n = h * w
+    tail = jnp.full((1,), n, jnp.int32)
+    on = jnp.concatenate([mask.reshape(-1), jnp.zeros((1,), bool)])
+    f0 = jnp.where(on, jnp.arange(n + 1, dtype=jnp.int32), n)
+
+    def neighbour_min(g):
+        g2 = g[:n].reshape(h, w)
+        p = jnp.pad(g2, 1, constant_values=n)
+        m = jnp.minimum(jnp.minimum(p[:-2, 1:-1], p[2:, 1:-1]), jnp.minimum(p[1:-1, :-2], p[1:-1, 2:]))
+        return jnp.concatenate([jnp.minimum(g2, m).reshape(-1), tail])
+
+    def cond(carry):
+        i, _, changed = carry
+        return (i < cc_iters) & changed
+
+    def body(carry):
+        i, f, _ = carry
+        gp = f[f]
+        mn = neighbour_min(gp)
+        new = jnp.minimum(jnp.minimum(f.at[f].min(mn), mn), gp)
+        new = jnp.where(on, new, n)
+        return i + 1, new, jnp.any(new != f)
+
+    _, f, _ = jax.lax.while_loop(cond, body, (jnp.asarray(0, jnp.int32), f0, jnp.asarray(True)))
+    return f[:n].reshape(h, w)
+
+
+def region_moments(region) -> jnp.ndarray:
+    """Area sums S (3, 3), S[b, a] = sum over the (H, W) region of y^b x^a, x = u - (W-1)/2, y = v - (H-1)/2."""
+    h, w = region.shape
+    x = jnp.arange(w, dtype=jnp.float32) - (w - 1) / 2.0
+    y = jnp.arange(h, dtype=jnp.float32) - (h - 1) / 2.0
+    pu = jnp.stack([jnp.ones_like(x), x, x * x], axis=1)
+    pv = jnp.stack([jnp.ones_like(y), y, y * y], axis=1)
+    hi = jax.lax.Precision.HIGHEST
+    return jnp.matmul(pv.T, jnp.matmul(jnp.asarray(region, jnp.float32), pu, precision=hi), precision=hi)
+
+
+def moments_to_gap(s, x0, y0) -> Gap:
+    """Gap from area sums S (3, 3) about (x0, y0) (see region_moments): central moments, phi_gap, w_px."""
+    m00, sx, sy = s[0, 0], s[0, 1], s[1, 0]
+    sxx, sxy, syy = s[0, 2], s[1, 1], s[2, 0]
+    found = m00 > 0
+    cx, cy = _safe_div(sx, m00), _safe_div(sy, m00)
+    mu20 = jnp.where(found, sxx - sx * cx, 0.0)
+    mu11 = jnp.where(found, sxy - sx * cy, 0.0)
+    mu02 = jnp.where(found, syy - sy * cy, 0.0)
+    phi = 0.5 * jnp.arctan2(2.0 * mu11, mu20 - mu02)
+    half_diff = 0.5 * (mu20 - mu02)
+    lam_min = jnp.maximum(0.5 * (mu20 + mu02) - jnp.sqrt(half_diff ** 2 + mu11 ** 2), 0.0)
+    w2 = _safe_div(12.0 * lam_min, m00)
+    w_px = jnp.where(w2 > 0, jnp.sqrt(jnp.where(w2 > 0, w2, 1.0)), 0.0)
+    return Gap(found=found, m00=m00, m10=jnp.where(found, sx + x0 * m00, 0.0),
+               m01=jnp.where(found, sy + y0 * m00, 0.0), mu20=mu20, mu11=mu11, mu02=mu02,
+               phi_gap=jnp.where(found, phi, 0.0), w_px=w_px)
+
+
+def gap_analysis(obstacle, window, cc_iters: int, block: int = 1) -> Gap:
+    """Largest gap (Sec. III-C) of (H, W) bool obstacle/window masks: labelling on block x block cells."""
+    cand = gap_candidates(obstacle, window)
+    h, w = cand.shape
+    hc, wc = -(-h // block), -(-w // block)
+    cand_p = jnp.pad(cand, ((0, hc * block - h), (0, wc * block - w)))
+    # candidate pixels per cell (int sums are the fast reduction on XLA CPU)
+    count = cand_p.astype(jnp.int32).reshape(hc * block, wc, block).sum(-1)
+    count = count.reshape(hc, block, wc).sum(1)
+    free_cell = count == block * block
+    nc = hc * wc
+    lab = connected_components(free_cell, cc_iters)
+    p = jnp.pad(lab, 1, constant_values=nc)
+    dil = jnp.min(jnp.stack([p[i:i + hc, j:j + wc] for i in range(3) for j in range(3)]), axis=0)
+    cell_label = jnp.where(free_cell, lab, dil)
+    area = jax.ops.segment_sum(count.reshape(-1), cell_label.reshape(-1), num_segments=nc + 1)[:nc]
+    best = jnp.argmax(area).astype(jnp.int32)
+    pix_label = jnp.broadcast_to(cell_label[:, None, :, None], (hc, block, wc, block))
+    region = cand & (pix_label.reshape(hc * block, wc * block)[:h, :w] == best)
+    return moments_to_gap(region_moments(region), (w - 1) / 2.0, (h - 1) / 2.0)
+
+
+# ----------------------------------------------------------------------------- Table I
+
+def obstacle_extent(depth, obstacle, window, e_cam, camera: CameraParams):
+    """(z_obs, d_top, d_left, d_right) () m: mean depth of the window's obstacles and E's distances to their edges."""
+    d, _ = sanitize_depth(depth, camera)
+    obs = jnp.asarray(obstacle, bool) & jnp.asarray(window, bool)
+    n = jnp.sum(obs, dtype=jnp.float32)
+    any_obs = n > 0
+    z_obs = _safe_div(jnp.sum(jnp.where(obs, d, 0.0)), n)
+    row_min, row_max, col_min, _ = obstacle_profiles(obstacle, window)
+    u_min = jnp.min(row_min).astype(jnp.float32)
+    u_max = jnp.max(row_max).astype(jnp.float32)
+    v_min = jnp.min(col_min).astype(jnp.float32)
+    e_uv = e_depth_space(e_cam, camera)
+    d_top = jnp.where(any_obs, jnp.maximum(e_uv[1] - v_min, 0.0), 0.0) * z_obs / camera.fy
+    d_left = jnp.where(any_obs, jnp.maximum(e_uv[0] - u_min, 0.0), 0.0) * z_obs / camera.fx
+    d_right = jnp.where(any_obs, jnp.maximum(u_max - e_uv[0], 0.0), 0.0) * z_obs / camera.fx
+    return z_obs, d_top, d_left, d_right
+
+
+def table_i_action(gap_found, w_gap, d_top, d_left, d_right, gripper_width,
+                   params: PlannerParams) -> jnp.ndarray:
+    """Table I choice () int32: ROTATE if the gap fits the gripper, else UP / LEFT / RIGHT (never down)."""
+    rotate = gap_found & (w_gap > gripper_width + params.gap_margin)
+    up = (d_top < params.d_e) | ((d_left > params.d_side) & (d_right > params.d_side))
+    side = jnp.where(d_left <= d_right, EscapeAction.LEFT, EscapeAction.RIGHT)
+    return jnp.where(rotate, EscapeAction.ROTATE, jnp.where(up, EscapeAction.UP, side)).astype(jnp.int32)
+
+
+def escape_velocity(action, phi_gap, d_top, d_left, d_right, r_wrist, params: PlannerParams) -> jnp.ndarray:
+    """V_p (6,) in B0: eq (7) for ROTATE, eq (8) for UP / LEFT / RIGHT, zero for NONE."""
+    r = jnp.asarray(r_wrist, jnp.float32)
+    zero = jnp.zeros((), jnp.float32)
+    omega = _clip_norm(r @ jnp.stack([zero, zero, phi_gap]) / params.dt_plan, params.omega_max)
+    disp_cam = jnp.stack([
+        jnp.zeros(3, jnp.float32),
+        jnp.zeros(3, jnp.float32),  # ROTATE: no translation
+        jnp.stack([zero, -d_top, zero]),
+        jnp.stack([-d_left, zero, zero]),
+        jnp.stack([d_right, zero, zero]),
+    ])[jnp.clip(action, 0, 4)]
+    vel = _clip_norm(r @ disp_cam / params.dt_plan, params.v_max)
+    is_rot = action == EscapeAction.ROTATE
+    return jnp.concatenate([jnp.where(is_rot, 0.0, vel), jnp.where(is_rot, omega, 0.0)])
+
+
+def _no_escape() -> EscapeResult:
+    z = jnp.zeros((), jnp.float32)
+    return EscapeResult(local_minimum=jnp.asarray(False), action=jnp.asarray(EscapeAction.NONE, jnp.int32),
+                        v_p=jnp.zeros(6, jnp.float32), phi_gap=z, w_gap=z, d_top=z, d_left=z, d_right=z,
+                        gap_found=jnp.asarray(False))
+
+
+def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width,
+           params: PlannerParams, camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> EscapeResult:
+    """Sec. III-C / Table I: local-minimum test, then (lax.cond) gap analysis and eqs (7), (8)."""
+    lm = local_minimum(depth, target, v_repf_b, v_attf_b, r_wrist, e_cam, params, camera, depth_margin)
+
+    def analyse(_):
+        obstacle = obstacle_mask(depth, target, camera, depth_margin)
+        window = gap_window(target.uv, params, camera)
+        gap = gap_analysis(obstacle, window, params.cc_iters, cc_block(params, camera))
+        z_obs, d_top, d_left, d_right = obstacle_extent(depth, obstacle, window, e_cam, camera)
+        w_gap = gap.w_px * z_obs / jnp.sqrt(camera.fx * camera.fy)
+        action = table_i_action(gap.found, w_gap, d_top, d_left, d_right, gripper_width, params)
+        v_p = escape_velocity(action, gap.phi_gap, d_top, d_left, d_right, r_wrist, params)
+        return EscapeResult(local_minimum=jnp.asarray(True), action=action, v_p=v_p.astype(jnp.float32),
+                            phi_gap=gap.phi_gap.astype(jnp.float32), w_gap=w_gap.astype(jnp.float32),
+                            d_top=d_top.astype(jnp.float32), d_left=d_left.astype(jnp.float32),
+                            d_right=d_right.astype(jnp.float32), gap_found=gap.found)
+
+    return jax.lax.cond(lm, analyse, lambda _: _no_escape(), None)
