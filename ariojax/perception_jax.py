@@ -20,7 +20,8 @@ Conventions (shared with the host path):
   ``sqrt(12 lambda / m00)``, in depth pixels (wh[0] >= wh[1]). ``phi = 0.5 atan2(2 mu11, mu20 - mu02)``,
   the major axis' angle in image coordinates (u right, v down), i.e. a right-handed rotation about
   the optical z axis, wrapped to (-pi/2, pi/2].
-- ``d``: median of the valid depths (``camera.valid_depth_mask``) over the target mask.
+- ``d``: median of the valid depths (``camera.valid_depth_mask``) over the target mask (an exact
+  selection by bisection, :func:`masked_kth`, instead of a sort).
 - ``theta``: least-squares plane ``z = a x + b y + c`` through the camera-frame points of the target's
   interior depth pixels (mask eroded by one pixel, outside the image counting as background). Its
   camera-facing normal is ``n = (a, b, -1)``; ``theta = atan2(-n_x, -n_z)`` is the right-handed
@@ -173,14 +174,42 @@ def ellipse_from_moments(m00, m10, m01, mu20, mu11, mu02):
 
 # ----------------------------------------------------------------------------- depth
 
+def _order_key(x) -> jnp.ndarray:
+    """float32 -> int32 with the same order (sign-magnitude bits folded for negatives)."""
+    b = jax.lax.bitcast_convert_type(x.astype(jnp.float32), jnp.int32)
+    return jnp.where(b < 0, b ^ jnp.int32(0x7FFFFFFF), b)
+
+
+def masked_kth(x, mask, k) -> jnp.ndarray:
+    """The k-th smallest (0-based, k (m,) int32) finite value of x over mask -> (m,) float32, exactly.
+
+    Bisection over the order-preserving integer keys of float32 (32 fixed steps of a masked count):
+    O(32 N) and no sort, which XLA runs slowly on CPU. Requires 0 <= k < count(mask).
+    """
+    key = _order_key(x).ravel()
+    m = mask.ravel()
+    lo = jnp.full(k.shape, jnp.iinfo(jnp.int32).min, jnp.int32)   # count(key <= lo) <= k
+    hi = jnp.full(k.shape, jnp.iinfo(jnp.int32).max, jnp.int32)   # count(key <= hi) > k
+
+    def step(_, lohi):
+        lo, hi = lohi
+        mid = (lo >> 1) + (hi >> 1) + (lo & hi & 1)
+        c = jnp.sum(m[None, :] & (key[None, :] <= mid[:, None]), axis=1)
+        above = c > k
+        return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
+
+    _, hi = jax.lax.fori_loop(0, 32, step, (lo, hi))
+    b = jnp.where(hi < 0, hi ^ jnp.int32(0x7FFFFFFF), hi)
+    return jax.lax.bitcast_convert_type(b, jnp.float32)
+
+
 def masked_median(depth, mask) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Median of ``depth`` over ``mask`` (H, W) -> (median (), count () int32); (0, 0) when empty."""
-    x = jnp.where(mask, depth, jnp.inf).ravel()
+    """Median of finite ``depth`` over ``mask`` (H, W) -> (median (), count () int32); (0, 0) when empty."""
     n = jnp.sum(mask).astype(jnp.int32)
-    srt = jnp.sort(x)
-    lo = srt[jnp.maximum(n - 1, 0) // 2]
-    hi = srt[jnp.maximum(n, 1) // 2]
-    return jnp.where(n > 0, 0.5 * (lo + hi), 0.0).astype(jnp.float32), n
+    ns = jnp.maximum(n, 1)
+    mid = masked_kth(jnp.where(mask, depth, 0.0), mask, jnp.stack([(ns - 1) // 2, ns // 2]))
+    med = 0.5 * mid[0] + 0.5 * mid[1]
+    return jnp.where(n > 0, med, 0.0).astype(jnp.float32), n
 
 
 def erode_mask(mask) -> jnp.ndarray:

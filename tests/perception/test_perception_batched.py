@@ -106,6 +106,17 @@ def test_masked_median_matches_numpy(n):
     assert float(d) == pytest.approx(float(np.median(depth[mask])) if n else 0.0, abs=1e-6)
 
 
+def test_masked_kth_exact_with_ties_and_negatives():
+    rng = np.random.default_rng(5)
+    x = np.round(rng.normal(0.0, 2.0, (20, 25)), 1).astype(np.float32)   # many ties, both signs
+    x[0, :3] = [0.0, -0.0, 1e-38]
+    mask = rng.random(x.shape) > 0.4
+    srt = np.sort(x[mask])
+    k = np.array([0, 1, 7, srt.size // 2, srt.size - 1], np.int32)
+    got = np.asarray(jax.jit(pj.masked_kth)(jnp.asarray(x), jnp.asarray(mask), jnp.asarray(k)))
+    np.testing.assert_array_equal(got, srt[k])
+
+
 def test_erode_matches_opencv():
     rng = np.random.default_rng(3)
     mask = rng.random((30, 40)) > 0.3
