@@ -1,0 +1,454 @@
+"""Sec. III-C / Table I: local-minimum test, gap analysis, escape action.
+
+Oracles: the OpenCV/NumPy reference (ariojax.reference.escape: connectedComponentsWithStats,
+findContours + moments by Green's formula), cv2.moments of the filled region, cv2.connectedComponents,
+and hand values from the constructed scenes (gap angle and width, edge distances, Table I vectors).
+"""
+
+import math
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from ariojax.params import PlannerParams, camera_params, replace
+from ariojax.planner import escape as esc
+from ariojax.planner.types import EscapeAction, TargetObs
+from ariojax.reference import escape as ref
+
+F32 = jnp.float32
+PARAMS = PlannerParams()
+CAM = camera_params(160, 120)          # coarse labelling block 2
+E_CAM = np.array([0.0, 0.0, 0.10])     # gripper centre on the optical axis, as in ario.xml
+Z_T = 0.7                               # target depth behind the obstacles
+
+_gap = jax.jit(esc.gap_analysis, static_argnums=(2, 3))
+_escape = jax.jit(esc.escape)
+_cc = jax.jit(esc.connected_components, static_argnums=1)
+
+
+def _rot(axis, angle):
+    """Rodrigues rotation matrix (3, 3)."""
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * kx + (1 - math.cos(angle)) * kx @ kx
+
+
+R_TILT = _rot([0.3, -0.5, 0.8], 1.1)
+
+
+def _pixels(cam):
+    v, u = np.mgrid[0:cam.height, 0:cam.width].astype(float)
+    return u, v
+
+
+def _angle_diff_deg(a, b):
+    """Difference of two axis orientations (mod 180 degrees), degrees."""
+    d = (math.degrees(a) - math.degrees(b) + 90.0) % 180.0 - 90.0
+    return abs(d)
+
+
+def _target(cam, mask, d=Z_T, uv=None, found=True):
+    uv = [cam.cx, cam.cy] if uv is None else uv
+    return TargetObs(found=jnp.asarray(found), uv=jnp.asarray(uv, F32), d=jnp.asarray(d, F32),
+                     wh=jnp.asarray([10.0, 10.0], F32), phi=jnp.asarray(0.0, F32), theta=jnp.asarray(0.0, F32),
+                     mask=jnp.asarray(mask))
+
+
+def _np_target(t):
+    return jax.tree.map(np.asarray, t)
+
+
+def two_bars(cam, theta_deg, w_px, thick=45.0, length=None, z_obs=0.3):
+    """Two parallel bars at angle theta (from +u toward +v) leaving a gap of w_px through the image centre.
+
+    length None: the bars run across the whole image. Returns (depth (H, W), obstacle mask, target mask).
+    """
+    u, v = _pixels(cam)
+    x, y = u - cam.cx, v - cam.cy
+    th = math.radians(theta_deg)
+    across = -math.sin(th) * x + math.cos(th) * y
+    along = math.cos(th) * x + math.sin(th) * y
+    obs = (np.abs(across) >= w_px / 2) & (np.abs(across) < w_px / 2 + thick)
+    if length is not None:
+        obs &= np.abs(along) <= length / 2
+    depth = np.full((cam.height, cam.width), Z_T + 0.15)
+    depth[obs] = z_obs
+    tmask = (np.abs(x) <= 4) & (np.abs(y) <= 4) & ~obs
+    depth[tmask] = Z_T
+    return depth.astype(np.float32), obs, tmask
+
+
+def _masks(depth, tmask, cam):
+    """JAX obstacle mask and window, checked equal to the reference's."""
+    t = _target(cam, tmask)
+    obs = np.asarray(esc.obstacle_mask(jnp.asarray(depth), t, cam))
+    win = np.asarray(esc.gap_window(t.uv, PARAMS, cam))
+    np.testing.assert_array_equal(obs, ref.obstacle_mask(depth, Z_T, tmask, cam))
+    np.testing.assert_array_equal(win, ref.gap_window([cam.cx, cam.cy], PARAMS, cam))
+    return obs, win
+
+
+# ----------------------------------------------------------------------------- gap analysis
+
+@pytest.mark.parametrize("theta", [-40.0, 0.0, 25.0, 60.0])
+def test_two_bars_rotated_gap(theta):
+    w_px = 24.0
+    depth, obs_true, tmask = two_bars(CAM, theta, w_px)
+    obs, win = _masks(depth, tmask, CAM)
+    np.testing.assert_array_equal(obs, obs_true)
+    r = ref.gap_analysis(obs, win)
+    assert r["found"]
+    for block in (1, esc.cc_block(PARAMS, CAM)):
+        g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, block)
+        assert bool(g.found)
+        # against the OpenCV contour reference
+        assert _angle_diff_deg(float(g.phi_gap), r["phi_gap"]) < 2.0
+        assert abs(float(g.w_px) - r["w_px"]) / r["w_px"] < 0.05
+        # against the constructed gap
+        assert _angle_diff_deg(float(g.phi_gap), math.radians(theta)) < 2.0
+        assert abs(float(g.w_px) - w_px) / w_px < 0.05
+        assert abs(float(g.m10) / float(g.m00) - CAM.cx) < 1.0
+        assert abs(float(g.m01) / float(g.m00) - CAM.cy) < 1.0
+    # block 1 is exact: the area moments of the reference's component (cv2.moments of the filled region)
+    g1 = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 1)
+    m = cv2.moments(r["region"].astype(np.uint8), binaryImage=True)
+    assert float(g1.m00) == m["m00"]
+    np.testing.assert_allclose([float(g1.m10), float(g1.m01)], [m["m10"], m["m01"]], rtol=1e-5)
+    np.testing.assert_allclose([float(g1.mu20), float(g1.mu11), float(g1.mu02)],
+                               [m["mu20"], m["mu11"], m["mu02"]], rtol=2e-4, atol=2e-4 * m["mu20"])
+
+
+@pytest.mark.parametrize("theta", [-40.0, 25.0])
+def test_two_bars_320x240_block4(theta):
+    cam = camera_params(320, 240)
+    assert esc.cc_block(PARAMS, cam) == 4
+    w_px = 48.0
+    depth, _, tmask = two_bars(cam, theta, w_px, thick=90.0)
+    obs, win = _masks(depth, tmask, cam)
+    r = ref.gap_analysis(obs, win)
+    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 4)
+    assert _angle_diff_deg(float(g.phi_gap), r["phi_gap"]) < 2.0
+    assert abs(float(g.w_px) - r["w_px"]) / r["w_px"] < 0.05
+    assert _angle_diff_deg(float(g.phi_gap), math.radians(theta)) < 2.0
+    assert abs(float(g.w_px) - w_px) / w_px < 0.05
+
+
+@pytest.mark.parametrize("theta", [-40.0, 25.0, 60.0])
+def test_finite_bars_gap_excludes_box_corners(theta):
+    """Rotated bars of finite length: the free corners of their bounding box are not part of the gap."""
+    w_px = 24.0
+    depth, _, tmask = two_bars(CAM, theta, w_px, thick=30.0, length=100.0)
+    obs, win = _masks(depth, tmask, CAM)
+    r = ref.gap_analysis(obs, win)
+    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, esc.cc_block(PARAMS, CAM))
+    assert _angle_diff_deg(float(g.phi_gap), r["phi_gap"]) < 2.0
+    assert abs(float(g.w_px) - r["w_px"]) / r["w_px"] < 0.05
+    assert _angle_diff_deg(float(g.phi_gap), math.radians(theta)) < 2.0
+    assert abs(float(g.w_px) - w_px) / w_px < 0.05
+    # the plain bounding-box rule would merge the corners into the gap (much wider region)
+    rows, cols = np.nonzero(obs)
+    box = np.zeros_like(obs)
+    box[rows.min():rows.max() + 1, cols.min():cols.max() + 1] = True
+    _, labels, stats, _ = cv2.connectedComponentsWithStats((box & ~obs).astype(np.uint8), connectivity=4)
+    big = labels == 1 + np.argmax(stats[1:, cv2.CC_STAT_AREA])
+    mb = cv2.moments(big.astype(np.uint8), binaryImage=True)
+    lam = np.linalg.eigvalsh([[mb["mu20"], mb["mu11"]], [mb["mu11"], mb["mu02"]]])[0]
+    assert math.sqrt(12 * lam / mb["m00"]) > 1.5 * w_px
+
+
+def test_no_gap():
+    u, v = _pixels(CAM)
+    # a solid wall over the whole image
+    depth = np.full((CAM.height, CAM.width), 0.3, np.float32)
+    tmask = np.zeros(depth.shape, bool)
+    obs, win = _masks(depth, tmask, CAM)
+    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 2)
+    assert not bool(g.found) and not ref.gap_analysis(obs, win)["found"]
+    assert float(g.w_px) == 0.0 and float(g.phi_gap) == 0.0
+    # a wall over the lower part, the target seen above it: free space is not *between* obstacles
+    depth = np.full((CAM.height, CAM.width), Z_T + 0.15, np.float32)
+    depth[v >= 50] = 0.3
+    tmask = (np.abs(u - CAM.cx) < 6) & (v < 50) & (v > 35)
+    depth[tmask] = Z_T
+    obs, win = _masks(depth, tmask, CAM)
+    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 2)
+    assert not bool(g.found) and not ref.gap_analysis(obs, win)["found"]
+    # no obstacle at all
+    g = _gap(jnp.zeros(depth.shape, bool), jnp.asarray(win), PARAMS.cc_iters, 2)
+    assert not bool(g.found)
+
+
+@pytest.mark.parametrize("layout", [0, 1])
+def test_several_gaps_largest_chosen(layout):
+    """A wall with three slots: the largest (by area) is the gap, wherever it lies in raster order."""
+    u, v = _pixels(CAM)
+    slots = [  # (centre u, centre v, half width, half height)
+        (30.0, 30.0, 6.0, 20.0),
+        (80.0, 60.0, 12.0, 30.0),
+        (130.0, 85.0, 8.0, 25.0),
+    ]
+    if layout == 1:   # the largest first in raster order
+        slots = [(30.0, 30.0, 12.0, 22.0), (80.0, 60.0, 6.0, 30.0), (130.0, 85.0, 8.0, 25.0)]
+    depth = np.full((CAM.height, CAM.width), 0.3, np.float32)
+    areas = []
+    for cu, cv_, hw, hh in slots:
+        hole = (np.abs(u - cu) <= hw) & (np.abs(v - cv_) <= hh)
+        depth[hole] = Z_T + 0.15
+        areas.append(hole.sum())
+    k = int(np.argmax(areas))
+    tmask = np.zeros(depth.shape, bool)
+    obs, win = _masks(depth, tmask, CAM)
+    r = ref.gap_analysis(obs, win)
+    for block in (1, 2):
+        g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, block)
+        cu, cv_, hw, hh = slots[k]
+        assert float(g.m00) == areas[k] == r["region"].sum()
+        np.testing.assert_allclose([float(g.m10) / float(g.m00), float(g.m01) / float(g.m00)], [cu, cv_], atol=1e-3)
+        # an axis-aligned rectangle of n x m pixels: vertical major axis; the variance of n pixel
+        # centres is (n^2 - 1) / 12, so w_px = sqrt(n^2 - 1) for the short side n
+        assert _angle_diff_deg(float(g.phi_gap), math.pi / 2) < 0.01
+        np.testing.assert_allclose(float(g.w_px), math.sqrt((2 * hw + 1) ** 2 - 1), rtol=1e-4)
+        assert abs(float(g.w_px) - r["w_px"]) / r["w_px"] < 0.05
+
+
+@pytest.mark.parametrize("seed,density", [(0, 0.55), (1, 0.62), (2, 0.7)])
+def test_connected_components_matches_opencv(seed, density):
+    mask = np.random.default_rng(seed).random((30, 40)) < density
+    lab = np.asarray(_cc(jnp.asarray(mask), PARAMS.cc_iters))
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=4)
+    flat = np.arange(mask.size).reshape(mask.shape)
+    assert np.all(lab[~mask] == mask.size)
+    for k in range(1, n):
+        comp = labels == k
+        assert np.all(lab[comp] == flat[comp].min())     # one label per component: its smallest index
+
+
+def test_connected_components_spiral():
+    """A one-pixel-wide spiral (a long path against the raster order) still converges within cc_iters."""
+    h, w = 30, 40
+    sp = np.zeros((h, w), bool)
+    for k in range(0, 14, 4):
+        sp[k, k:w - k] = True
+        sp[k:h - k, w - 1 - k] = True
+        sp[h - 1 - k, k + 2:w - k] = True
+        sp[k + 2:h - k, k + 2] = True
+    n, labels = cv2.connectedComponents(sp.astype(np.uint8), connectivity=4)
+    lab = np.asarray(_cc(jnp.asarray(sp), PARAMS.cc_iters))
+    assert len(np.unique(lab[sp])) == n - 1
+
+
+# ----------------------------------------------------------------------------- Table I
+
+def _plate(cam, z, x_lo, x_hi, y_top):
+    """Depth with a plate at depth z over camera-frame x in [x_lo, x_hi], y >= y_top (down to the image
+    bottom), the target behind it; returns (depth, plate mask, target mask)."""
+    u, v = _pixels(cam)
+    x = (u - cam.cx) * z / cam.fx
+    y = (v - cam.cy) * z / cam.fy
+    plate = (x >= x_lo) & (x <= x_hi) & (y >= y_top)
+    depth = np.full((cam.height, cam.width), Z_T + 0.15, np.float32)
+    depth[plate] = z
+    tmask = (np.abs(u - cam.cx) <= 3) & (np.abs(v - cam.cy) <= 3) & ~plate
+    depth[tmask] = Z_T
+    return depth, plate, tmask
+
+
+def _run(depth, tmask, r_wrist, params=PARAMS, cam=CAM, v_rep_cam=(0.0, 0.0, -0.2), v_att_cam=(0.01, 0.0, 0.25),
+         target_d=Z_T, found=True, gripper_width=0.08):
+    r_wrist = np.asarray(r_wrist, float)
+    t = _target(cam, tmask, d=target_d, found=found)
+    v_rep = r_wrist @ np.asarray(v_rep_cam)
+    v_att = np.concatenate([r_wrist @ np.asarray(v_att_cam), np.zeros(3)])
+    out = _escape(jnp.asarray(depth), t, jnp.asarray(v_rep, F32), jnp.asarray(v_att, F32), jnp.asarray(r_wrist, F32),
+                  jnp.asarray(E_CAM, F32), jnp.asarray(gripper_width, F32), params, cam)
+    r = ref.escape(depth, _np_target(t), v_rep, v_att, r_wrist, E_CAM, gripper_width, params, cam)
+    return out, r
+
+
+def _check_against_ref(out, r):
+    assert bool(out.local_minimum) == r["local_minimum"]
+    assert int(out.action) == r["action"]
+    np.testing.assert_allclose(np.asarray(out.v_p), r["v_p"], atol=1e-5)
+    np.testing.assert_allclose([float(out.d_top), float(out.d_left), float(out.d_right)],
+                               [r["d_top"], r["d_left"], r["d_right"]], atol=1e-5)
+
+
+def _edges(plate, z, cam):
+    """Hand distances from E's pixel (the image centre) to the plate's top row, left and right columns."""
+    rows, cols = np.nonzero(plate)
+    return ((cam.cy - rows.min()) * z / cam.fy, (cam.cx - cols.min()) * z / cam.fx,
+            (cols.max() - cam.cx) * z / cam.fx)
+
+
+def _expected_v(disp_cam, r_wrist, params=PARAMS):
+    v = np.asarray(r_wrist) @ np.asarray(disp_cam) / params.dt_plan
+    n = np.linalg.norm(v)
+    return v * min(1.0, params.v_max / n) if n > 0 else v
+
+
+@pytest.mark.parametrize("r_wrist", [np.eye(3), R_TILT], ids=["identity", "tilted"])
+def test_table_i_rotate(r_wrist):
+    z = 0.22
+    w_m = 0.10                                    # wider than gripper 0.08 + margin 0.01
+    depth, obs, tmask = two_bars(CAM, 25.0, w_m * CAM.fx / z, thick=80.0, z_obs=z)
+    out, r = _run(depth, tmask, r_wrist)
+    assert bool(out.local_minimum) and int(out.action) == EscapeAction.ROTATE and bool(out.gap_found)
+    assert abs(float(out.w_gap) - w_m) / w_m < 0.05
+    assert _angle_diff_deg(float(out.phi_gap), r["phi_gap"]) < 2.0
+    assert abs(float(out.w_gap) - r["w_gap"]) / r["w_gap"] < 0.05
+    # eq (7): no translation, rotation about the optical axis taken into B0, clipped to omega_max
+    phi = float(out.phi_gap)
+    omega = np.asarray(r_wrist) @ np.array([0.0, 0.0, phi]) / PARAMS.dt_plan
+    omega *= min(1.0, PARAMS.omega_max / np.linalg.norm(omega))
+    np.testing.assert_allclose(np.asarray(out.v_p), np.concatenate([np.zeros(3), omega]), atol=1e-5)
+    _check_against_ref(out, r)
+    # the same gap is too narrow for a wider gripper: no rotation
+    out2, r2 = _run(depth, tmask, r_wrist, gripper_width=0.12)
+    assert int(out2.action) != EscapeAction.ROTATE and int(out2.action) == r2["action"]
+
+
+@pytest.mark.parametrize("r_wrist", [np.eye(3), R_TILT], ids=["identity", "tilted"])
+def test_table_i_up_by_d_e(r_wrist):
+    z = 0.2
+    depth, plate, tmask = _plate(CAM, z, -0.12, 0.12, -0.05)   # top 5 cm above E, sides near
+    out, r = _run(depth, tmask, r_wrist)
+    d_top, d_left, d_right = _edges(plate, z, CAM)
+    assert d_top < PARAMS.d_e and d_left < PARAMS.d_side and d_right < PARAMS.d_side
+    assert int(out.action) == EscapeAction.UP and not bool(out.gap_found)
+    np.testing.assert_allclose([float(out.d_top), float(out.d_left), float(out.d_right)], [d_top, d_left, d_right],
+                               rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(out.v_p[:3]), _expected_v([0.0, -d_top, 0.0], r_wrist), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(out.v_p[3:]), 0.0)
+    _check_against_ref(out, r)
+
+
+@pytest.mark.parametrize("r_wrist", [np.eye(3), R_TILT], ids=["identity", "tilted"])
+def test_table_i_up_both_sides_far(r_wrist):
+    z = 0.25
+    params = replace(PARAMS, d_side=0.15)
+    depth, plate, tmask = _plate(CAM, z, -1.0, 1.0, -1.0)       # the plate fills the image
+    out, r = _run(depth, tmask, r_wrist, params=params)
+    d_top, d_left, d_right = _edges(plate, z, CAM)
+    assert d_top > params.d_e and d_left > params.d_side and d_right > params.d_side
+    assert int(out.action) == EscapeAction.UP
+    v = _expected_v([0.0, -d_top, 0.0], r_wrist, params)
+    assert np.linalg.norm(v) == pytest.approx(params.v_max)    # clipped to V_m
+    np.testing.assert_allclose(np.asarray(out.v_p[:3]), v, atol=1e-5)
+    _check_against_ref(out, r)
+    # with the default d (larger than the half image at this depth) the nearer side is taken instead
+    out2, r2 = _run(depth, tmask, r_wrist)
+    assert int(out2.action) in (EscapeAction.LEFT, EscapeAction.RIGHT)
+    _check_against_ref(out2, r2)
+
+
+@pytest.mark.parametrize("r_wrist", [np.eye(3), R_TILT], ids=["identity", "tilted"])
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_table_i_left_right(r_wrist, side):
+    z = 0.25
+    x_lo, x_hi = (-0.06, 0.15) if side == "left" else (-0.15, 0.06)
+    depth, plate, tmask = _plate(CAM, z, x_lo, x_hi, -1.0)      # top beyond the image: d_top > d_e
+    out, r = _run(depth, tmask, r_wrist)
+    d_top, d_left, d_right = _edges(plate, z, CAM)
+    assert d_top > PARAMS.d_e
+    if side == "left":
+        assert int(out.action) == EscapeAction.LEFT
+        disp = [-d_left, 0.0, 0.0]
+    else:
+        assert int(out.action) == EscapeAction.RIGHT
+        disp = [d_right, 0.0, 0.0]
+    np.testing.assert_allclose(np.asarray(out.v_p[:3]), _expected_v(disp, r_wrist), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(out.v_p[3:]), 0.0)
+    # never down: the vertical camera component of the escape is <= 0 (optical y points down)
+    assert (np.asarray(r_wrist).T @ np.asarray(out.v_p[:3]))[1] <= 1e-7
+    _check_against_ref(out, r)
+
+
+# ----------------------------------------------------------------------------- no local minimum
+
+@pytest.mark.parametrize("case", ["sideways", "target_in_front", "not_opposing", "not_found", "angle"])
+def test_no_local_minimum(case):
+    z = 0.2
+    depth, plate, tmask = _plate(CAM, z, -0.12, 0.12, -0.05)
+    kw = {}
+    if case == "sideways":
+        kw = dict(v_rep_cam=(0.2, 0.0, -0.02))
+    elif case == "target_in_front":
+        kw = dict(target_d=0.19)
+    elif case == "not_opposing":
+        kw = dict(v_rep_cam=(0.0, 0.0, -0.2), v_att_cam=(0.0, 0.0, -0.1))
+    elif case == "not_found":
+        kw = dict(found=False)
+    elif case == "angle":   # just outside lm_angle from -z
+        a = PARAMS.lm_angle + 0.02
+        kw = dict(v_rep_cam=(0.2 * math.sin(a), 0.0, -0.2 * math.cos(a)))
+    out, r = _run(depth, tmask, R_TILT, **kw)
+    assert not bool(out.local_minimum) and not r["local_minimum"]
+    assert int(out.action) == EscapeAction.NONE
+    np.testing.assert_array_equal(np.asarray(out.v_p), 0.0)
+    # the same scene with V_repf just inside lm_angle is a local minimum
+    a = PARAMS.lm_angle - 0.02
+    out2, r2 = _run(depth, tmask, R_TILT, v_rep_cam=(0.2 * math.sin(a), 0.0, -0.2 * math.cos(a)))
+    assert bool(out2.local_minimum) and r2["local_minimum"]
+
+
+def test_front_obstacle_px_matches_reference():
+    depth, plate, tmask = _plate(CAM, 0.2, -0.12, 0.12, -0.05)
+    depth = depth.copy()
+    depth[5:9, 5:60] = 0.12          # nearer than E: Flacco occlusion moves them to E's depth
+    t = _target(CAM, tmask)
+    n = float(esc.front_obstacle_px(jnp.asarray(depth), t, jnp.asarray(E_CAM, F32), PARAMS, CAM))
+    assert n == ref.front_obstacle_px(depth, tmask, Z_T, E_CAM, PARAMS, CAM)
+    assert n >= PARAMS.lm_min_px
+
+
+# ----------------------------------------------------------------------------- batching, robustness
+
+def test_vmap_over_inputs_and_params_equals_single_calls():
+    z = 0.25
+    scenes = [_plate(CAM, z, -0.06, 0.15, -1.0), _plate(CAM, z, -0.15, 0.06, -1.0), _plate(CAM, 0.2, -0.12, 0.12, -0.05)]
+    depth = np.stack([s[0] for s in scenes])
+    targets = [_target(CAM, s[2]) for s in scenes]
+    tb = jax.tree.map(lambda *x: jnp.stack(x), *targets)
+    r = jnp.asarray(R_TILT, F32)
+    v_rep = jnp.asarray(R_TILT @ [0.0, 0.0, -0.2], F32)
+    v_att = jnp.asarray(np.concatenate([R_TILT @ [0.01, 0.0, 0.25], np.zeros(3)]), F32)
+    e = jnp.asarray(E_CAM, F32)
+    ps = [replace(PARAMS, d_e=0.05), replace(PARAMS, d_e=0.2), replace(PARAMS, v_max=0.1)]
+    pb = jax.tree.map(lambda *x: jnp.stack([jnp.asarray(a) for a in x]), *ps)
+    f = jax.jit(jax.vmap(esc.escape, in_axes=(0, 0, None, None, None, None, None, 0, None)))
+    out = f(jnp.asarray(depth), tb, v_rep, v_att, r, e, jnp.asarray(0.08, F32), pb, CAM)
+    actions = []
+    for i in range(3):
+        single = _escape(jnp.asarray(depth[i]), targets[i], v_rep, v_att, r, e, jnp.asarray(0.08, F32), ps[i], CAM)
+        for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(jax.tree.map(lambda x: x[i], out))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+        actions.append(int(single.action))
+    assert actions == [EscapeAction.LEFT, EscapeAction.UP, EscapeAction.UP]   # d_e = 0.2 turns RIGHT into UP
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2 ** 31 - 1), target_d=st.sampled_from([0.7, 0.0, -1.0, float("nan"), float("inf")]),
+       uv=st.sampled_from([(79.5, 59.5), (0.0, 0.0), (float("nan"), 3.0), (1e9, -1e9)]))
+def test_garbage_inputs_finite(seed, target_d, uv):
+    rng = np.random.default_rng(seed)
+    depth = rng.uniform(-0.5, 1.5, (CAM.height, CAM.width)).astype(np.float32)
+    bad = rng.random(depth.shape)
+    depth[bad < 0.05] = np.nan
+    depth[(bad >= 0.05) & (bad < 0.1)] = np.inf
+    depth[(bad >= 0.1) & (bad < 0.15)] = 0.0
+    tmask = rng.random(depth.shape) < 0.1
+    t = _target(CAM, tmask, d=target_d, uv=uv)
+    out = _escape(jnp.asarray(depth), t, jnp.asarray([0.0, 0.0, -0.2], F32), jnp.asarray([0, 0, 0.2, 0, 0, 0], F32),
+                  jnp.eye(3, dtype=F32), jnp.asarray(E_CAM, F32), jnp.asarray(0.08, F32), PARAMS, CAM)
+    for leaf in jax.tree.leaves(out):
+        assert np.all(np.isfinite(np.asarray(leaf, float)))
+    if target_d == 0.7:   # many random valid pixels of C lie in front of the target: the gap path ran
+        assert bool(out.local_minimum)
+    assert np.linalg.norm(np.asarray(out.v_p[:3])) <= PARAMS.v_max + 1e-6
+    assert np.linalg.norm(np.asarray(out.v_p[3:])) <= PARAMS.omega_max + 1e-6
+    assert 0 <= int(out.action) <= 4
