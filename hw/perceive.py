@@ -6,20 +6,18 @@ compiled for (:func:`as_target`), so the jitted step never recompiles.
 
 - :func:`camshift_perception`: ``ariojax.perception.track`` on the BGR frame (the paper's CamShift).
   No reach check: a target beyond the arm stays "found", so the base drives to it (Exp. I).
-- :func:`ground_truth_perception`: the simulator's target segmentation (``Frame.segmentation``):
-  centre, size and angle from the mask's area moments (``cv2.moments``), median valid depth,
-  plane-fit tilt (``ariojax.perception.plane_tilt``) — the same conventions as
-  ``ariojax.perception_jax.detect_target``.
+- :func:`ground_truth_perception`: the simulator's target segmentation (``Frame.segmentation``)
+  through the batched simulator's detector ``ariojax.sim.observe.target_from_mask`` (its
+  conventions: wh = [across, along], phi = the short axis' angle, the jaws' closing direction).
 - :func:`logged_perception`: the target recorded in a session log (``hw.replay.ReplayDriver``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, Callable
 
-import cv2
+import jax
 import numpy as np
 
 from ariojax import perception
@@ -80,32 +78,17 @@ def color_model_from_info(info: dict) -> tuple[perception.ColorModel, perception
 
 # ----------------------------------------------------------------------------- ground truth
 
-def target_from_mask(mask: np.ndarray, depth: np.ndarray, camera: CameraParams,
-                     min_area_px: float = 8.0) -> TargetObs:
-    """Ground-truth mask (H, W) bool + depth (H, W) m -> TargetObs (moments, median depth, plane tilt)."""
-    area = int(mask.sum())
-    d, n_d = perception.median_depth(depth, mask, camera)
-    if area < min_area_px or n_d == 0:
-        return dataclasses.replace(not_found(camera), mask=np.asarray(mask, bool))
-    m = cv2.moments(mask.astype(np.uint8), binaryImage=True)
-    a, b, c = m["mu20"] / m["m00"], m["mu11"] / m["m00"], m["mu02"] / m["m00"]
-    root = math.sqrt(max((a - c) ** 2 + 4.0 * b * b, 0.0))
-    wh = np.sqrt(12.0 * np.maximum([0.5 * (a + c + root), 0.5 * (a + c - root)], 0.0))
-    phi = 0.5 * math.atan2(2.0 * b, a - c)
-    phi = math.pi / 2 - math.fmod(math.fmod(math.pi / 2 - phi, math.pi) + math.pi, math.pi)
-    theta = perception.plane_tilt(depth, np.asarray(mask, bool), camera)  # erodes the mask itself
-    return TargetObs(found=np.bool_(True), uv=np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]], np.float32),
-                     d=np.float32(d), wh=wh.astype(np.float32), phi=np.float32(phi), theta=np.float32(theta),
-                     mask=np.asarray(mask, bool))
+def ground_truth_perception(min_px: int = 3, fit_theta: bool = True) -> Perception:
+    """The simulator's target segmentation (``Frame.segmentation``) -> TargetObs, by the batched sim's own
+    detector (``ariojax.sim.observe.target_from_mask``, jitted) so both simulators perceive alike."""
+    from ariojax.sim.observe import target_from_mask
+    detect = jax.jit(lambda mask, depth, camera: target_from_mask(mask, depth, camera, int(min_px), bool(fit_theta)))
 
-
-def ground_truth_perception(min_area_px: float = 8.0) -> Perception:
-    """The simulator's target segmentation (``Frame.segmentation``) -> TargetObs."""
     def fn(state, frame: Frame, camera: CameraParams):
         if frame.segmentation is None:
             raise ValueError("frame.segmentation: ground-truth perception needs a simulator frame with a target mask")
-        return state, as_target(target_from_mask(frame.segmentation, frame.depth, camera, min_area_px), camera)
-    return Perception("ground_truth", fn, None, {"min_area_px": float(min_area_px)})
+        return state, as_target(jax.device_get(detect(frame.segmentation, frame.depth, camera)), camera)
+    return Perception("ground_truth", fn, None, {"min_px": int(min_px), "fit_theta": bool(fit_theta)})
 
 
 # ----------------------------------------------------------------------------- recorded

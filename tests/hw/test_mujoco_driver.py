@@ -1,0 +1,189 @@
+"""hw.mujoco_driver: camera vs MuJoCo's own mj_ray, differential drive, servos, paths, grasp, clocks."""
+
+import math
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from ariojax.robot import load_camera_params, load_robot_params
+from ariojax.sim.paths import PathKind, make_path
+from ariojax.sim.scene import SceneSpec, build_world, make_body, make_scene, make_sensor
+from hw.driver import check_frame
+from hw.mujoco_driver import MujocoDriver
+
+W, H = 40, 30
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot_params()
+
+
+@pytest.fixture(scope="module")
+def world():
+    return build_world(SceneSpec(target_shape="capsule", obstacle_shapes=("box",)))
+
+
+@pytest.fixture(scope="module")
+def camera():
+    return load_camera_params(width=W, height=H)
+
+
+def _scene(world, robot, target_path=None, target_pos=(0.66, 0.0, 0.785), sensor=None, obstacle=True, table=True):
+    target = make_body("capsule", [0.025, 0.06], rgba=(0.9, 0.1, 0.1, 1.0), pos=target_pos, path=target_path)
+    table = make_body("box", [0.30, 0.60, 0.35], rgba=(0.55, 0.42, 0.30, 1.0), pos=(0.92, 0.0, 0.35)) if table else None
+    obs = [make_body("box", [0.03, 0.05, 0.08], rgba=(0.2, 0.3, 0.9, 1.0), pos=(0.64, 0.15, 0.78))] if obstacle else []
+    return make_scene(world.spec, robot, target=target, table=table, obstacles=obs,
+                      q_arm=[0.0, -1.5, 2.4, -0.6, 0.0], sensor=sensor or make_sensor())
+
+
+def _geom_rgb(m, g):
+    mat = m.geom_matid[g]
+    return (m.mat_rgba[mat] if mat >= 0 else m.geom_rgba[g])[:3]
+
+
+def test_camera_matches_mj_ray(world, robot, camera):
+    drv = MujocoDriver(world, _scene(world, robot), camera)
+    f = drv.read_frame()
+    check_frame(f, camera)
+    m, d = drv.m, drv.d
+    cam = drv.idx.wrist_cam
+    # MuJoCo's camera frame: x right, y up, looking along -z. A depth pixel (u, v) (v down) looks along
+    # [(u - cx)/fx, -(v - cy)/fy, -1] there; mj_ray's distance in units of that vector is the z-depth.
+    rot = d.cam_xmat[cam].reshape(3, 3)
+    group = np.array([1, 1, 0, 1, 1, 1], np.uint8)
+    rng = np.random.default_rng(0)
+    n_target = 0
+    for v, u in zip(rng.integers(0, H, 150), rng.integers(0, W, 150)):
+        vec = rot @ np.array([(u - camera.cx) / camera.fx, -(v - camera.cy) / camera.fy, -1.0])
+        gid = np.zeros(1, np.int32)
+        z = mujoco.mj_ray(m, d, d.cam_xpos[cam], vec, group, 1, -1, gid)
+        expect = z if (gid[0] >= 0 and 0.15 <= z <= 1.0) else 0.0
+        assert f.depth[v, u] == pytest.approx(expect, abs=1e-5)
+        assert f.segmentation[v, u] == (gid[0] == world.target_geom)
+        n_target += int(gid[0] == world.target_geom)
+        # colour pixel (2u, 2v) is the same ray; its colour is the hit geom's flat colour (BGR)
+        if gid[0] >= 0:
+            rgb = np.rint(_geom_rgb(m, gid[0]) * 255).astype(np.uint8)
+            assert np.array_equal(f.color[2 * v, 2 * u], rgb[::-1])
+    assert n_target > 0  # the target is in view
+
+
+def test_colour_resolution_twice_depth(world, robot, camera):
+    f = MujocoDriver(world, _scene(world, robot), camera).read_frame()
+    assert f.color.shape == (2 * H, 2 * W, 3) and f.depth.shape == (H, W)
+    red = (f.color[..., 2] > 200) & (f.color[..., 1] < 60)
+    assert red.sum() >= 3 * f.segmentation.sum()  # ~4x the target's depth pixels
+
+
+def test_sensor_noise_and_range(world, robot, camera):
+    clean = MujocoDriver(world, _scene(world, robot), camera).read_frame().depth
+    noisy = MujocoDriver(world, _scene(world, robot, sensor=make_sensor(noise_k=0.02, drop_p=0.2)), camera,
+                         seed=3).read_frame().depth
+    both = (clean > 0) & (noisy > 0)
+    dropped = (clean > 0) & (noisy == 0)
+    assert 0.1 < dropped.sum() / (clean > 0).sum() < 0.35
+    err = (noisy - clean)[both] / (0.02 * clean[both] ** 2)   # ~ N(0, 1)
+    assert abs(err.mean()) < 0.3 and 0.7 < err.std() < 1.3
+    assert np.all((clean == 0) | ((clean >= 0.15) & (clean <= 1.0)))
+
+
+def test_differential_drive(world, robot, camera):
+    drv = MujocoDriver(world, _scene(world, robot, obstacle=False, table=False), camera)  # nothing to bump into
+    r, b = float(robot.wheel_radius), float(robot.track)
+    drv.send_wheels(np.array([1.5, 1.5]))            # v = r * 1.5 = 0.12 m/s straight ahead
+    drv.wait_until(2.0)
+    od = drv.read_odometry()
+    assert od.x == pytest.approx(2.0 * r * 1.5, rel=0.03) and abs(od.y) < 1e-3 and abs(od.yaw) < 1e-3
+    drv.send_wheels(np.array([-1.0, 1.0]))           # w = r * 2 / b = 0.4 rad/s on the spot
+    drv.wait_until(4.0)
+    od2 = drv.read_odometry()
+    assert od2.yaw == pytest.approx(2.0 * r * 2.0 / b, rel=0.03)
+    assert math.hypot(od2.x - od.x, od2.y - od.y) < 2e-3
+    assert drv.read_joints().q[0] == pytest.approx(od2.yaw)
+    drv.send_wheels(np.array([1.0, 1.0]))            # forward along the new heading only (non-holonomic)
+    drv.wait_until(5.0)
+    od3 = drv.read_odometry()
+    step = np.array([od3.x - od2.x, od3.y - od2.y])
+    heading = np.array([math.cos(od2.yaw), math.sin(od2.yaw)])
+    assert np.linalg.norm(step) == pytest.approx(r * 1.0, rel=0.1)
+    assert abs(step @ np.array([-heading[1], heading[0]])) < 0.1 * np.linalg.norm(step)
+
+
+def test_arm_servo_stop_keeps_gripper(world, robot, camera):
+    drv = MujocoDriver(world, _scene(world, robot, obstacle=False), camera)
+    q0 = drv.read_joints().q
+    qdot = np.array([0.0, 0.3, 0.0, -0.2, 0.0, 0.5])
+    drv.send_joint_rates(qdot)
+    drv.send_gripper(True)
+    drv.wait_until(1.0)
+    dq = drv.read_joints().q - q0
+    np.testing.assert_allclose(dq[1:], qdot[1:], atol=0.03)
+    drv.stop()
+    q1 = drv.read_joints().q
+    drv.wait_until(1.5)
+    np.testing.assert_allclose(drv.read_joints().q, q1, atol=0.02)     # stopped
+    assert np.max(np.abs(drv.d.qvel[drv.idx.chain_dof])) < 0.02
+    qdot_now, v, w = drv.commanded
+    assert not qdot_now.any() and v == 0.0 and w == 0.0
+    assert np.all(drv.d.qpos[drv.idx.finger_qpos] < 0.005)              # gripper still closed
+
+
+def test_target_follows_its_path(world, robot, camera):
+    p0 = np.array([0.66, 0.0, 0.785])
+    path = make_path(PathKind.LINE, p0, p1=p0 + [0.2, 0.0, 0.0], t0=1.0, speed=0.05)
+    drv = MujocoDriver(world, _scene(world, robot, target_path=path), camera)
+    drv.wait_until(3.0)
+    drv.read_frame()
+    np.testing.assert_allclose(drv.target_position(), p0 + [0.05 * 2.0, 0, 0], atol=1e-4)
+
+
+def test_grasp_attaches_and_lift_succeeds(world, robot, camera):
+    probe = MujocoDriver(world, _scene(world, robot, obstacle=False), camera)
+    e = probe.grip_position()                    # target centred between the open jaws
+    drv = MujocoDriver(world, _scene(world, robot, target_pos=e, obstacle=False), camera)
+    drv.wait_until(0.3)
+    assert not drv.attached                      # open gripper: nothing attached
+    drv.send_gripper(True)
+    drv.wait_until(0.8)
+    assert drv.attached and not drv.grasped
+    z0 = drv.target_position()[2]
+    drv.send_joint_rates(np.array([0.0, 0.0, -0.4, 0.0, 0.0, 0.0]))   # shoulder pitch up: lift
+    drv.wait_until(1.8)
+    drv.stop()
+    drv.read_frame()
+    np.testing.assert_allclose(drv.target_position() - drv.grip_position(), e - e, atol=0.02)  # carried
+    assert drv.target_position()[2] - z0 >= float(drv.scene.lift_height)
+    assert drv.grasped
+    drv.send_gripper(False)                      # opening releases
+    drv.wait_until(2.3)
+    assert not drv.attached and not drv.grasped
+
+
+def test_gripper_closed_away_from_target_attaches_nothing(world, robot, camera):
+    drv = MujocoDriver(world, _scene(world, robot, obstacle=False), camera)
+    drv.send_gripper(True)
+    drv.wait_until(1.0)
+    assert not drv.attached
+
+
+def test_realtime_clock_catches_up(world, robot, camera):
+    wall = [100.0]
+    slept = []
+
+    def sleep(dt):
+        slept.append(dt)
+        wall[0] += dt
+
+    drv = MujocoDriver(world, _scene(world, robot, obstacle=False), camera, realtime=True, sleep=sleep,
+                       wall=lambda: wall[0])
+    assert drv.now() == 0.0
+    drv.wait_until(0.5)
+    assert slept == [pytest.approx(0.5)] and drv.d.time == pytest.approx(0.5, abs=0.006)
+    wall[0] += 0.3                               # the loop computed for 0.3 s
+    js = drv.read_joints()                       # the simulation caught up, holding the command
+    assert js.t == pytest.approx(0.8, abs=0.006) and drv.now() == pytest.approx(0.8)
+    drv.wait_until(0.7)                          # already past: no sleep
+    assert len(slept) == 1
