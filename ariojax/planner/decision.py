@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 
 from ariojax.camera import backproject, point_cloud, valid_depth_mask
-from ariojax.kinematics import gripper_pose, so3_exp, so3_log
+from ariojax.kinematics import Kinematics, forward_kinematics, so3_exp, so3_log
 from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_dataclass
 from ariojax.planner.types import EscapeAction, Mode, PlannerState, TargetObs
 
@@ -79,12 +79,17 @@ def clip_twist(v6, params: PlannerParams) -> jnp.ndarray:
     return jnp.concatenate([clip_norm(v6[:3], params.v_max), clip_norm(v6[3:], params.omega_max)])
 
 
+def twist_toward(p_goal, r_goal, p_e, r_e, params: PlannerParams) -> jnp.ndarray:
+    """Eq (9) on matrices: [(p_goal - p_E)/dt, so3_log(R_goal R_E^T)/dt], clipped; (3,), (3,3), (3,), (3,3) -> (6,)."""
+    dt = jnp.maximum(params.dt_plan, 1e-6)
+    trans = (p_goal - p_e) / dt
+    rot = so3_log(r_goal @ r_e.T) / dt
+    return clip_twist(jnp.concatenate([trans, rot]), params)
+
+
 def p_ext_velocity(p_ext, e_r, params: PlannerParams) -> jnp.ndarray:
     """Eq (9): V_atf = (P_ext - E_R)/dt_plan, rotation from so3_log(R_ext R_E^T), clipped; (6,), (6,) -> (6,)."""
-    dt = jnp.maximum(params.dt_plan, 1e-6)
-    trans = (p_ext[:3] - e_r[:3]) / dt
-    rot = so3_log(so3_exp(p_ext[3:]) @ so3_exp(e_r[3:]).T) / dt
-    return clip_twist(jnp.concatenate([trans, rot]), params)
+    return twist_toward(p_ext[:3], so3_exp(p_ext[3:]), e_r[:3], so3_exp(e_r[3:]), params)
 
 
 def potential_vector(v_atf, v_repf, params: PlannerParams) -> jnp.ndarray:
@@ -93,14 +98,14 @@ def potential_vector(v_atf, v_repf, params: PlannerParams) -> jnp.ndarray:
     return clip_twist(v, params)
 
 
-def home_pose(q, robot: RobotParams) -> jnp.ndarray:
-    """The home gripper pose in B0: robot.q_home with the current base yaw; (6,) -> (6,)."""
-    return gripper_pose(robot.q_home.at[0].set(q[0]), robot)
+def home_kinematics(q, robot: RobotParams) -> Kinematics:
+    """The home configuration's kinematics: robot.q_home with the current base yaw; (6,) -> Kinematics."""
+    return forward_kinematics(home_q(q, robot), robot)
 
 
-def lift_pose(grasp_point, e_r) -> jnp.ndarray:
-    """Default post-grasp command: grasp point + [0, 0, LIFT_HEIGHT], orientation held; (3,), (6,) -> (6,)."""
-    return jnp.concatenate([grasp_point + jnp.array([0.0, 0.0, LIFT_HEIGHT], grasp_point.dtype), e_r[3:]])
+def home_q(q, robot: RobotParams) -> jnp.ndarray:
+    """robot.q_home with the base yaw of q (the home pose turns with the base); (6,) -> (6,)."""
+    return jnp.asarray(robot.q_home).at[0].set(q[0])
 
 
 def target_distance(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarray:
@@ -153,20 +158,22 @@ def next_mode(mode, found, near, local_min, holding, at_grasp) -> jnp.ndarray:
     return m.astype(jnp.int32)
 
 
-def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t,
-           p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams) -> Decision:
+def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, kin: Kinematics,
+           home: Kinematics, q, t, p_ext, has_p_ext, robot: RobotParams, params: PlannerParams,
+           camera: CameraParams) -> Decision:
     """Eqs (7)-(10), the phases and the base motion of one step (module docstring).
 
     target: sanitized TargetObs; depth (H, W); v_attf (6,), s_attf (6,) from eq (3) in B0; v_repf (3,)
-    in B0; esc: the escape result (``local_minimum``, ``action``, ``v_p`` (6,)); e_r (6,) gripper pose
-    in B0; r_wrist (3, 3); q (6,); t (); p_ext (6,); has_p_ext () bool.
+    in B0; esc: the escape result (``local_minimum``, ``action``, ``v_p`` (6,)); kin: the current
+    Kinematics (E_R and R_wrist), home: that of :func:`home_q`; q (6,); t (); p_ext (6,) pose;
+    has_p_ext () bool.
     """
     found = jnp.asarray(target.found, bool)
     mode = jnp.asarray(state.mode, jnp.int32)
+    p_e = kin.p_grip
     near = target_distance(target, robot.e_cam, camera) < params.d_g
     holding = (mode == Mode.ESCAPE) & (t < state.escape_until)
-    gp_dist = jnp.sqrt(jnp.sum((state.grasp_point - e_r[:3]) ** 2))
-    at_grasp = gp_dist < params.grasp_tol
+    at_grasp = jnp.sum((state.grasp_point - p_e) ** 2) < params.grasp_tol ** 2
     new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp)
 
     # escape bookkeeping: a new action starts when ESCAPE is entered without a hold running
@@ -180,28 +187,28 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     # grasp point: fixed on entering GRASP_APPROACH (computed only then)
     enter_ga = (new_mode == Mode.GRASP_APPROACH) & (mode != Mode.GRASP_APPROACH)
     gp = jax.lax.cond(enter_ga,
-                      lambda: grasp_point(depth, target, robot.e_cam, e_r[:3], r_wrist, camera),
+                      lambda: grasp_point(depth, target, robot.e_cam, p_e, kin.r_cam, camera),
                       lambda: state.grasp_point)
 
-    # post-grasp external command
+    # the external command (eq 9): SEARCH -> P_ext or home; GRASPED -> P_ext or lift, then home
     grasped_before = mode == Mode.GRASPED
-    lift = lift_pose(gp, e_r)
-    lifted = state.lifted | (grasped_before & (jnp.sqrt(jnp.sum((lift[:3] - e_r[:3]) ** 2)) < params.grasp_tol))
-    home = home_pose(q, robot)
-    default_after = jnp.where(lifted, home, lift)
-    cmd_search = jnp.where(has_p_ext, p_ext, home)
-    cmd_grasped = jnp.where(has_p_ext, p_ext, default_after)
+    lift_p = gp + jnp.array([0.0, 0.0, LIFT_HEIGHT], gp.dtype)
+    lifted = state.lifted | (grasped_before & (jnp.sum((lift_p - p_e) ** 2) < params.grasp_tol ** 2))
+    use_lift = (new_mode == Mode.GRASPED) & ~lifted & ~has_p_ext
+    goal_p = jnp.where(has_p_ext, p_ext[:3], jnp.where(use_lift, lift_p, home.p_grip))
+    goal_r = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(use_lift, kin.r_grip, home.r_grip))
+    v_ext = twist_toward(goal_p, goal_r, p_e, kin.r_grip, params)
 
     dt = jnp.maximum(params.dt_plan, 1e-6)
-    v_search = potential_vector(p_ext_velocity(cmd_search, e_r, params), v_repf, params)
+    v_search = potential_vector(v_ext, v_repf, params)
     v_approach = potential_vector(v_attf, v_repf, params)
     v_escape = clip_twist(esc_v_p, params)
-    v_ga = jnp.concatenate([clip_norm((gp - e_r[:3]) / dt, params.v_max), jnp.zeros(3, e_r.dtype)])
-    v_grasped = jnp.where(grasped_before, p_ext_velocity(cmd_grasped, e_r, params), 0.0)
+    v_ga = jnp.concatenate([clip_norm((gp - p_e) / dt, params.v_max), jnp.zeros(3, p_e.dtype)])
+    v_grasped = jnp.where(grasped_before, v_ext, 0.0)
     v_p = jnp.stack([v_search, v_approach, v_escape, v_ga, v_grasped])[new_mode]
 
     # base motion
-    p_expected = jnp.where(new_mode == Mode.APPROACH, e_r[:3] + s_attf[:3], e_r[:3] + v_p[:3] * dt)
+    p_expected = jnp.where(new_mode == Mode.APPROACH, p_e + s_attf[:3], p_e + v_p[:3] * dt)
     drives = (new_mode == Mode.SEARCH) | (new_mode == Mode.APPROACH) | (new_mode == Mode.GRASPED)
     v_fwd, v_base = base_motion(p_expected, q, robot, params)
     v_fwd = jnp.where(drives, v_fwd, 0.0)

@@ -26,7 +26,7 @@ from ariojax.kinematics import forward_kinematics, jacobian, so3_log
 from ariojax.params import CameraParams, PlannerParams, RobotParams, camera_params, replace
 from ariojax.planner.attractive import attractive_vector
 from ariojax.planner.control import joint_rates, wheel_speeds
-from ariojax.planner.decision import decide
+from ariojax.planner.decision import decide, home_q
 from ariojax.planner.escape import escape
 from ariojax.planner.repulsive import pivot, repulsive_vector
 from ariojax.planner.types import (AttractiveState, Command, EscapeAction, Mode, Observation, PivotState,
@@ -105,7 +105,8 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     obs, bad_in = sanitize_observation(obs, state, robot, camera)
     q, t, target = obs.q, obs.t, obs.target
 
-    kin = forward_kinematics(q, robot)
+    both = jax.vmap(forward_kinematics, in_axes=(0, None))(jnp.stack([q, home_q(q, robot)]), robot)
+    kin, home = jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
     r_wrist = kin.r_cam
     e_r = jnp.concatenate([kin.p_grip, so3_log(kin.r_grip)])
     jac = jacobian(q, robot)
@@ -115,7 +116,7 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     v_repf, piv = pivot(r_wrist @ v_rep_cam, t, state.pivot, params)
     esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera)
 
-    dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t, obs.p_ext,
+    dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, home, q, t, obs.p_ext,
                  obs.has_p_ext, robot, params, camera)
     qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
     wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)

@@ -9,6 +9,7 @@ body_quat[i] in its parent, rotating about joint_axis[i] at its origin), with th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -154,7 +155,8 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     v_attf, s_attf, att = attractive_vector(target, e_cam, r_wrist, e_r, t, state.att, params, camera)
     v_rep_cam, d_min, n_px = repulsive_vector(depth, target.mask, params, camera, e_cam)
     v_repf, piv = pivot(r_wrist @ np.asarray(v_rep_cam, np.float64), t, state.pivot, params)
-    esc = escape(depth, target, v_repf, v_attf, r_wrist, e_cam, float(robot.gripper_width), params, camera)
+    esc = SimpleNamespace(**escape(depth, target, v_repf, v_attf, r_wrist, e_cam, float(robot.gripper_width),
+                                   params, camera))
 
     home_q = np.asarray(robot.q_home, np.float64).copy()
     home_q[0] = q[0]

@@ -118,10 +118,11 @@ def test_base_and_arm_do_not_add_up_twice(robot):
 
 def test_home_pose_keeps_base_yaw(robot):
     q = jnp.asarray([0.7, 0.3, -0.5, 1.0, 0.2, 0.1], F32)
-    home = decision.home_pose(q, robot)
+    home = decision.home_kinematics(q, robot)
     q_home = np.asarray(robot.q_home, float).copy()
     q_home[0] = 0.7
-    np.testing.assert_allclose(np.asarray(home)[:3], np_gripper_pose(q_home, robot)[:3], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(home.p_grip), np_gripper_pose(q_home, robot)[:3], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(home.r_grip), np_fk(q_home, robot).r_grip, atol=1e-5)
 
 
 def test_grasp_point_is_the_mask_point_closest_to_e(robot):
@@ -147,7 +148,12 @@ def test_grasp_point_is_the_mask_point_closest_to_e(robot):
                                atol=1e-5)
 
 
-def _random_case(rng, robot):
+@pytest.fixture(scope="module")
+def kin_fns(robot):
+    return (jax.jit(lambda q: forward_kinematics(q, robot)), jax.jit(lambda q: decision.home_kinematics(q, robot)))
+
+
+def _random_case(rng, robot, kin_fns):
     """Random decide() inputs covering every phase and transition."""
     q = np.asarray(robot.q_home, float) + rng.normal(size=6) * 0.2
     e_r = np_gripper_pose(q, robot)
@@ -178,8 +184,10 @@ def _random_case(rng, robot):
     p_ext = np.concatenate([e_r[:3] + rng.normal(size=3) * 0.3, rng.normal(size=3)])
     has_p_ext = bool(rng.random() < 0.5)
     target = _target(found, uv, d, mask)
+    kin = replace(kin_fns[0](jnp.asarray(q, F32)), p_grip=jnp.asarray(e_r[:3], F32))
+    home = kin_fns[1](jnp.asarray(q, F32))
     args = [state, target, jnp.asarray(depth), jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
-            jnp.asarray(v_repf, F32), esc, jnp.asarray(e_r, F32), jnp.asarray(r_wrist, F32), jnp.asarray(q, F32),
+            jnp.asarray(v_repf, F32), esc, kin, home, jnp.asarray(q, F32),
             jnp.asarray(t, F32), jnp.asarray(p_ext, F32), jnp.asarray(has_p_ext)]
     home_q = np.asarray(robot.q_home, float).copy()
     home_q[0] = q[0]
@@ -188,11 +196,11 @@ def _random_case(rng, robot):
     return args, np_args
 
 
-def test_decide_equals_reference_on_random_cases(robot, decide_jit):
+def test_decide_equals_reference_on_random_cases(robot, decide_jit, kin_fns):
     rng = np.random.default_rng(5)
     seen = set()
     for i in range(150):
-        args, np_args = _random_case(rng, robot)
+        args, np_args = _random_case(rng, robot, kin_fns)
         got = decide_jit(*args, PARAMS)
         want = ref.decide(*np_args, robot, PARAMS, CAM)
         seen.add((int(args[0].mode), int(got.mode)))
@@ -213,13 +221,14 @@ def test_phase_rules(robot, decide_jit):
     """Hand-made cases: appear -> APPROACH, near -> GRASP_APPROACH, lost -> SEARCH toward P_ext, escape hold."""
     q = jnp.asarray(robot.q_home)
     e_r = gripper_pose(q, robot)
-    r_wrist = forward_kinematics(q, robot).r_cam
+    kin = forward_kinematics(q, robot)
+    home = decision.home_kinematics(q, robot)
     z6, z3 = jnp.zeros(6, F32), jnp.zeros(3, F32)
     depth = jnp.zeros((CAM.height, CAM.width), F32)
     s0 = init_state(robot)
 
     def run(state, target, esc=_esc(), t=1.0, p_ext=z6, has=False, v_attf=z6):
-        return decide_jit(state, target, depth, v_attf, z6, z3, esc, e_r, r_wrist, q, jnp.asarray(t, F32),
+        return decide_jit(state, target, depth, v_attf, z6, z3, esc, kin, home, q, jnp.asarray(t, F32),
                           p_ext, jnp.asarray(has), PARAMS)
 
     far = _target(True, [40.0, 30.0], 0.6)
