@@ -31,6 +31,9 @@ Conventions (shared with the host path):
 - ``found``: at least ``min_area_px`` target pixels (depth-pixel units), a valid depth, and, when a
   :class:`ReachCheck` is given, the target point within ``reach`` of the shoulder (the paper: no
   inverse-kinematics solution -> target "does not exist").
+- ``mask``: the target's depth pixels; empty when the target is not in view (area below
+  ``min_area_px``), kept when ``found`` is False for want of depth or reach. Not-found fields:
+  ``uv`` = the principal point, the rest 0.
 - The batched path takes every in-range pixel as the target: scenes carry one target-coloured
   object (the host path's CamShift window separates several).
 """
@@ -324,7 +327,9 @@ def detect_target(rgb, depth, color: ColorRange, camera: CameraParams, min_area_
     depth0 = jnp.where(valid, depth, 0.0).astype(jnp.float32)
     d, n_d = masked_median(depth0, mask & valid)
     theta = plane_tilt(depth0, erode_mask(mask) & valid, camera)
-    found = (area >= min_area_px) & (n_d > 0)
+    in_view = area >= min_area_px
+    mask = mask & in_view
+    found = in_view & (n_d > 0)
     if reach is not None:
         found = found & in_reach(uv, d, camera, reach)
     return TargetObs(found=found,

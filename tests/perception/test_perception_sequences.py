@@ -113,7 +113,7 @@ def test_track_lost_when_target_leaves_view_and_recovered(scene, leave_frames, d
     for i, f in enumerate(leave_frames):
         if outside[i]:
             assert not bool(outs[i].found) and windows[i] is None and not bool(jo.found[i])
-            assert not np.any(outs[i].mask)
+            assert not np.any(outs[i].mask) and not np.any(jo.mask[i])
         if inside[i]:
             assert bool(outs[i].found) and bool(jo.found[i])
             assert np.linalg.norm(outs[i].uv - f.uv) < 1.0
