@@ -111,7 +111,6 @@ def back_project(model: ColorModel, bgr: np.ndarray) -> np.ndarray:
     hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
     if model.hsv_range is not None:
         return _in_hsv_range(hsv, model.hsv_range)
-    h_bins, s_bins = model.hist.shape
     bp = cv2.calcBackProject([hsv], [0, 1], model.hist, [0, 180, 0, 256], 1)
     gate = cv2.inRange(hsv, (0, model.s_min, model.v_min), (180, 255, 255))
     return bp & gate
