@@ -17,8 +17,8 @@ def family_summary(df: pd.DataFrame, by: str = "family") -> pd.DataFrame:
     out = pd.DataFrame({
         "episodes": g.size(),
         "success": g["success"].mean(),
-        "gripper_collision": g["contact_gripper"].mean(),
-        "arm_collision": g["contact_arm"].mean(),
+        "gripper_collision": g["gripper_contact"].mean(),
+        "arm_collision": g["robot_contact"].mean(),
         "t_grasp_median_s": g["t_grasp"].median(),
         "clearance_min_m": g["min_clearance"].min(),
         "clearance_median_m": g["min_clearance"].median(),

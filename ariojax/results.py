@@ -28,6 +28,17 @@ def config_digest(config: Mapping[str, Any]) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+def read_manifest(out: str | Path) -> dict | None:
+    """The manifest of a run directory, or None when there is none yet."""
+    path = Path(out) / MANIFEST
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: unreadable manifest ({e}); remove the directory or pick another --out") from None
+
+
 def open_run_dir(out: str | Path, config: Mapping[str, Any]) -> Path:
     """Create ``out`` (or reopen it for resuming); raise if it holds another configuration's run."""
     out = Path(out)

@@ -383,6 +383,31 @@ def load_family(path: str | FsPath) -> Family:
     return family_from_mapping(data, str(path))
 
 
+def scenario_dir() -> FsPath:
+    """Where the shipped family files live: the installed ``ariojax.scenarios`` package (built from
+    the repository's ``scenarios/``), else the repository's ``scenarios/`` folder."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("ariojax.scenarios")
+    if spec is not None and spec.submodule_search_locations:
+        for loc in spec.submodule_search_locations:
+            if (FsPath(loc) / "moving_target.toml").exists():
+                return FsPath(loc)
+    return FsPath(__file__).resolve().parent.parent / "scenarios"
+
+
+def resolve_family_path(name: str | FsPath) -> FsPath:
+    """A family file path, or the name of a shipped family (``gap`` -> scenarios/gap.toml)."""
+    p = FsPath(name)
+    if p.exists() or p.suffix == ".toml":
+        return p
+    cand = scenario_dir() / f"{name}.toml"
+    if cand.exists():
+        return cand
+    known = sorted(x.stem for x in scenario_dir().glob("*.toml"))
+    raise ValueError(f"{name}: no such family file, and not a shipped family (known: {', '.join(known)})")
+
+
 # ----------------------------------------------------------------------------- sampling (JAX)
 
 def _key_for(key, path: str):

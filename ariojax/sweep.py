@@ -1,0 +1,250 @@
+"""Batch robustness sweeps: many randomized closed-loop episodes per family, resumable, sharded.
+
+``run_sweep`` samples each family's scenes (``ariojax.scenario.sample``), runs them through the MJX
+closed loop (``ariojax.sim.rollout``; ``plan_step`` inside, never reimplemented) in chunks, and writes
+one Parquet row per episode: family, seed, scene index, scene parameters, planner parameters, metrics.
+
+- Determinism: scene ``i`` of a family is sampled from ``fold_in(family_key(seed), i)`` and simulated
+  with its own key, so the rows do not depend on the chunk size, the number of devices, or on
+  whether the run was interrupted.
+- Resume: every chunk is a Parquet file written atomically; rerunning the same command skips the
+  chunks on disk (a run killed mid-chunk loses that chunk only). The manifest pins the
+  configuration (``ariojax.results``).
+- Sharding: the scene axis of a chunk is split over all local devices with ``jax.sharding``
+  (chunk sizes are rounded to a multiple of the device count; one device works the same way).
+- All families of one sweep share one compiled model (``scenario.merged_spec``) and, when their
+  horizons agree, one compiled rollout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import time
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+from ariojax import results, scenario as sc
+from ariojax.params import PlannerParams, params_to_toml, replace
+from ariojax.robot import load_camera_params
+
+CPU_CHUNK = 16          # scenes per chunk on CPU (compile and memory stay small)
+GPU_MEM_FRACTION = 0.5  # share of free accelerator memory one chunk may take
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """What a sweep runs (host settings; hashed into the manifest)."""
+
+    families: tuple[str, ...]
+    n: int
+    seed: int = 0
+    width: int = 80
+    height: int = 60
+    chunk: int | None = None
+    horizon_s: float | None = None      # override every family's horizon (e.g. a quick demo)
+
+    def __post_init__(self):
+        if self.n < 1:
+            raise ValueError(f"--n must be >= 1, got {self.n}")
+        if self.width < 4 or self.height < 3:
+            raise ValueError(f"resolution {self.width}x{self.height} is too small (at least 4x3)")
+        if self.chunk is not None and self.chunk < 1:
+            raise ValueError(f"--chunk must be >= 1, got {self.chunk}")
+
+
+def file_digest(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def per_scene_bytes(width: int, height: int, n_geoms: int) -> int:
+    """Rough peak memory of one scene in flight (mjx.ray materialises geoms x pixels, plus physics)."""
+    return int(width * height * n_geoms * 4 * 6 + 4e6)
+
+
+def auto_chunk(n: int, n_devices: int, width: int, height: int, n_geoms: int) -> int:
+    """Scenes per chunk: sized to the accelerator's free memory, CPU_CHUNK on CPU; a device multiple."""
+    dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        c = CPU_CHUNK
+    else:
+        stats = dev.memory_stats() or {}
+        free = stats.get("bytes_limit", 16e9) - stats.get("bytes_in_use", 0)
+        c = int(GPU_MEM_FRACTION * free * n_devices // per_scene_bytes(width, height, n_geoms))
+        c = max(1, min(c, 16384 * n_devices))
+    c = min(c, max(n, 1))
+    return int(math.ceil(c / n_devices) * n_devices)
+
+
+def param_columns(params: PlannerParams) -> dict[str, float]:
+    """The planner parameters of a run, one column each (prefix ``p_``)."""
+    return {f"p_{f.name}": float(np.asarray(getattr(params, f.name)))
+            for f in dataclasses.fields(params) if not f.metadata.get("static")}
+
+
+def scene_columns(scenes) -> dict[str, np.ndarray]:
+    """The sampled parameters of each scene worth filtering on (prefix ``s_``)."""
+    g = lambda x: np.asarray(jax.device_get(x))  # noqa: E731
+    p0 = g(scenes.target.path.p0)
+    act = g(scenes.obstacles.active)
+    cols = {"s_target_x": p0[:, 0], "s_target_y": p0[:, 1], "s_target_z": p0[:, 2],
+            "s_target_motion": g(scenes.target.path.kind), "s_target_speed": g(scenes.target.path.speed),
+            "s_n_obstacles": act.sum(axis=1) if act.ndim == 2 else np.zeros(len(p0), int),
+            "s_base_yaw": g(scenes.base)[:, 2]}
+    for f in ("noise_k", "drop_p", "uv_noise_px", "miss_p", "delay_ticks"):
+        cols[f"s_{f}"] = g(getattr(scenes.sensor, f))
+    return cols
+
+
+def metric_columns(metrics) -> dict[str, np.ndarray]:
+    return {k: np.asarray(jax.device_get(v)) for k, v in vars(metrics).items()}
+
+
+def _mesh() -> Mesh:
+    return Mesh(np.array(jax.devices()), ("scenes",))
+
+
+def make_batch_runner(world, camera, horizon_s: float, dt_plan: float, params_batched: bool = False):
+    """jit(vmap(rollout)) over (scenes, keys), params shared (or batched on axis 0 with the scenes)."""
+    from ariojax.sim.rollout import RolloutConfig, make_rollout
+
+    cfg = RolloutConfig(horizon_s=horizon_s, dt_plan=dt_plan)
+    cfg = dataclasses.replace(cfg, record_every=max(cfg.n_ticks, 1))
+    rollout = make_rollout(world, camera, cfg)
+
+    def episode(scene, params, key):
+        metrics, _ = rollout(scene, params, key)
+        return metrics
+
+    return jax.jit(jax.vmap(episode, in_axes=(0, 0 if params_batched else None, 0))), cfg
+
+
+def shard(tree, mesh: Mesh):
+    """Put a batch pytree on the mesh, split along its leading (scene) axis."""
+    sharding = NamedSharding(mesh, P("scenes"))
+    return jax.device_put(tree, sharding)
+
+
+def episode_keys(fam_key, start: int, n: int):
+    """The physics/sensor key of each episode (a stream apart from the sampling keys)."""
+    return sc.scene_keys(jax.random.fold_in(fam_key, 0x5EED), n, start)
+
+
+def pad_to(tree, n: int):
+    """Pad a batch pytree to ``n`` along axis 0 by repeating its last entry."""
+    def f(x):
+        k = n - x.shape[0]
+        return x if k == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)], axis=0)
+    return jax.tree.map(f, tree)
+
+
+def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None = None,
+              progress: bool = True, stop_after_chunks: int | None = None,
+              log: Callable[[str], None] = print, validate: bool = True):
+    """Run (or resume) a sweep into ``out``; return the episode table (pandas DataFrame).
+
+    ``stop_after_chunks`` stops after that many newly computed chunks (tests use it to simulate an
+    interrupted run).
+    """
+    from ariojax.robot import load_robot_params
+    from ariojax.sim.scene import build_world
+
+    params = PlannerParams() if params is None else params
+    families = [sc.load_family(f) for f in config.families]
+    names = [f.name for f in families]
+    if len(set(names)) != len(names):
+        raise ValueError(f"family names must be unique in one sweep, got {names}")
+    robot = load_robot_params()
+    spec = sc.merged_spec(families)
+    n_dev = len(jax.devices())
+    out = Path(out)
+    manifest_cfg = {"families": {f.name: file_digest(p) for f, p in zip(families, config.families)},
+                    "n": config.n, "seed": config.seed, "resolution": f"{config.width}x{config.height}",
+                    "horizon_s": config.horizon_s, "params": params_to_toml(params)}
+    prev = results.read_manifest(out)
+    chunk = config.chunk or (prev or {}).get("config", {}).get("chunk")
+    if chunk is None:
+        n_geoms = 24 + spec.n_obstacles
+        chunk = auto_chunk(config.n, n_dev, config.width, config.height, n_geoms)
+    chunk = int(math.ceil(chunk / n_dev) * n_dev)
+    manifest_cfg["chunk"] = chunk
+    results.open_run_dir(out, manifest_cfg)
+
+    camera = load_camera_params(width=config.width, height=config.height)
+    world = None
+    runners: dict[float, Callable] = {}
+    mesh = _mesh()
+    pcols = param_columns(params)
+    n_chunks = math.ceil(config.n / chunk)
+    todo = [(fi, k) for fi in range(len(families)) for k in range(n_chunks)
+            if not results.chunk_done(results.chunk_file(out, families[fi].name, k))]
+    total = len(families) * config.n
+    done_scenes = total - sum(min(chunk, config.n - k * chunk) for _, k in todo)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=total, initial=done_scenes, unit="scene", desc="sweep", dynamic_ncols=True)
+    successes, counted, new_chunks = 0, 0, 0
+    t_start = time.perf_counter()
+    for fi, k in todo:
+        if stop_after_chunks is not None and new_chunks >= stop_after_chunks:
+            break
+        fam = families[fi]
+        horizon = config.horizon_s or fam.horizon_s
+        if world is None:
+            world = build_world(spec)
+        if horizon not in runners:
+            runners[horizon], _ = make_batch_runner(world, camera, horizon, float(params.dt_plan))
+        start, count = k * chunk, min(chunk, config.n - k * chunk)
+        key = sc.family_key(config.seed, fam)
+        scenes = sc.sample(fam, key, count, robot, start=start, spec=spec)
+        keys = episode_keys(key, start, count)
+        if validate:
+            from ariojax.sim.validate import validate_scenes
+            validate_scenes(world, scenes, name=f"{fam.source}: scene")
+        batch_scenes, batch_keys = pad_to(scenes, chunk), pad_to(keys, chunk)
+        metrics = runners[horizon](shard(batch_scenes, mesh), params, shard(batch_keys, mesh))
+        metrics = jax.tree.map(lambda x: np.asarray(jax.device_get(x))[:count], metrics)
+        cols = {"family": np.array([fam.name] * count), "seed": np.full(count, config.seed),
+                "scene": np.arange(start, start + count), **scene_columns(scenes), **pcols,
+                **metric_columns(metrics)}
+        results.write_chunk(results.chunk_file(out, fam.name, k), cols)
+        new_chunks += 1
+        successes += int(np.sum(metrics.success))
+        counted += count
+        if bar is not None:
+            bar.update(count)
+            rate = counted / max(time.perf_counter() - t_start, 1e-9)
+            bar.set_postfix(scenes_per_s=f"{rate:.2f}", success=f"{successes / counted:.0%}")
+    if bar is not None:
+        bar.close()
+    paths = [results.chunk_file(out, f.name, k) for f in families for k in range(n_chunks)]
+    missing = [p for p in paths if not p.exists()]
+    if missing:
+        log(f"sweep stopped with {len(missing)} chunk(s) to go; rerun the same command to resume")
+        return None
+    table = results.gather(paths, out / "episodes.parquet")
+    return table.to_pandas()
+
+
+def default_demo_families() -> list[Path]:
+    """The paper's four experiment families, as shipped with the package."""
+    d = sc.scenario_dir()
+    return [d / f"{n}.toml" for n in ("moving_target", "dynamic_obstacle", "gap", "wall_up")]
+
+
+def summarize(df, out: Path, title: str = "Robustness sweep", log: Callable[[str], None] = print) -> Path:
+    """Print the summary table and write the report; return the report's path."""
+    from ariojax.report import family_summary, print_table, sweep_report
+
+    print_table(family_summary(df), title=title)
+    path = sweep_report(df, out, title=title)
+    log(f"episodes: {out / 'episodes.parquet'}")
+    log(f"report:   {path}")
+    return path
