@@ -8,7 +8,81 @@ one-line error and exit status 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
+
+_CPU_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"  # vmapped mjx.step hang on CPU
+
+
+def _setup_jax() -> None:
+    """XLA flags and the persistent compilation cache (set before JAX is first imported)."""
+    if _CPU_FLAG not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _CPU_FLAG).strip()
+    import jax
+
+    cache = Path(os.environ.get("ARIOJAX_CACHE", Path.home() / ".cache" / "ariojax" / "jax"))
+    jax.config.update("jax_compilation_cache_dir", str(cache))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--params", type=Path, default=None, help="PlannerParams overrides (TOML)")
+
+
+def _add_sweep_arguments(p: argparse.ArgumentParser, default_n: int, default_res: str) -> None:
+    p.add_argument("--n", type=int, default=default_n, help="scenes per family")
+    p.add_argument("--out", type=Path, default=None, help="output directory (resumable)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resolution", default=default_res, help="depth resolution WxH, e.g. 160x120")
+    p.add_argument("--chunk", type=int, default=None, help="scenes per chunk (default: sized to the device)")
+    p.add_argument("--horizon", type=float, default=None, help="episode length override, s")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-validate", action="store_true", help="skip the host-side scene checks")
+    _add_common(p)
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--resolution: expected WxH like 160x120, got {text!r}") from None
+    return w, h
+
+
+def _run_sweep(args, families, title: str) -> int:
+    from ariojax.params import load_params
+    from ariojax.scenario import resolve_family_path
+    from ariojax.sweep import SweepConfig, run_sweep, summarize
+
+    w, h = _resolution(args.resolution)
+    paths = tuple(str(resolve_family_path(f)) for f in families)
+    cfg = SweepConfig(families=paths, n=args.n, seed=args.seed, width=w, height=h, chunk=args.chunk,
+                      horizon_s=args.horizon)
+    df = run_sweep(cfg, args.out, load_params(args.params), progress=not args.no_progress,
+                   validate=not args.no_validate)
+    if df is None:
+        return 1
+    summarize(df, args.out, title=title)
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``ariojax sweep FAMILY.toml... --n N --out DIR``: batch robustness sweep -> Parquet + report; resumable."""
+    if args.out is None:
+        raise ValueError("--out DIR is required")
+    return _run_sweep(args, args.families, "ariojax sweep")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """``ariojax demo``: a small CPU sweep of the paper's four experiment families (the README's main job)."""
+    from ariojax.sweep import default_demo_families
+
+    if args.out is None:
+        args.out = Path("ariojax-demo")
+    print(f"ariojax demo: {args.n} scenes x 4 families (the paper's experiments I-III) at "
+          f"{args.resolution}, {args.horizon} s episodes; first run compiles for a few minutes")
+    return _run_sweep(args, [str(p) for p in default_demo_families()], "ariojax demo")
 
 
 def cmd_robot(args: argparse.Namespace) -> int:
@@ -22,6 +96,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ariojax", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
+    p = sub.add_parser("sweep", help="batch robustness sweep over scenario families", description=cmd_sweep.__doc__)
+    p.add_argument("families", nargs="+", help="family TOML files (or names of shipped families)")
+    _add_sweep_arguments(p, default_n=64, default_res="160x120")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("demo", help="small CPU sweep of the paper's scenarios (the README's main job)",
+                       description=cmd_demo.__doc__)
+    _add_sweep_arguments(p, default_n=4, default_res="40x30")
+    p.set_defaults(func=cmd_demo, horizon=12.0)
+
     from hw.session import add_robot_arguments
     p = sub.add_parser("robot", help="run the on-robot loop (--driver sim|replay|realsense)",
                        description=cmd_robot.__doc__)
@@ -33,6 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ariojax`` console script."""
     args = build_parser().parse_args(argv)
+    _setup_jax()
     try:
         return int(args.func(args) or 0)
     except ValueError as e:
