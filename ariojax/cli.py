@@ -91,6 +91,29 @@ def cmd_robot(args: argparse.Namespace) -> int:
     return run_robot_command(args)
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    """``ariojax run SCENARIO.toml --out DIR``: one closed-loop episode in the MJX world (ariojax.sim):
+    prints the metrics, writes metrics.json, trajectory.npz, trajectory.png and, with --video,
+    episode.gif (wrist depth | wrist RGB | external view)."""
+    from ariojax.sim.episode import run_episode
+    result = run_episode(args.scenario, args.out, seed=args.seed, params_path=args.params, video=args.video,
+                         width=args.width, height=args.height, horizon_s=args.horizon)
+    print(f"success: {result['metrics']['success']}")
+    return 0
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``ariojax run``."""
+    p.add_argument("scenario", help="scenario TOML (fixed values, or a family file: one scene is sampled)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--seed", type=int, default=None, help="episode seed (sensor noise; family sampling)")
+    p.add_argument("--params", default=None, help="PlannerParams overrides (TOML)")
+    p.add_argument("--video", action="store_true", help="also write episode.gif")
+    p.add_argument("--width", type=int, default=None, help="depth image width (default: the scenario's)")
+    p.add_argument("--height", type=int, default=None, help="depth image height (default: the scenario's)")
+    p.add_argument("--horizon", type=float, default=None, help="episode length, s (default: the scenario's)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``ariojax`` argument parser with every subcommand registered."""
     parser = argparse.ArgumentParser(prog="ariojax", description=__doc__.splitlines()[0])
@@ -105,6 +128,11 @@ def build_parser() -> argparse.ArgumentParser:
                        description=cmd_demo.__doc__)
     _add_sweep_arguments(p, default_n=4, default_res="40x30")
     p.set_defaults(func=cmd_demo, horizon=12.0)
+
+    p = sub.add_parser("run", help="one closed-loop episode in the MJX world: metrics, plot, optional video",
+                       description=cmd_run.__doc__)
+    add_run_arguments(p)
+    p.set_defaults(func=cmd_run)
 
     from hw.session import add_robot_arguments
     p = sub.add_parser("robot", help="run the on-robot loop (--driver sim|replay|realsense)",

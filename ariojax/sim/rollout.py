@@ -261,10 +261,10 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
                                region.open_max)
             yaw = d.qpos[idx.chain_qpos[0]]
             ctrl = actuation.controls(qdot, v, w, finger, yaw, nu, idx.chain_act, idx.base_xy_act, idx.finger_act)
+            opening = jnp.min(d.qpos[idx.finger_qpos])  # jaw opening at time t
             d = mjx.step(model, d.replace(ctrl=ctrl, mocap_pos=mp, mocap_quat=mq))
             # after the step, d's kinematics are those at time t (start of the step)
             g_pos, g_rot, g_quat = grip_frame(d)
-            opening = jnp.min(d.qpos[idx.finger_qpos])
             inside = grasp.in_grasp_region(region, g_pos, g_rot, t_shape, t_size, tp, t_rot, opening)
             attach = close & ~gs.attached & inside
             rp, rq = grasp.relative_pose(g_pos, g_rot, g_quat, tp, tq)

@@ -164,8 +164,8 @@ def park_position(slot: int) -> np.ndarray:
     return np.array([PARK_SPACING * (slot + 1), 0.0, PARK_Z])
 
 
-def build_world(spec: SceneSpec = SceneSpec(), robot_xml: str | FsPath | None = None) -> World:
-    """Compose the ARIO MJCF with the scene bodies, compile, ``mjx.put_model`` once (host)."""
+def compose_spec(spec: SceneSpec, robot_xml: str | FsPath | None = None) -> mujoco.MjSpec:
+    """The ARIO MJCF plus the scene bodies (table, target, obstacle slots), as an MjSpec (host)."""
     path = robot_io.model_path() if robot_xml is None else FsPath(robot_xml)
     if not path.is_file():
         raise ValueError(f"{path}: ARIO model file not found")
@@ -175,7 +175,13 @@ def build_world(spec: SceneSpec = SceneSpec(), robot_xml: str | FsPath | None = 
     _add_body(wb, "target", spec.target_shape, 0, 0, (0.0, 0.0, PARK_Z))
     for i, shape in enumerate(spec.obstacle_shapes):
         _add_body(wb, f"obstacle_{i}", shape, 0, 1, park_position(i))
-    m = mspec.compile()
+    return mspec
+
+
+def build_world(spec: SceneSpec = SceneSpec(), robot_xml: str | FsPath | None = None) -> World:
+    """Compose the ARIO MJCF with the scene bodies, compile, ``mjx.put_model`` once (host)."""
+    path = robot_io.model_path() if robot_xml is None else FsPath(robot_xml)
+    m = compose_spec(spec, path).compile()
     if m.nmat == 0:
         raise ValueError(f"{path}: the model needs at least one material (mjx.ray indexes mat_rgba)")
     gid = lambda n: int(mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n))  # noqa: E731
@@ -192,6 +198,21 @@ def build_world(spec: SceneSpec = SceneSpec(), robot_xml: str | FsPath | None = 
                  table_mocap=mocap("table"), target_mocap=mocap("target"),
                  obstacle_mocap=np.array([mocap(f"obstacle_{i}") for i in range(n_obs)], np.int32),
                  grip_body=grip_body, source=str(path))
+
+
+def compile_scene(world: World, scene: Scene) -> mujoco.MjModel:
+    """Host: a MuJoCo C model compiled with one (unbatched) scene's sizes and colours in the MJCF, so
+    its bounding volumes (used by ``mj_multiRay`` and C collision) fit them; same geom/body ids as
+    ``world.mj_model``. Inactive objects get alpha 0 (invisible to rays, as in ``scene_model``)."""
+    mspec = compose_spec(world.spec, world.source)
+    names = ["table", "target"] + [f"obstacle_{i}" for i in range(world.spec.n_obstacles)]
+    for name, b in zip(names, scene_bodies(scene)):
+        g = mspec.geom(f"{name}_geom")
+        g.size = np.asarray(b.size, float)
+        rgba = np.asarray(b.rgba, float).copy()
+        rgba[3] *= float(bool(np.asarray(b.active)))
+        g.rgba = rgba
+    return mspec.compile()
 
 
 # ----------------------------------------------------------------------------- geometry helpers
