@@ -14,7 +14,9 @@ real failure the watchdog must turn into a safe stop:
   (a frozen sensor re-stamped by the host);
 - ``delay_at``: the driver blocks for ``delay_s`` inside ``read_frame`` (``wait_until`` on the inner
   clock: a simulator advances its time, hardware sleeps): a missed deadline;
-- ``sigint_at``: the process receives SIGINT (Ctrl-C) inside ``read_frame``.
+- ``sigint_at``: the process receives SIGINT (Ctrl-C) inside ``read_frame``;
+- ``nan_joints_at``: ``read_joints`` returns a NaN joint position (a failed encoder read);
+- ``mm_depth_at``: the depth comes in millimetres (a unit bug at the boundary).
 
 The wrapper records every call (:attr:`calls`) and the velocities last commanded
 (:attr:`last_qdot`, :attr:`last_wheels`; a ``stop`` sets them to zero), so tests can check that a
@@ -47,6 +49,8 @@ class Faults:
     delay_at: int | None = None
     delay_s: float = 2.0
     sigint_at: int | None = None
+    nan_joints_at: int | None = None
+    mm_depth_at: int | None = None
 
 
 class FaultyDriver:
@@ -95,6 +99,8 @@ class FaultyDriver:
             frame = dataclasses.replace(frame, depth=self._frozen.depth, color=self._frozen.color)
         if f.stale_at == k:
             frame = dataclasses.replace(frame, t_color=frame.t_color - f.stale_s, t_depth=frame.t_depth - f.stale_s)
+        if f.mm_depth_at == k:
+            frame = dataclasses.replace(frame, depth=(frame.depth * 1000.0).astype(np.float32))
         if f.nan_depth_at == k:
             depth = frame.depth.copy()
             depth[self._rng.random(depth.shape) < f.nan_fraction] = np.nan
@@ -102,7 +108,12 @@ class FaultyDriver:
         return frame
 
     def read_joints(self):
-        return self.inner.read_joints()
+        js = self.inner.read_joints()
+        if self.faults.nan_joints_at == self.tick:
+            q = js.q.copy()
+            q[2] = np.nan
+            js = dataclasses.replace(js, q=q)
+        return js
 
     def read_odometry(self):
         return self.inner.read_odometry()

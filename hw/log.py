@@ -86,6 +86,7 @@ SCHEMAS: dict[str, dict] = {
                       target={"type": ["object", "null"]}, p_ext=_VEC, has_p_ext={"type": "boolean"},
                       command={"type": ["object", "null"]}, info={"type": ["object", "null"]},
                       timing={"type": "object"}, reason={"type": ["string", "null"]},
+                      sim={"type": "object", "description": "simulator ground truth (sim driver only)"},
                       nonfinite={"type": "array", "items": {"type": "string"}}),
     TOPIC_EXEC: _obj("ariojax.Exec", "A command sent to the actuators",
                      t={"type": "number"}, cycle={"type": "integer"}, qdot=_VEC, wheels=_VEC,

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import signal
 import threading
 import time
@@ -101,10 +102,21 @@ def make_observation_np(depth: np.ndarray, target: TargetObs, q, t: float, p_ext
                        has_p_ext=np.bool_(has))
 
 
+@functools.lru_cache(maxsize=None)
+def jitted_plan_step() -> Callable:
+    """``jax.jit(plan_step)`` over (state, obs, params, robot, camera), one per process: sessions of the
+    same shapes share its compilation (and JAX's persistent cache, when enabled, across processes)."""
+    return jax.jit(plan_step)
+
+
 def compile_step(params: PlannerParams, robot: RobotParams, camera: CameraParams
                  ) -> tuple[Callable, float]:
-    """``plan_step`` jitted over (state, obs) for this session, compiled by a warm-up call -> (step, seconds)."""
-    step = jax.jit(lambda state, obs: plan_step(state, obs, params, robot, camera))
+    """The session's step ``(state, obs) -> (state, Command, StepInfo)``, compiled by warm-up calls on an
+    observation of the session's exact shapes and dtypes -> (step, seconds the warm-up took)."""
+    jitted = jitted_plan_step()
+
+    def step(state, obs):
+        return jitted(state, obs, params, robot, camera)
     obs = make_observation_np(np.zeros((camera.height, camera.width), np.float32), not_found(camera),
                               np.asarray(robot.q_home, np.float64), 0.0, None)
     t = time.perf_counter()
@@ -112,6 +124,11 @@ def compile_step(params: PlannerParams, robot: RobotParams, camera: CameraParams
     obs = dataclasses.replace(obs, has_p_ext=np.bool_(True))
     jax.block_until_ready(step(init_state(robot), obs))
     return step, time.perf_counter() - t
+
+
+def compiled_variants() -> int:
+    """How many compiled variants the shared jitted plan_step holds (tests: a session adds none)."""
+    return jitted_plan_step()._cache_size()
 
 
 def command_np(cmd: Command) -> dict:
@@ -196,6 +213,8 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
     if not (dt_plan > 0 and dt_exec > 0):
         raise ValueError(f"LoopConfig: dt_plan and dt_exec must be positive, got {dt_plan}, {dt_exec}")
     step, compile_s = compile_step(params, robot, camera)
+    if perception.warm_up is not None:
+        perception.warm_up(camera)
     writer = hwlog.SessionWriter(log_dir, fsync=cfg.fsync) if log_dir is not None else None
 
     def log(topic, t, payload, seq=0):
@@ -240,6 +259,9 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
             js = driver.read_joints()
             od = driver.read_odometry()
             now = float(driver.now())
+            truth = getattr(driver, "ground_truth", None)
+            if callable(truth):  # simulator truth, logged for analysis only
+                rec["sim"] = truth()
         except (KeyboardInterrupt, EndOfStream):
             raise
         except Exception as e:
@@ -253,6 +275,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
         rec["odom"] = None if od is None else [od.x, od.y, od.yaw]
         if frame is not None:
             rec["frame"] = {"seq": int(frame.seq), "t_color": float(frame.t_color), "t_depth": float(frame.t_depth)}
+
         depth = None if frame is None else frame.depth
         color = None if frame is None else frame.color
 
@@ -271,7 +294,8 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
         wstate, r = wd.check_deadline(wstate, now, t_tick, dt_plan, cfg.watchdog)
         if r:
             return stop_tick(r)
-        wstate, r = wd.check_frame(wstate, frame, now, dt_plan, cfg.watchdog)
+        moving = bool(np.any(latest["qdot"] != 0) or np.any(latest["wheels"] != 0))
+        wstate, r = wd.check_frame(wstate, frame, now, dt_plan, cfg.watchdog, moving)
         if r:
             return stop_tick(r)
         r = wd.check_finite(**{"frame.depth": depth, "joints.q": js.q, "odometry": rec["odom"]})
@@ -288,7 +312,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
             return stop_tick(f"invalid input: {e}")
         c2 = time.perf_counter()
         rec["target"] = target_dict(target)
-        r = wd.check_finite(**{"target": [target.uv, target.d, target.wh, target.phi, target.theta]})
+        r = wd.check_finite(**{f"target.{n}": getattr(target, n) for n in ("uv", "d", "wh", "phi", "theta")})
         if r:
             return stop_tick(r)
         pose = p_ext_fn() if p_ext_fn is not None else (socket_pose if socket_pose is not None else p_ext)

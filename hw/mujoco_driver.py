@@ -148,8 +148,16 @@ class MujocoDriver:
         self._sense = _jitted_sense()
         self._set_mocap(0.0)
         mujoco.mj_forward(m, d)
+        self._warm_up()
         self._wall0 = wall()
         self.steps = 0
+
+    def _warm_up(self) -> None:
+        """Compile the jitted helpers now (not in the first control cycle)."""
+        g_pos, g_rot, g_quat = self._grip()
+        _, tp, tq = self._set_mocap(0.0)
+        self._post(self.scene, self._gs, g_pos, g_rot, g_quat, tp, tq, np.float32(0.0), np.bool_(False))
+        self._sense(np.zeros((self.camera.height, self.camera.width), np.float32), self._key, self.scene.sensor)
 
     # ------------------------------------------------------------------ clock
     def now(self) -> float:
@@ -278,6 +286,13 @@ class MujocoDriver:
     def commanded(self) -> tuple[np.ndarray, float, float]:
         """The executing command: (qdot (6,), forward speed m/s, yaw rate rad/s)."""
         return self._qdot.copy(), self._v, self._w
+
+    def ground_truth(self) -> dict:
+        """Simulator truth for the log: target and gripper centre (world), base pose, attached, grasped."""
+        x, y = (float(v) for v in self.d.qpos[self.idx.base_xy_qpos])
+        return {"target": self.target_position(), "grip": self.grip_position(),
+                "base": [x, y, float(self.d.qpos[self.idx.chain_qpos[0]])], "attached": self.attached,
+                "grasped": self.grasped, "sim_time": float(self.d.time)}
 
     def target_position(self) -> np.ndarray:
         """The target's world position (3,)."""

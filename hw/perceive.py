@@ -28,12 +28,14 @@ from hw.driver import Frame
 
 @dataclasses.dataclass(frozen=True)
 class Perception:
-    """A perception stage: name, ``fn(state, frame, camera) -> (state, TargetObs)``, initial state, log info."""
+    """A perception stage: name, ``fn(state, frame, camera) -> (state, TargetObs)``, initial state, log info,
+    and ``warm_up(camera)`` (compile before the robot moves) or None."""
 
     name: str
     fn: Callable[[Any, Frame, CameraParams], tuple[Any, TargetObs]]
     state: Any = None
     info: dict = dataclasses.field(default_factory=dict)
+    warm_up: Callable[[CameraParams], None] | None = None
 
 
 def as_target(t: TargetObs, camera: CameraParams) -> TargetObs:
@@ -88,7 +90,10 @@ def ground_truth_perception(min_px: int = 3, fit_theta: bool = True) -> Percepti
         if frame.segmentation is None:
             raise ValueError("frame.segmentation: ground-truth perception needs a simulator frame with a target mask")
         return state, as_target(jax.device_get(detect(frame.segmentation, frame.depth, camera)), camera)
-    return Perception("ground_truth", fn, None, {"min_px": int(min_px), "fit_theta": bool(fit_theta)})
+    def warm_up(camera: CameraParams) -> None:
+        z = np.zeros((camera.height, camera.width))
+        jax.block_until_ready(detect(z.astype(bool), z.astype(np.float32), camera))
+    return Perception("ground_truth", fn, None, {"min_px": int(min_px), "fit_theta": bool(fit_theta)}, warm_up)
 
 
 # ----------------------------------------------------------------------------- recorded

@@ -172,7 +172,7 @@ def loop_config(header: dict):
 
 
 def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | None = None):
-    """Replay a recorded session through the loop -> (LoopResult, ReplayDriver, Session).
+    """Replay a recorded session through the loop -> (LoopResult, ReplayDriver, Session, replayed cycle records).
 
     perception 'logged' feeds the recorded targets; 'camshift' re-runs the recorded CamShift
     tracker on the recorded colour images (the session must have logged colour every cycle).
@@ -192,7 +192,29 @@ def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | N
         stage = camshift_perception(*color_model_from_info(info))
     else:
         raise ValueError(f"perception: expected 'logged' or 'camshift', got {perception!r}")
+    records: list[dict] = []
     result = run_loop(driver, params, robot, camera, stage, loop_config(session.header), log_dir=log_dir,
                       p_ext_fn=driver.recorded_p_ext, scenario=session.header.get("scenario"),
-                      driver_name="replay", session_extra={"replay_of": str(hwlog.log_path(path))})
-    return result, driver, session
+                      driver_name="replay", session_extra={"replay_of": str(hwlog.log_path(path))},
+                      on_cycle=lambda k, rec: records.append(rec))
+    return result, driver, session, records
+
+
+def command_bits(cmd: dict | None) -> bytes | None:
+    """A command's exact bits: qdot, wheels, v_base as float32 bytes, gripper, mode (None stays None)."""
+    if cmd is None:
+        return None
+    f32 = lambda x: np.asarray([np.nan if v is None else v for v in np.asarray(x, object).tolist()],  # noqa: E731
+                               np.float32).tobytes()
+    return f32(cmd["qdot"]) + f32(cmd["wheels"]) + f32(cmd["v_base"]) + bytes([bool(cmd["gripper"]),
+                                                                                 int(cmd["mode"]) & 0xFF])
+
+
+def compare_commands(session: Session, replayed: list[dict]) -> dict:
+    """Bitwise comparison of the recorded cycles' commands with a replay's -> {compared, equal, first_mismatch}."""
+    rec = [command_bits(c.record.get("command")) for c in session.cycles]
+    rep = [command_bits(r.get("command")) for r in replayed]
+    n = max(len(rec), len(rep))
+    equal = sum(1 for a, b in zip(rec, rep) if a == b)
+    first = next((i for i in range(n) if i >= len(rec) or i >= len(rep) or rec[i] != rep[i]), None)
+    return {"compared": n, "equal": equal, "first_mismatch": first}  # a missing cycle counts as a mismatch

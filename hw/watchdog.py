@@ -9,7 +9,8 @@ Rules (all bounds in :class:`WatchdogConfig`):
 - stale frame: the newest frame is older than ``stale_periods`` planner periods (a dropped frame
   within that age only holds the previous command);
 - frozen camera: the same frame (same ``seq`` or same timestamp) returned ``frozen_repeats`` times
-  in a row, or bit-identical pixels with new timestamps ``frozen_pixel_repeats`` times in a row;
+  in a row, or bit-identical pixels with new timestamps ``frozen_pixel_repeats`` times in a row
+  while the robot is commanded to move;
 - deadline: a planner cycle reads its inputs more than ``deadline_periods`` periods after its tick
   (a slow previous cycle or a blocking driver) ``max_missed`` times in a row, or once more than
   ``max_overrun_periods`` periods after it;
@@ -26,12 +27,15 @@ import numpy as np
 from hw.driver import Frame
 
 
+TIME_EPS = 1e-6  # s: clock comparisons tolerate float round-off of accumulated simulation time
+
+
 @dataclasses.dataclass(frozen=True)
 class WatchdogConfig:
     """Bounds of the watchdog's rules (see the module docstring)."""
 
     stale_periods: float = 2.0
-    frozen_repeats: int = 3
+    frozen_repeats: int = 2
     frozen_pixel_repeats: int = 8
     deadline_periods: float = 0.5
     max_missed: int = 3
@@ -60,24 +64,29 @@ def frame_digest(frame: Frame) -> bytes:
 
 
 def check_frame(state: WatchdogState, frame: Frame | None, now: float, dt_plan: float,
-                cfg: WatchdogConfig) -> tuple[WatchdogState, str | None]:
-    """Stale / frozen test of this tick's frame (None = nothing new arrived)."""
+                cfg: WatchdogConfig, moving: bool = True) -> tuple[WatchdogState, str | None]:
+    """Stale / frozen test of this tick's frame (None = nothing new arrived).
+
+    ``moving``: the executing command is non-zero. Identical pixels count as frozen only then: a robot
+    at rest in a static, noise-free simulation legitimately sees the same image (a real sensor's
+    noise changes pixels every frame). A repeated frame is reported as frozen before it is stale."""
     stale_after = cfg.stale_periods * dt_plan
     if frame is None:
         age = now - (state.t_start if state.last_t is None else state.last_t)
         return state, (f"stale frame: no new frame for {age:.3f} s (> {stale_after:.3f} s)"
-                       if age > stale_after else None)
+                       if age > stale_after + TIME_EPS else None)
     t = float(frame.t_depth)
-    age = now - t
-    if age > stale_after:
-        return state, f"stale frame: timestamp {t:.3f} s is {age:.3f} s old (> {stale_after:.3f} s)"
     same_frame = state.same_frame + 1 if (frame.seq == state.last_seq or t == state.last_t) else 0
+    if same_frame >= cfg.frozen_repeats:
+        return (dataclasses.replace(state, same_frame=same_frame),
+                f"frozen camera: frame seq {frame.seq} / t {t:.3f} s repeated {same_frame} times")
+    age = now - t
+    if age > stale_after + TIME_EPS:
+        return state, f"stale frame: timestamp {t:.3f} s is {age:.3f} s old (> {stale_after:.3f} s)"
     digest = frame_digest(frame)
-    same_pixels = state.same_pixels + 1 if digest == state.last_digest else 0
+    same_pixels = state.same_pixels + 1 if (digest == state.last_digest and moving) else 0
     new = dataclasses.replace(state, last_t=t, last_seq=frame.seq, last_digest=digest,
                               same_frame=same_frame, same_pixels=same_pixels)
-    if same_frame >= cfg.frozen_repeats:
-        return new, f"frozen camera: frame seq {frame.seq} / t {t:.3f} s repeated {same_frame} times"
     if same_pixels >= cfg.frozen_pixel_repeats:
         return new, f"frozen camera: identical pixels {same_pixels} times in a row"
     return new, None
@@ -87,9 +96,9 @@ def check_deadline(state: WatchdogState, now: float, t_tick: float, dt_plan: flo
                    cfg: WatchdogConfig) -> tuple[WatchdogState, str | None]:
     """Missed-deadline test at a cycle's start: it reads its inputs at ``now`` for the tick due at ``t_tick``."""
     late = now - t_tick
-    missed = state.missed + 1 if late > cfg.deadline_periods * dt_plan else 0
+    missed = state.missed + 1 if late > cfg.deadline_periods * dt_plan + TIME_EPS else 0
     new = dataclasses.replace(state, missed=missed)
-    if late > cfg.max_overrun_periods * dt_plan:
+    if late > cfg.max_overrun_periods * dt_plan + TIME_EPS:
         return new, f"deadline: cycle started {late:.3f} s after its tick (> {cfg.max_overrun_periods * dt_plan:.3f} s)"
     if missed >= cfg.max_missed:
         return new, f"deadline: {missed} consecutive cycles started > {cfg.deadline_periods * dt_plan:.3f} s late"

@@ -38,7 +38,7 @@ def test_dropped_frame_tolerated_until_stale():
     assert r.startswith("stale frame")
 
 
-def test_same_frame_repeated_is_frozen_at_the_third_repeat():
+def test_same_frame_repeated_is_frozen_at_the_second_repeat():
     s = wd.WatchdogState(t_start=0.0)
     f = frame(0.0, 7)
     s, r = wd.check_frame(s, f, 0.0, DT, CFG)
@@ -47,7 +47,7 @@ def test_same_frame_repeated_is_frozen_at_the_third_repeat():
         s, r = wd.check_frame(s, f, 0.1 * i, DT, cfg)
         assert r is None
     s, r = wd.check_frame(s, f, 0.5, DT, cfg)
-    assert r.startswith("frozen camera") and "repeated 3 times" in r
+    assert r.startswith("frozen camera") and "repeated 2 times" in r
 
 
 def test_identical_pixels_with_new_stamps_is_frozen():
@@ -58,6 +58,11 @@ def test_identical_pixels_with_new_stamps_is_frozen():
         reasons.append(r)
     assert reasons[:-1] == [None] * CFG.frozen_pixel_repeats
     assert reasons[-1].startswith("frozen camera: identical pixels")
+    # a robot at rest may see the same image (static noise-free simulation): not frozen
+    s3 = wd.WatchdogState(t_start=0.0)
+    for i in range(3 * CFG.frozen_pixel_repeats):
+        s3, r = wd.check_frame(s3, frame(0.25 * i, i, 0.4), 0.25 * i, DT, CFG, moving=False)
+        assert r is None
     # one changed pixel resets the count
     s2 = wd.WatchdogState(t_start=0.0)
     for i in range(3 * CFG.frozen_pixel_repeats):

@@ -1,0 +1,206 @@
+"""``ariojax robot``: scenario loading, driver and perception set-up, the loop, the summary.
+
+``ariojax/cli.py`` registers the subcommand with :func:`add_robot_arguments` and calls
+:func:`run_robot_command`. Scenario files of both kinds work: a *family* (``[family]`` table,
+``ariojax.scenario``; one scene is sampled with ``--seed``) and a *fixed* scenario
+(``[episode]``/``[target]`` tables, ``ariojax.sim.scenario``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import tomllib
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ariojax.params import PlannerParams, load_params
+
+EXIT_CODES = {"done": 0, "fault": 2, "interrupted": 130}
+
+
+@dataclasses.dataclass(frozen=True)
+class RobotScenario:
+    """One scene for the robot loop: SceneSpec, Scene, the file's PlannerParams (or None), horizon (s),
+    image size (or None), P_ext (6,) or None, source path, kind 'family' | 'fixed'."""
+
+    spec: object
+    scene: object
+    params: PlannerParams | None
+    horizon_s: float
+    width: int | None
+    height: int | None
+    p_ext: np.ndarray | None
+    source: str
+    kind: str
+
+
+def load_robot_scenario(path: str | Path, robot, seed: int = 0) -> RobotScenario:
+    """A scenario file (family: one scene sampled with ``seed``; fixed: as written) -> RobotScenario."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: scenario file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    from ariojax.sim.scene import index_scene
+    if "family" in data:
+        from ariojax.scenario import family_from_mapping, family_key, sample
+        fam = family_from_mapping(data, str(path))
+        scene = index_scene(sample(fam, family_key(seed, fam), 1, robot), 0)
+        p_ext = np.asarray(scene.p_ext, np.float64) if bool(scene.has_p_ext) else None
+        return RobotScenario(fam.scene_spec, scene, None, float(fam.horizon_s), None, None, p_ext, str(path), "family")
+    from ariojax.sim.scenario import parse_scenario
+    sc = parse_scenario(data, robot, str(path))
+    p_ext = np.asarray(sc.scene.p_ext, np.float64) if bool(sc.scene.has_p_ext) else None
+    return RobotScenario(sc.spec, sc.scene, sc.params, float(sc.config.horizon_s), sc.width, sc.height, p_ext,
+                         str(path), "fixed")
+
+
+def color_model_for_rgba(rgba):
+    """An HSV-box colour model around a flat target colour (rgba in [0, 1]) for CamShift in the simulator."""
+    from ariojax.perception import ColorRange, make_color_model
+    bgr = np.uint8(np.rint(np.clip(np.asarray(rgba, float)[:3][::-1], 0, 1) * 255)).reshape(1, 1, 3)
+    h, s, v = (float(x) for x in cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)[0, 0])
+    if s < 60:
+        raise ValueError(f"target rgba {list(rgba)}: too grey for colour tracking (saturation {s:.0f} < 60)")
+    rng = ColorRange(h_lo=(h - 8.0) % 180.0, h_hi=(h + 8.0) % 180.0, s_lo=max(s - 80.0, 50.0), s_hi=255.0,
+                     v_lo=max(v - 120.0, 30.0), v_hi=255.0)
+    return make_color_model(hsv_range=rng)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def add_robot_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``ariojax robot``."""
+    p.add_argument("--driver", choices=("sim", "replay", "realsense"), default="sim",
+                   help="sim: MuJoCo C simulation of scenarios/ario.xml; replay: a recorded session; "
+                        "realsense: a RealSense camera (pyrealsense2, the [hw] extra)")
+    p.add_argument("--scenario", help="scenario TOML (family or fixed) for --driver sim (and P_ext for others)")
+    p.add_argument("--replay", metavar="LOG", help="recorded session (directory or session.mcap) for --driver replay")
+    p.add_argument("--log", metavar="DIR", help="write the session log (MCAP) to DIR/session.mcap")
+    p.add_argument("--params", metavar="P.toml", help="PlannerParams overrides ([planner] table)")
+    p.add_argument("--p-ext", metavar="x,y,z,rx,ry,rz", help="external gripper pose command in B0 (m, rotvec rad)")
+    p.add_argument("--pext-port", type=int, metavar="PORT",
+                   help="accept P_ext poses as JSON lines on 127.0.0.1:PORT while running (0: any free port)")
+    p.add_argument("--duration", type=float, help="session length, s (default: the scenario's horizon; "
+                                                  "realsense 60 s)")
+    rt = p.add_mutually_exclusive_group()
+    rt.add_argument("--realtime", dest="realtime", action="store_true", default=None,
+                    help="step the simulation in real time (compute costs simulated time)")
+    rt.add_argument("--fast", dest="realtime", action="store_false",
+                    help="simulate as fast as possible, computation takes no simulated time (default for sim)")
+    p.add_argument("--perception", choices=("camshift", "ground_truth"), default=None,
+                   help="target perception: host CamShift (default; the only one for realsense) or the "
+                        "simulator's ground-truth segmentation")
+    p.add_argument("--width", type=int, help="depth image width (default: scenario's, else 320)")
+    p.add_argument("--height", type=int, help="depth image height (default: scenario's, else 240)")
+    p.add_argument("--seed", type=int, default=0, help="scene sample of a family file and sensor noise seed")
+    p.add_argument("--stop-after-grasp", type=float, default=None, metavar="S",
+                   help="end the session S seconds after the gripper closes (default 3 for sim)")
+    p.add_argument("--color-every", type=int, default=None, metavar="N",
+                   help="log the colour image every N cycles (0 never; default 1 with CamShift, else 0)")
+
+
+def _compilation_cache() -> None:
+    """JAX's persistent compilation cache for the CLI (DESIGN.md section 4), unless already configured."""
+    import jax
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir",
+                          os.environ.get("ARIOJAX_JAX_CACHE", str(Path.home() / ".cache" / "ariojax" / "jax")))
+
+
+def run_robot_command(args: argparse.Namespace) -> int:
+    """``ariojax robot``: set up, run the loop, print the summary and latency statistics; exit code."""
+    _compilation_cache()
+    from ariojax.robot import load_camera_params, load_robot_params
+    from hw.loop import LoopConfig, run_loop
+    from hw.pext_server import PextServer, parse_p_ext
+    from hw.watchdog import WatchdogConfig
+    robot = load_robot_params()
+    if args.driver == "replay":
+        return _replay_command(args)
+    scenario = load_robot_scenario(args.scenario, robot, args.seed) if args.scenario else None
+    if args.driver == "sim" and scenario is None:
+        raise ValueError("--scenario: --driver sim needs a scenario file")
+    params = load_params(args.params, base=scenario.params if scenario and scenario.params else None)
+    p_ext = parse_p_ext(args.p_ext, robot) if args.p_ext else (scenario.p_ext if scenario else None)
+    perception_name = args.perception or "camshift"
+    color_every = args.color_every if args.color_every is not None else (1 if perception_name == "camshift" else 0)
+    server = PextServer(robot, port=args.pext_port) if args.pext_port is not None else None
+    if server is not None:
+        print(f"P_ext socket: 127.0.0.1:{server.port} (JSON lines: {{\"p_ext\": [x, y, z, rx, ry, rz]}})")
+    try:
+        if args.driver == "sim":
+            from ariojax.sim.scene import build_world
+            from hw.mujoco_driver import MujocoDriver
+            width = args.width or scenario.width or 320
+            height = args.height or scenario.height or 240
+            camera = load_camera_params(width=width, height=height)
+            driver = MujocoDriver(build_world(scenario.spec), scenario.scene, camera,
+                                  realtime=bool(args.realtime), seed=args.seed)
+            duration = args.duration or scenario.horizon_s
+            stop_after = 3.0 if args.stop_after_grasp is None else args.stop_after_grasp
+            rgba = np.asarray(scenario.scene.target.rgba)
+        else:
+            from hw.realsense import open_pipeline, realsense_driver
+            if perception_name != "camshift":
+                raise ValueError("--perception: a real camera has no ground truth; use camshift")
+            if args.realtime is False:
+                raise ValueError("--fast: a real camera runs in real time")
+            cam, camera = open_pipeline(args.width or 320, args.height or 240)
+            driver = realsense_driver(cam, robot)
+            print("realsense: dry run (no ARIO arm/base interface here): commands are integrated open-loop")
+            duration = args.duration or 60.0
+            stop_after = args.stop_after_grasp
+            rgba = None
+        perception = _perception(perception_name, rgba)
+        cfg = LoopConfig(duration=duration, stop_after_grasp_s=stop_after, color_every=color_every,
+                         watchdog=WatchdogConfig())
+        result = run_loop(driver, params, robot, camera, perception, cfg, log_dir=args.log, p_ext=p_ext,
+                          pext_server=server, scenario=args.scenario, driver_name=args.driver,
+                          session_extra={"seed": args.seed, "realtime": bool(args.realtime)})
+        driver.close()
+    finally:
+        if server is not None:
+            server.close()
+    print(summary(result))
+    return EXIT_CODES.get(result.status, 1)
+
+
+def _perception(name: str, rgba):
+    from ariojax.perception import make_color_model, red_range
+    from hw.perceive import camshift_perception, ground_truth_perception
+    if name == "ground_truth":
+        return ground_truth_perception()
+    model = color_model_for_rgba(rgba) if rgba is not None else make_color_model(hsv_range=red_range())
+    return camshift_perception(model)
+
+
+def _replay_command(args) -> int:
+    from hw.replay import compare_commands, replay
+    if not args.replay:
+        raise ValueError("--replay: --driver replay needs a recorded session (directory or session.mcap)")
+    result, driver, session, records = replay(args.replay, args.perception or "logged", args.log)
+    same = compare_commands(session, records)
+    print(summary(result))
+    print(f"replay: {same['equal']} of {same['compared']} recorded commands reproduced bit for bit"
+          + ("" if same["first_mismatch"] is None else f"; first mismatch at cycle {same['first_mismatch']}"))
+    return EXIT_CODES.get(result.status, 1) if same["equal"] == same["compared"] else 3
+
+
+def summary(result) -> str:
+    """The end-of-session summary of a LoopResult: status, reason, cycles, grasp, compile time, latency table."""
+    from hw.loop import format_latency
+    lines = [f"status: {result.status} ({result.reason})",
+             f"cycles: {result.cycles} ticks, {result.planned} planned, {result.skipped} skipped; "
+             f"plan_step compiled in {result.compile_s:.2f} s",
+             f"grasped: {result.grasped}" if result.grasped is not None else "grasped: (unknown to this driver)"]
+    if result.log_path is not None:
+        lines.append(f"log: {result.log_path}")
+    lines.append(format_latency(result.timings))
+    return "\n".join(lines)
