@@ -1,0 +1,203 @@
+"""Sec. III-B, eqs (4)-(6): the repulsive action in depth space, target exclusion, and the pivot.
+
+Reading (DESIGN.md section 3). C is the ellipsoid centred at E with semi-axes a = (c_ax, c_ay, c_az)
+in the camera frame. Obstacle points are the valid depth pixels (``camera.valid_depth_mask``'s
+rule) outside the target mask; Flacco's occlusion rule: a pixel nearer than E (depth < e_z) is taken at
+E's depth, since the space it hides is assumed occupied. With r = o - e and the quadratic form
+q = sum((r_i / a_i)^2), a point is in C when q < 1, and C(O) = |r| / sqrt(q) is the ellipsoid's
+radius along E->O, so eq (5) reads
+
+    mag = V_m / (1 + exp((|D| * 2 / C(O) - 1) * gamma)) = V_m / (1 + exp((2 sqrt(q) - 1) * gamma)).
+
+Eq (4): the point's vector is mag (e - o) / |e - o| (a point exactly at E adds nothing). Eq (6):
+the direction is the normalised sum of those vectors over C minus T, the magnitude is mag of the
+Euclidean-closest point (ties: the first in column-major pixel order). No point, or a sum that
+cancels (shorter than 1e-6 n_px V_m), gives the zero vector, never NaN.
+
+Implementation (shaped by XLA on CPU, where reductions are scalar loops but elementwise loops and
+matrix-vector products are vectorised): one fused pass computes every pixel's weight
+w = mag / (V_m |r|); the sums of eq (6) are matrix-vector products with the back-projection
+coefficients (sum w r_x = sum_v (w d)[v, :] . k_u - e_x sum w); the closest point comes from a
+column-wise minimum taken by elementwise ``minimum`` of row slices. Float32 throughout.
+
+Pivot: V_rep_r's rate dV/dt from consecutive planner steps; when the angle beta between dV/dt and
+V exceeds pi/2 (the obstacle is leaving), V turns in the plane of V and dV/dt by
+``pivot_blend * (beta - pi/2)`` toward the plane orthogonal to dV/dt, keeping |V|. Unchanged
+without a usable previous step (none, dt <= 0 or dt > 4 dt_plan), for |V| or |dV/dt| below 1e-9,
+or when V is (anti-)parallel to dV/dt (sin beta < 1e-6: no plane).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from ariojax.params import CameraParams, PlannerParams
+from ariojax.planner.types import NO_OBSTACLE_DIST, PivotState
+
+_EPS_SUM = 1e-6        # eq (6) sum below _EPS_SUM * n_px * V_m: the directions cancel, no direction
+_EPS_NORM = 1e-9       # pivot: |V| or |dV/dt| below this is degenerate
+_EPS_PLANE = 1e-6      # pivot: sin(beta) below this means V (anti-)parallel to dV/dt
+_STALE_FACTOR = 4.0    # pivot: memory older than this many planner periods is not differenced
+_MAX_EXP = 80.0        # eq (5) exponent cap: exp stays finite for any gamma (mag ~ V_m e^-80 there)
+
+
+def _safe_norm(x, axis=-1, eps=1e-12):
+    """(norm, norm with zeros replaced by 1): NaN-free values and gradients."""
+    sq = jnp.sum(x * x, axis=axis)
+    ok = sq > eps * eps
+    n = jnp.sqrt(jnp.where(ok, sq, 1.0))
+    return jnp.where(ok, n, 0.0), n
+
+
+def _axes(params: PlannerParams):
+    """Semi-axes a (3,) of C."""
+    return jnp.stack([jnp.asarray(params.c_ax, jnp.float32), jnp.asarray(params.c_ay, jnp.float32),
+                      jnp.asarray(params.c_az, jnp.float32)], axis=-1)
+
+
+def ellipsoid_radius(direction, params: PlannerParams):
+    """C(O): radius of C along direction(s) (..., 3) from E, 1 / sqrt(sum((dir_i / a_i)^2)) -> (...)."""
+    direction = jnp.asarray(direction, jnp.float32)
+    unit = direction / _safe_norm(direction)[1][..., None]
+    s = jnp.sum((unit / _axes(params)) ** 2, axis=-1)
+    return jnp.where(s > 0, 1.0 / jnp.sqrt(jnp.where(s > 0, s, 1.0)), 0.0)
+
+
+def magnitude(dist, c_o, params: PlannerParams):
+    """Eq (5): V_m / (1 + exp((|D| * 2 / C(O) - 1) * gamma)); C(O) <= 0 gives 0."""
+    dist = jnp.asarray(dist, jnp.float32)
+    c_o = jnp.asarray(c_o, jnp.float32)
+    ok = c_o > 0
+    ratio = jnp.where(ok, dist * 2.0 / jnp.where(ok, c_o, 1.0), 0.0)
+    z = jnp.minimum((ratio - 1.0) * params.gamma, _MAX_EXP)
+    return jnp.where(ok, params.v_max / (1.0 + jnp.exp(z)), 0.0)
+
+
+def _mag_of_q(q, params: PlannerParams):
+    """Eq (5) from the quadratic form: |D| * 2 / C(O) = 2 sqrt(q)."""
+    s = jnp.sqrt(jnp.maximum(q, 0.0))
+    return params.v_max / (1.0 + jnp.exp(jnp.minimum((2.0 * s - 1.0) * params.gamma, _MAX_EXP)))
+
+
+def _pixel_coefficients(camera: CameraParams):
+    """(k_u (W,), k_v (H,)): x = d k_u[u], y = d k_v[v] (a small matrix product keeps k_u in memory)."""
+    iu = np.stack([np.arange(camera.width), np.ones(camera.width)], 1).astype(np.float32)
+    iv = np.stack([np.arange(camera.height), np.ones(camera.height)], 1).astype(np.float32)
+    fx, fy = jnp.asarray(camera.fx, jnp.float32), jnp.asarray(camera.fy, jnp.float32)
+    k_u = jnp.asarray(iu) @ jnp.stack([1.0 / fx, -camera.cx / fx])
+    k_v = jnp.asarray(iv) @ jnp.stack([1.0 / fy, -camera.cy / fy])
+    return k_u, k_v
+
+
+def _valid(depth, camera: CameraParams):
+    """``camera.valid_depth_mask`` by comparisons alone (NaN fails them all, +inf the upper one for
+    a finite d_max, as its documented range has it): fewer vector ops per pixel."""
+    return (depth > 0) & (depth >= camera.d_min) & (depth <= camera.d_max)
+
+
+def _offsets(d, e, k_u, k_v):
+    """r = o - e, three (H, W), for the (occluded) depths d (H, W)."""
+    return d * k_u[None, :] - e[0], d * k_v[:, None] - e[1], d - e[2]
+
+
+def _weights(depth, target_mask, params, camera, e, k_u, k_v):
+    """w = mag / (V_m |r|) (H, W) on C minus T, 0 elsewhere; w > 0 exactly on C minus T."""
+    obstacle = _valid(depth, camera) & ~jnp.asarray(target_mask, bool)
+    d = jnp.where(depth > e[2], depth, e[2])                      # Flacco's occlusion rule
+    rx, ry, rz = _offsets(d, e, k_u, k_v)
+    q = (rx * (1.0 / params.c_ax)) ** 2 + (ry * (1.0 / params.c_ay)) ** 2 + (rz * (1.0 / params.c_az)) ** 2
+    in_c = obstacle & (q < 1.0)
+    dist2 = rx * rx + ry * ry + rz * rz
+    s = jnp.sqrt(jnp.where(in_c, q, 1.0))
+    growth = jnp.exp(jnp.minimum((2.0 * s - 1.0) * params.gamma, _MAX_EXP))
+    dist = jnp.sqrt(jnp.where(dist2 > 0, dist2, 1.0))              # a point at E: weight kept, r = 0
+    return jnp.where(in_c, 1.0 / ((1.0 + growth) * dist), 0.0)
+
+
+def _min_rows(x):
+    """Minimum over axis 0 of (N, W) -> (W,), by elementwise minimum of static row slices."""
+    while x.shape[0] > 1:
+        n = x.shape[0]
+        k = next((f for f in (8, 6, 5, 4, 3, 2) if n % f == 0), None)
+        if k is None:
+            x = jnp.concatenate([x, jnp.full((1,) + x.shape[1:], jnp.inf, x.dtype)], 0)
+            continue
+        m = n // k
+        out = x[:m]
+        for i in range(1, k):
+            out = jnp.minimum(out, x[i * m:(i + 1) * m])
+        x = out
+    return x[0]
+
+
+def _dist2(d, inside, e, k_u, k_v):
+    """|o - e|^2 (H', W') where inside, +inf elsewhere."""
+    rx, ry, rz = _offsets(d, e, k_u, k_v)
+    return jnp.where(inside, rx * rx + ry * ry + rz * rz, jnp.inf)
+
+
+def _closest(d, inside, e, k_u, k_v):
+    """(|o - e|^2 (), o - e (3,)) of the closest point: the first column holding the minimum, its first row."""
+    col = jnp.argmin(_min_rows(_dist2(d, inside, e, k_u, k_v)))
+    d_col, in_col = (lax.dynamic_index_in_dim(x, col, axis=1, keepdims=True) for x in (d, inside))
+    k_col = lax.dynamic_index_in_dim(k_u, col, keepdims=True)
+    dist2_col = _dist2(d_col, in_col, e, k_col, k_v)[:, 0]               # (H,), recomputed
+    row = jnp.argmin(dist2_col)
+    d_o = d_col[row, 0]
+    return dist2_col[row], jnp.stack([d_o * k_col[0] - e[0], d_o * k_v[row] - e[1], d_o - e[2]])
+
+
+def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam):
+    """Eqs (4)-(6) over C minus T -> (v_rep_cam (3,), d_min (), n_px () int32); depth (H, W) m, mask (H, W)."""
+    depth = jnp.asarray(depth, jnp.float32)
+    e = jnp.asarray(e_cam, jnp.float32)
+    k_u, k_v = _pixel_coefficients(camera)
+    w = _weights(depth, target_mask, params, camera, e, k_u, k_v)
+    inside = w > 0
+    # The occluded depth again, written with maximum (the same values where inside): XLA then
+    # recomputes it in each cheap pass below instead of storing it and |r|^2 as extra images.
+    d = jnp.maximum(depth, e[2])
+    wd = jnp.where(inside, w * d, 0.0)
+    rows = wd @ jnp.stack([k_u, jnp.ones_like(k_u)], axis=1)          # (H, 2): sum_u wd k_u, sum_u wd
+    ones = jnp.ones(camera.width, jnp.float32)
+    sum_w = jnp.sum(w @ ones)
+    n_px = jnp.sum(inside.astype(jnp.float32) @ ones)
+    total = -jnp.stack([jnp.sum(rows[:, 0]) - e[0] * sum_w,          # eq (6) numerator / V_m:
+                        k_v @ rows[:, 1] - e[1] * sum_w,               # sum of mag (e - o) / |e - o|
+                        jnp.sum(rows[:, 1]) - e[2] * sum_w])
+    found = n_px > 0
+    d2_min, r_min = _closest(d, inside, e, k_u, k_v)
+    r_min = jnp.where(found, r_min, 0.0)
+    q_min = jnp.sum((r_min / _axes(params)) ** 2)
+    norm, norm_safe = _safe_norm(total)
+    defined = found & (norm > _EPS_SUM * n_px)                          # per point |w r| <= 1
+    v_rep = jnp.where(defined, total / norm_safe * _mag_of_q(q_min, params), 0.0)
+    d_min = jnp.where(found, jnp.sqrt(jnp.where(found, d2_min, 1.0)), NO_OBSTACLE_DIST)
+    return v_rep, d_min.astype(jnp.float32), n_px.astype(jnp.int32)
+
+
+def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):
+    """Pivot on V_rep_r (3,) in B0 -> (v_repf (3,), new PivotState) (Sec. III-B, obstacle velocity)."""
+    v = jnp.asarray(v_rep_r, jnp.float32)
+    t = jnp.asarray(t, jnp.float32)
+    dt = t - state.t
+    usable = jnp.asarray(state.valid, bool) & (dt > 0) & (dt <= _STALE_FACTOR * params.dt_plan)
+    rate = (v - state.v_rep_r) / jnp.where(usable, dt, 1.0)          # dV/dt
+    n_v, n_v_safe = _safe_norm(v)
+    n_r, n_r_safe = _safe_norm(rate)
+    a = v / n_v_safe                                                  # unit V
+    along = jnp.dot(rate, a)
+    perp = rate - along * a                                           # dV/dt orthogonal to V
+    n_p, n_p_safe = _safe_norm(perp)
+    beta = jnp.arctan2(n_p, along)                                    # angle between V and dV/dt
+    b = perp / n_p_safe                                               # unit, in the plane, toward dV/dt
+    delta = params.pivot_blend * (beta - 0.5 * math.pi)
+    turned = n_v * (jnp.cos(delta) * a + jnp.sin(delta) * b)
+    leaving = (usable & (n_v > _EPS_NORM) & (n_r > _EPS_NORM) & (n_p > _EPS_PLANE * n_r_safe)
+               & (beta > 0.5 * math.pi))
+    v_repf = jnp.where(leaving, turned, v)
+    return v_repf, PivotState(v_rep_r=v, t=t, valid=jnp.asarray(True))
