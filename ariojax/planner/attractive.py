@@ -16,6 +16,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ariojax.camera import backproject
+from ariojax.kinematics import so3_exp, so3_log
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import AttractiveState, TargetObs
 
@@ -28,42 +29,6 @@ def _safe_norm(x, axis=-1, eps=1e-12):
     ok = sq > eps * eps
     n = jnp.sqrt(jnp.where(ok, sq, 1.0))
     return jnp.where(ok, n, 0.0), n
-
-
-def _so3_exp(w):
-    """Rodrigues: rotation vector (3,) -> matrix (3, 3); NaN-free at 0."""
-    th2 = jnp.dot(w, w)
-    small = th2 < 1e-8
-    th = jnp.sqrt(jnp.where(small, 1.0, th2))
-    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
-    b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / jnp.where(small, 1.0, th2))
-    k = jnp.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=w.dtype)
-    return jnp.eye(3, dtype=w.dtype) + a * k + b * (k @ k)
-
-
-def _quat_from_matrix(r):
-    """Rotation matrix (3, 3) -> unit quaternion [w, x, y, z] (Shepperd's branch choice)."""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
-    sq4 = jnp.stack([1.0 + tr, 1.0 + 2 * r[0, 0] - tr, 1.0 + 2 * r[1, 1] - tr, 1.0 + 2 * r[2, 2] - tr])
-    s = 2.0 * jnp.sqrt(jnp.maximum(sq4, 1e-12))                  # 4 |w|, 4 |x|, 4 |y|, 4 |z|
-    a, b, c = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]
-    pxy, pxz, pyz = r[0, 1] + r[1, 0], r[0, 2] + r[2, 0], r[1, 2] + r[2, 1]
-    cands = jnp.stack([
-        jnp.stack([s[0] / 4, a / s[0], b / s[0], c / s[0]]),
-        jnp.stack([a / s[1], s[1] / 4, pxy / s[1], pxz / s[1]]),
-        jnp.stack([b / s[2], pxy / s[2], s[2] / 4, pyz / s[2]]),
-        jnp.stack([c / s[3], pxz / s[3], pyz / s[3], s[3] / 4]),
-    ])
-    return cands[jnp.argmax(sq4)]
-
-
-def _so3_log(r):
-    """Rotation matrix (3, 3) -> rotation vector (3,), angle in [0, pi]; NaN-free everywhere."""
-    q = _quat_from_matrix(r)
-    q = jnp.where(q[0] < 0, -q, q)
-    n, n_safe = _safe_norm(q[1:])
-    factor = jnp.where(n > 1e-6, 2.0 * jnp.arctan2(n, q[0]) / n_safe, 2.0 / jnp.maximum(q[0], 0.5))
-    return factor * q[1:]
 
 
 def _clip_norm(x, limit):
@@ -99,7 +64,7 @@ def target_velocity(s_att, e_r, t, state: AttractiveState, params: PlannerParams
     usable = jnp.asarray(state.valid, bool) & (dt > 0) & (dt <= _STALE_FACTOR * params.dt_plan)
     dt_safe = jnp.where(usable, dt, 1.0)
     e_r = jnp.asarray(e_r, jnp.float32)
-    d_rot = _so3_log(_so3_exp(e_r[3:]) @ _so3_exp(state.e_r[3:]).T)
+    d_rot = so3_log(so3_exp(e_r[3:]) @ so3_exp(state.e_r[3:]).T)
     d_e = jnp.concatenate([e_r[:3] - state.e_r[:3], d_rot])
     t_v = (jnp.asarray(s_att, jnp.float32) - state.s_att + d_e) / dt_safe
     return jnp.where(usable, t_v, 0.0)
