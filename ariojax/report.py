@@ -8,20 +8,24 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
+from ariojax.planner.types import NO_OBSTACLE_DIST
+
 MODE_NAMES = {0: "SEARCH", 1: "APPROACH", 2: "ESCAPE", 3: "GRASP_APPROACH", 4: "GRASPED"}
 
 
 def family_summary(df: pd.DataFrame, by: str = "family") -> pd.DataFrame:
     """Per-family rates and distributions of the episode metrics."""
+    df = df.assign(t_grasp_ok=df["t_grasp"].where(df["success"].astype(bool)),
+                   clearance=df["min_clearance"].where(df["min_clearance"] < NO_OBSTACLE_DIST - 1))
     g = df.groupby(by, sort=True)
     out = pd.DataFrame({
         "episodes": g.size(),
         "success": g["success"].mean(),
         "gripper_collision": g["gripper_contact"].mean(),
         "arm_collision": g["robot_contact"].mean(),
-        "t_grasp_median_s": g["t_grasp"].median(),
-        "clearance_min_m": g["min_clearance"].min(),
-        "clearance_median_m": g["min_clearance"].median(),
+        "t_grasp_median_s": g["t_grasp_ok"].median(),
+        "clearance_min_m": g["clearance"].min(),
+        "clearance_median_m": g["clearance"].median(),
         "escapes": g["escapes_triggered"].sum(),
     })
     return out
@@ -40,7 +44,9 @@ def print_table(summary: pd.DataFrame, title: str = "ariojax sweep") -> str:
         cells = []
         for c in summary.columns:
             v = row[c]
-            if isinstance(v, (float, np.floating)):
+            if isinstance(v, (int, np.integer)):
+                cells.append(str(int(v)))
+            elif isinstance(v, (float, np.floating)):
                 cells.append("-" if not np.isfinite(v) else (f"{v:.1%}" if c in ("success", "gripper_collision", "arm_collision") else f"{v:.3f}"))
             else:
                 cells.append(str(v))

@@ -1,0 +1,99 @@
+"""Sweeps: determinism, resume after an interruption, one vs two devices, manifest protection.
+
+Tiny settings (8x6 depth, 1 s episodes, 4 scenes a family) keep the compile and run short on CPU;
+every test shares one compiled rollout through the session's persistent compilation cache.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from ariojax.sweep import SweepConfig, run_sweep
+
+FAMS = ("scenarios/static_target_family.toml", "scenarios/gap.toml")
+
+
+def _cfg(seed=0, n=4, chunk=2):
+    return SweepConfig(families=FAMS, n=n, seed=seed, width=8, height=6, chunk=chunk, horizon_s=1.0)
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep_a")
+    df = run_sweep(_cfg(), out, progress=False)
+    return out, df
+
+
+def _read(out):
+    return pq.read_table(out / "episodes.parquet").to_pandas()
+
+
+def test_rows_and_columns(baseline):
+    out, df = baseline
+    assert len(df) == 8 and sorted(df.family.unique()) == ["gap", "static_target"]
+    for col in ("success", "t_grasp", "gripper_contact", "robot_contact", "min_clearance", "final_mode",
+                "s_target_x", "p_gamma", "scene", "seed"):
+        assert col in df.columns
+    assert df.groupby("family").scene.apply(list).to_dict() == {"gap": [0, 1, 2, 3], "static_target": [0, 1, 2, 3]}
+    assert np.all(df.p_gamma == 4.0)
+    # scene parameters come from the family's ranges
+    st = df[df.family == "static_target"]
+    assert st.s_target_x.between(0.64, 0.70).all()
+    assert (df[df.family == "gap"].s_n_obstacles == 2).all() and (st.s_n_obstacles == 0).all()
+
+
+def test_same_seed_identical_other_seed_differs(baseline, tmp_path):
+    out_a, _ = baseline
+    run_sweep(_cfg(), tmp_path / "b", progress=False)
+    pd.testing.assert_frame_equal(_read(out_a), _read(tmp_path / "b"))
+    run_sweep(_cfg(seed=1), tmp_path / "c", progress=False)
+    assert not np.allclose(_read(out_a).s_target_x, _read(tmp_path / "c").s_target_x)
+
+
+def test_interrupted_sweep_resumes_to_the_same_result(baseline, tmp_path):
+    out_a, _ = baseline
+    out = tmp_path / "r"
+    assert run_sweep(_cfg(), out, progress=False, stop_after_chunks=1, log=lambda s: None) is None
+    chunks = sorted(p.name for p in (out / "chunks").glob("*.parquet"))
+    assert len(chunks) == 1 and not (out / "episodes.parquet").exists()
+    mtime = (out / "chunks" / chunks[0]).stat().st_mtime_ns
+    run_sweep(_cfg(), out, progress=False)
+    assert (out / "chunks" / chunks[0]).stat().st_mtime_ns == mtime  # the finished chunk was skipped
+    pd.testing.assert_frame_equal(_read(out_a), _read(out))
+
+
+def test_chunk_size_does_not_change_rows(baseline, tmp_path):
+    out_a, _ = baseline
+    run_sweep(_cfg(chunk=4), tmp_path / "c4", progress=False)
+    pd.testing.assert_frame_equal(_read(out_a), _read(tmp_path / "c4"))
+
+
+def test_other_configuration_in_same_dir_is_refused(baseline):
+    out_a, _ = baseline
+    with pytest.raises(ValueError, match="another configuration"):
+        run_sweep(_cfg(seed=7), out_a, progress=False)
+    manifest = json.loads((out_a / "manifest.json").read_text())
+    assert manifest["config"]["seed"] == 0
+
+
+def test_two_host_devices_give_the_same_rows(baseline, tmp_path):
+    out_a, _ = baseline
+    out = tmp_path / "two"
+    code = textwrap.dedent(f"""
+        import jax
+        assert len(jax.devices()) == 2, jax.devices()
+        from ariojax.sweep import SweepConfig, run_sweep
+        cfg = SweepConfig(families={FAMS!r}, n=4, seed=0, width=8, height=6, chunk=2, horizon_s=1.0)
+        run_sweep(cfg, {str(out)!r}, progress=False)
+    """)
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=900)
+    pd.testing.assert_frame_equal(_read(out_a), _read(out))
