@@ -21,7 +21,11 @@ CACHE_DIR = Path.home() / ".cache" / "ariojax" / "jax"
 
 
 def enable_compilation_cache(path: Path = CACHE_DIR) -> Path:
-    """Turn on JAX's persistent compilation cache at ``path`` (created if missing)."""
+    """Turn on JAX's persistent compilation cache at ``path`` (created if missing), unless a cache
+    directory is already configured (e.g. by the test suite), which is then kept and returned."""
+    current = jax.config.jax_compilation_cache_dir
+    if current:
+        return Path(current)
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -53,7 +53,7 @@ def check_finite(scene: Scene, name: str) -> None:
         for path, x in _paths(prefix, obj):
             if np.issubdtype(x.dtype, np.floating) and not np.all(np.isfinite(x)):
                 bad = np.argwhere(~np.isfinite(np.atleast_1d(x)))[0].tolist()
-                raise ValueError(f"{path} has a non-finite value {np.atleast_1d(x)[tuple(bad)]!r} at index {bad}"
+                raise ValueError(f"{path} has a non-finite value {float(np.atleast_1d(x)[tuple(bad)])} at index {bad}"
                                  f" (value {x.tolist()})")
 
 
