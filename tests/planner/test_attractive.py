@@ -1,0 +1,204 @@
+"""ariojax.planner.attractive against hand-derived values and the NumPy reference (Sec. III-A)."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ariojax.params import PlannerParams, camera_params, replace
+from ariojax.planner import attractive as att
+from ariojax.planner.types import AttractiveState, TargetObs
+from ariojax.reference import attractive as ref
+
+CAM = camera_params(320, 240)
+E_CAM = np.array([0.01, 0.02, 0.10])
+# camera optical frame -> B0 for a camera looking along +x of B0 (z_cam = x_B0, x_cam = -y_B0, y_cam = -z_B0)
+R_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+attractive_jit = jax.jit(att.attractive_vector)
+displacement_jit = jax.jit(att.attractive_displacement)
+velocity_jit = jax.jit(att.target_velocity)
+
+
+def _rotz(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rotvec(r):
+    """Rotation vector of a rotation matrix (angle < pi), plain NumPy."""
+    angle = math.acos(np.clip((np.trace(r) - 1) / 2, -1, 1))
+    if angle < 1e-12:
+        return np.zeros(3)
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / (2 * math.sin(angle))
+    return angle * axis
+
+
+def _target(uv, d, phi=0.0, theta=0.0, found=True):
+    return TargetObs(found=jnp.asarray(found), uv=jnp.asarray(uv, jnp.float32), d=jnp.float32(d),
+                     wh=jnp.zeros(2, jnp.float32), phi=jnp.float32(phi), theta=jnp.float32(theta),
+                     mask=jnp.zeros((CAM.height, CAM.width), bool))
+
+
+def _state(s_att=np.zeros(6), e_r=np.zeros(6), t=0.0, valid=False):
+    return AttractiveState(s_att=jnp.asarray(s_att, jnp.float32), e_r=jnp.asarray(e_r, jnp.float32),
+                           t=jnp.float32(t), valid=jnp.asarray(valid))
+
+
+def test_displacement_by_hand():
+    u, v, d = CAM.cx + 50.0, CAM.cy - 20.0, 0.5
+    t_cam = np.array([50.0 * d / CAM.fx, -20.0 * d / CAM.fy, d])
+    s = np.asarray(displacement_jit(_target([u, v], d, phi=0.3, theta=0.1), E_CAM, np.eye(3), CAM))
+    np.testing.assert_allclose(s[:3], t_cam - E_CAM, rtol=1e-6)
+    np.testing.assert_allclose(s[3:], [0.0, 0.1, 0.3], rtol=1e-6)       # [psi = 0, theta, phi]
+    s = np.asarray(displacement_jit(_target([u, v], d, phi=0.3, theta=0.1), E_CAM, R_FORWARD, CAM))
+    # camera z (forward) is B0 x, camera x (right) is -B0 y, camera y (down) is -B0 z
+    dx, dy, dz = t_cam - E_CAM
+    np.testing.assert_allclose(s[:3], [dz, -dx, -dy], rtol=1e-6)
+    np.testing.assert_allclose(s[3:], [0.3, 0.0, -0.1], rtol=1e-6, atol=1e-8)
+
+
+def _observe(p_target, phi_target_b0, p_cam, roll):
+    """Camera looking along B0 x from p_cam, rolled by ``roll`` about its optical axis.
+
+    Returns (target, r_wrist, e_r): the target's pixel/depth/in-plane angle, R_wrist, and the
+    gripper pose [p, rotvec] in B0 (the gripper frame is the camera frame shifted by E_CAM).
+    """
+    r_wrist = R_FORWARD @ _rotz(roll)             # roll about the optical z axis
+    t_cam = r_wrist.T @ (np.asarray(p_target) - p_cam)
+    u = CAM.fx * t_cam[0] / t_cam[2] + CAM.cx
+    v = CAM.fy * t_cam[1] / t_cam[2] + CAM.cy
+    phi = phi_target_b0 - roll                    # in-plane angle relative to the camera
+    e_r = np.concatenate([p_cam + r_wrist @ E_CAM, _rotvec(r_wrist)])
+    return _target([u, v], t_cam[2], phi=phi), r_wrist, e_r
+
+
+def _velocity(obs0, obs1, dt):
+    (tg0, r0, e0), (tg1, r1, e1) = obs0, obs1
+    s0 = displacement_jit(tg0, E_CAM, r0, CAM)
+    st0 = _state(s0, e0, 0.0, True)
+    s1 = displacement_jit(tg1, E_CAM, r1, CAM)
+    return np.asarray(velocity_jit(s1, e1, dt, st0, PlannerParams()))
+
+
+def test_static_target_gives_zero_velocity_while_the_gripper_moves():
+    p_target = np.array([0.6, 0.05, 0.8])
+    obs0 = _observe(p_target, 0.4, np.array([0.1, 0.0, 0.75]), roll=0.2)
+    obs1 = _observe(p_target, 0.4, np.array([0.16, -0.03, 0.78]), roll=0.35)
+    assert not np.allclose(obs0[2], obs1[2])      # the gripper really moved and turned
+    np.testing.assert_allclose(_velocity(obs0, obs1, 0.25), np.zeros(6), atol=2e-5)
+
+
+def test_moving_target_gives_its_velocity():
+    v_target, w_target = np.array([0.1, -0.05, 0.02]), 0.3    # m/s in B0, rad/s about the optical axis
+    p0 = np.array([0.6, 0.05, 0.8])
+    dt = 0.25
+    obs0 = _observe(p0, 0.4, np.array([0.1, 0.0, 0.75]), roll=0.2)
+    obs1 = _observe(p0 + v_target * dt, 0.4 + w_target * dt, np.array([0.13, 0.01, 0.74]), roll=0.1)
+    t_v = _velocity(obs0, obs1, dt)
+    np.testing.assert_allclose(t_v[:3], v_target, atol=2e-5)
+    np.testing.assert_allclose(t_v[3:], w_target * R_FORWARD[:, 2], atol=2e-5)   # optical axis = B0 x
+
+
+@pytest.mark.parametrize("dt, valid", [(0.0, True), (-0.1, True), (1.5, True), (0.25, False)])
+def test_velocity_is_zero_without_a_usable_previous_step(dt, valid):
+    s0, s1 = np.array([0.1, 0.0, 0.3, 0.0, 0.1, 0.2]), np.array([0.2, 0.1, 0.2, 0.1, 0.0, 0.3])
+    t_v = velocity_jit(jnp.asarray(s1), np.zeros(6), dt, _state(s0, np.zeros(6), 0.0, valid),
+                              PlannerParams())
+    assert np.array_equal(np.asarray(t_v), np.zeros(6))
+
+
+def test_velocity_finite_difference_by_hand():
+    s0, s1 = np.array([0.1, 0.0, 0.3, 0.0, 0.1, 0.2]), np.array([0.2, 0.1, 0.2, 0.1, 0.0, 0.3])
+    e0 = np.array([0.0, 0.0, 0.7, 0.0, 0.0, 0.5])
+    e1 = np.array([0.05, 0.0, 0.7, 0.0, 0.0, 0.6])   # turned 0.1 rad about z
+    t_v = np.asarray(velocity_jit(jnp.asarray(s1), e1, 0.5, _state(s0, e0, 0.0, True), PlannerParams()))
+    np.testing.assert_allclose(t_v, ((s1 - s0) + [0.05, 0, 0, 0, 0, 0.1]) / 0.5, atol=1e-6)
+
+
+def test_clipping_keeps_direction_and_caps_the_norm():
+    params = replace(PlannerParams(), v_max=0.25, omega_max=0.5, dt_plan=0.25)
+    target = _target([CAM.cx + 80, CAM.cy + 30], 0.9, phi=1.2, theta=-0.4)
+    v, s_attf, state = attractive_jit(target, E_CAM, np.eye(3), np.zeros(6), 0.0, _state(), params, CAM)
+    v, s_attf = np.asarray(v), np.asarray(s_attf)
+    assert np.linalg.norm(s_attf[:3]) / 0.25 > 0.25 and np.linalg.norm(s_attf[3:]) / 0.25 > 0.5
+    assert np.linalg.norm(v[:3]) == pytest.approx(0.25, rel=1e-6)
+    assert np.linalg.norm(v[3:]) == pytest.approx(0.5, rel=1e-6)
+    np.testing.assert_allclose(v[:3] / 0.25, s_attf[:3] / np.linalg.norm(s_attf[:3]), atol=1e-6)
+    np.testing.assert_allclose(v[3:] / 0.5, s_attf[3:] / np.linalg.norm(s_attf[3:]), atol=1e-6)
+    assert bool(state.valid)
+    small = _target([CAM.cx + 2, CAM.cy], 0.11, phi=0.01)               # near E: no clipping
+    v, s_attf, _ = attractive_jit(small, np.array([0, 0, 0.1]), np.eye(3), np.zeros(6), 0.0, _state(), params, CAM)
+    np.testing.assert_allclose(np.asarray(v), np.asarray(s_attf) / 0.25, rtol=1e-6)
+
+
+def test_alpha_extrapolates_with_the_target_velocity():
+    params = replace(PlannerParams(), alpha=0.5, v_max=2.0, omega_max=5.0)
+    t0, t1 = _target([CAM.cx, CAM.cy], 0.5), _target([CAM.cx, CAM.cy], 0.45)
+    _, s0, st = attractive_jit(t0, np.zeros(3), np.eye(3), np.zeros(6), 0.0, _state(), params, CAM)
+    _, s1, _ = attractive_jit(t1, np.zeros(3), np.eye(3), np.zeros(6), 0.25, st, params, CAM)
+    # target approaches at 0.2 m/s along z; gripper still: S_attf = S_att + alpha T_v
+    np.testing.assert_allclose(np.asarray(s1)[:3], [0.0, 0.0, 0.45 - 0.5 * 0.2], atol=1e-6)
+
+
+@pytest.mark.parametrize("bad", ["not_found", "nan_depth", "zero_depth", "nan_uv"])
+def test_not_found_gives_zeros_and_invalid_state(bad):
+    target = _target([CAM.cx + 10, CAM.cy], 0.5)
+    if bad == "not_found":
+        target = replace(target, found=jnp.asarray(False))
+    elif bad == "nan_depth":
+        target = replace(target, d=jnp.float32(np.nan))
+    elif bad == "zero_depth":
+        target = replace(target, d=jnp.float32(0.0))
+    else:
+        target = replace(target, uv=jnp.array([np.nan, 3.0], jnp.float32))
+    prev = _state(np.ones(6), np.zeros(6), 0.0, True)
+    v, s_attf, state = attractive_jit(target, E_CAM, np.eye(3), np.ones(6), 0.25, prev, PlannerParams(), CAM)
+    assert np.array_equal(np.asarray(v), np.zeros(6)) and np.array_equal(np.asarray(s_attf), np.zeros(6))
+    assert not bool(state.valid)
+
+
+def _random_rotation(rng):
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_inputs_match_reference(seed):
+    rng = np.random.default_rng(seed)
+    params = replace(PlannerParams(), alpha=float(rng.uniform(0, 1)), v_max=float(rng.uniform(0.1, 1.0)),
+                     omega_max=float(rng.uniform(0.1, 2.0)))
+    state = _state(rng.normal(scale=0.3, size=6), np.concatenate([rng.normal(size=3), _rotvec(_random_rotation(rng))]),
+                   0.0, True)
+    target = _target(rng.uniform([0, 0], [CAM.width, CAM.height]), rng.uniform(0.2, 1.0),
+                     phi=rng.uniform(-1, 1), theta=rng.uniform(-0.5, 0.5))
+    r_wrist = _random_rotation(rng)
+    e_r = np.concatenate([rng.normal(size=3), _rotvec(_random_rotation(rng))])
+    t = float(rng.uniform(0.1, 0.9))
+    v, s_attf, new = attractive_jit(target, E_CAM, r_wrist, e_r, t, state, params, CAM)
+    np_state = AttractiveState(s_att=np.asarray(state.s_att, np.float64), e_r=np.asarray(state.e_r, np.float64),
+                               t=0.0, valid=True)
+    np_target = TargetObs(found=True, uv=np.asarray(target.uv), d=float(target.d), wh=np.zeros(2),
+                          phi=float(target.phi), theta=float(target.theta), mask=None)
+    v_ref, s_ref, new_ref = ref.attractive_vector(np_target, E_CAM, r_wrist, e_r, t, np_state, params, CAM)
+    np.testing.assert_allclose(np.asarray(s_attf), s_ref, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(v), v_ref, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(new.s_att), new_ref.s_att, rtol=1e-5, atol=1e-6)
+    assert bool(new.valid) == new_ref.valid
+
+
+def test_vmap_over_alpha():
+    alphas = jnp.linspace(0.0, 1.0, 8)
+    params = replace(PlannerParams(), alpha=alphas, v_max=2.0)
+    axes = replace(jax.tree.map(lambda _: None, PlannerParams()), alpha=0)
+    t0, t1 = _target([CAM.cx, CAM.cy], 0.5), _target([CAM.cx, CAM.cy], 0.45)
+    _, _, st = attractive_jit(t0, np.zeros(3), np.eye(3), np.zeros(6), 0.0, _state(), PlannerParams(), CAM)
+    fn = jax.jit(jax.vmap(att.attractive_vector, in_axes=(None, None, None, None, None, None, axes, None)))
+    _, s_attf, _ = fn(t1, np.zeros(3), np.eye(3), np.zeros(6), 0.25, st, params, CAM)
+    np.testing.assert_allclose(np.asarray(s_attf)[:, 2], 0.45 - np.asarray(alphas) * 0.2, atol=1e-6)
