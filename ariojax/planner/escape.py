@@ -120,74 +120,144 @@ def cc_block(params: PlannerParams, camera: CameraParams) -> int:
 
 # ----------------------------------------------------------------------------- local-minimum test
 
+def _in_c(d, valid, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
+    """in_ellipsoid_c on an already sanitized depth ``d`` (H, W) with its ``valid`` mask."""
+    e = jnp.asarray(e_cam, jnp.float32)
+    u, v = pixel_grid(camera)
+    z = jnp.maximum(d, e[2])
+    # component-wise with scalar reciprocals (an (H, W, 3) stack is ~10x slower on XLA CPU)
+    inv_ax, inv_ay, inv_az = 1.0 / params.c_ax, 1.0 / params.c_ay, 1.0 / params.c_az
+    kx, ky = inv_ax / camera.fx, inv_ay / camera.fy
+    qx = (u - camera.cx) * z * kx - e[0] * inv_ax
+    qy = (v - camera.cy) * z * ky - e[1] * inv_ay
+    qz = (z - e[2]) * inv_az
+    return valid & (qx * qx + qy * qy + qz * qz < 1.0)
+
+
 def in_ellipsoid_c(depth, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
     """Eq (4)'s region: (H, W) bool, valid pixel whose point (Flacco: moved to E's depth if nearer)
     satisfies sum(((o - e)_i / a_i)^2) < 1."""
     d, valid = sanitize_depth(depth, camera)
+    return _in_c(d, valid, e_cam, params, camera)
+
+
+def _count(mask) -> jnp.ndarray:
+    """Number of True pixels () float32 (a float sum is the fast reduction on XLA CPU)."""
+    return jnp.sum(jnp.where(mask, 1.0, 0.0).astype(jnp.float32))
+
+
+def _front_count(depth, target: TargetObs, e_cam, params: PlannerParams, camera: CameraParams,
+                 depth_margin: float) -> jnp.ndarray:
+    """front_obstacle_px in one pass over the raw depth (no sanitized copy; invalid pixels fail the
+    range test: NaN compares False, inf exceeds d_max). Separable in u and v."""
+    d = jnp.asarray(depth, jnp.float32)
     e = jnp.asarray(e_cam, jnp.float32)
-    u, v = pixel_grid(camera)
-    z = jnp.maximum(d, e[2])
-    # component-wise (an (H, W, 3) stack is ~10x slower on XLA CPU)
-    x = (u - camera.cx) * z / camera.fx
-    y = (v - camera.cy) * z / camera.fy
-    q = ((x - e[0]) / params.c_ax) ** 2 + ((y - e[1]) / params.c_ay) ** 2 + ((z - e[2]) / params.c_az) ** 2
-    return valid & (q < 1.0)
+    inv_ax, inv_ay, inv_az = 1.0 / params.c_ax, 1.0 / params.c_ay, 1.0 / params.c_az
+    au = (jnp.arange(camera.width, dtype=jnp.float32) - camera.cx) * (inv_ax / camera.fx)
+    av = (jnp.arange(camera.height, dtype=jnp.float32) - camera.cy) * (inv_ay / camera.fy)
+    z = jnp.maximum(jnp.where(d > 0, d, 0.0), e[2])
+    qx = au[None, :] * z - e[0] * inv_ax
+    qy = av[:, None] * z - e[1] * inv_ay
+    qz = (z - e[2]) * inv_az
+    ok = ((d > 0) & (d >= camera.d_min) & (d <= camera.d_max)
+          & (d < jnp.asarray(target.d, jnp.float32) - depth_margin)
+          & (qx * qx + qy * qy + qz * qz < 1.0) & ~jnp.asarray(target.mask, bool))
+    return _count(ok)
 
 
 def front_obstacle_px(depth, target: TargetObs, e_cam, params: PlannerParams,
                       camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
     """Number () float32 of pixels of C \\ T nearer than the target (depth < d_T - margin)."""
-    d, _ = sanitize_depth(depth, camera)
-    front = in_ellipsoid_c(depth, e_cam, params, camera) & ~jnp.asarray(target.mask, bool)
-    front = front & (d < jnp.asarray(target.d, jnp.float32) - depth_margin)
-    return jnp.sum(front, dtype=jnp.float32)
+    d, valid = sanitize_depth(depth, camera)
+    front = _obstacle(d, valid, target, depth_margin) & _in_c(d, valid, e_cam, params, camera)
+    return _count(front)
+
+
+def _local_minimum_test(n_front, target: TargetObs, v_repf_b, v_attf_b, r_wrist, params: PlannerParams):
+    """() bool from the front-pixel count and the vectors (see local_minimum)."""
+    v_b = jnp.asarray(v_repf_b, jnp.float32)
+    v_cam = jnp.asarray(r_wrist, jnp.float32).T @ v_b
+    n = _safe_norm(v_cam)
+    along_minus_z = (n > 1e-9) & (-v_cam[2] > jnp.cos(params.lm_angle) * n)
+    opposing = jnp.dot(v_b, jnp.asarray(v_attf_b, jnp.float32)[:3]) < 0
+    return jnp.asarray(target.found, bool) & (n_front >= params.lm_min_px) & along_minus_z & opposing
 
 
 def local_minimum(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam,
                   params: PlannerParams, camera: CameraParams,
                   depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
     """Sec. III-C test () bool: target found, behind >= lm_min_px pixels of C, V_repf near -z_cam, opposing V_attf."""
-    v_cam = jnp.asarray(r_wrist, jnp.float32).T @ jnp.asarray(v_repf_b, jnp.float32)
-    n = _safe_norm(v_cam)
-    along_minus_z = (n > 1e-9) & (-v_cam[2] > jnp.cos(params.lm_angle) * n)
-    opposing = jnp.dot(jnp.asarray(v_repf_b, jnp.float32), jnp.asarray(v_attf_b, jnp.float32)[:3]) < 0
-    behind = front_obstacle_px(depth, target, e_cam, params, camera, depth_margin) >= params.lm_min_px
-    return jnp.asarray(target.found, bool) & behind & along_minus_z & opposing
+    n_front = front_obstacle_px(depth, target, e_cam, params, camera, depth_margin)
+    return _local_minimum_test(n_front, target, v_repf_b, v_attf_b, r_wrist, params)
 
 
 # ----------------------------------------------------------------------------- gap analysis
+
+def _obstacle(d, valid, target: TargetObs, depth_margin: float) -> jnp.ndarray:
+    """obstacle_mask on an already sanitized depth ``d`` with its ``valid`` mask."""
+    return valid & (d < jnp.asarray(target.d, jnp.float32) - depth_margin) & ~jnp.asarray(target.mask, bool)
+
 
 def obstacle_mask(depth, target: TargetObs, camera: CameraParams,
                   depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
     """(H, W) bool: valid depth < target depth - margin, outside the target mask."""
     d, valid = sanitize_depth(depth, camera)
-    return valid & (d < jnp.asarray(target.d, jnp.float32) - depth_margin) & ~jnp.asarray(target.mask, bool)
+    return _obstacle(d, valid, target, depth_margin)
 
 
 def gap_window(uv, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
     """(H, W) bool: |u - u_T| <= h and |v - v_T| <= h, h = gap_window * W pixels."""
-    u, v = pixel_grid(camera)
     uv = jnp.asarray(uv, jnp.float32)
     half = params.gap_window * camera.width
-    return (jnp.abs(u - uv[0]) <= half) & (jnp.abs(v - uv[1]) <= half)
+    cols = jnp.abs(jnp.arange(camera.width, dtype=jnp.float32) - uv[0]) <= half
+    rows = jnp.abs(jnp.arange(camera.height, dtype=jnp.float32) - uv[1]) <= half
+    return rows[:, None] & cols[None, :]
+
+
+def _group(n: int) -> int:
+    """Largest of 16, 8, 4, 2, 1 dividing n (static)."""
+    return next(g for g in (16, 8, 4, 2, 1) if n % g == 0)
+
+
+def _first_last(m, axis: int):
+    """First and last True index of a (H, W) bool along ``axis`` (size L; L and -1 where none).
+
+    Two levels (XLA CPU reduces a bool group-any much faster than an index min over full rows):
+    any over groups of g, the first/last group, then the exact index inside that group.
+    """
+    length = m.shape[axis]
+    g = _group(length)
+    ng = length // g
+    if axis == 1:
+        grp = m.reshape(m.shape[0], ng, g)                     # (R, ng, g)
+    else:
+        grp = jnp.moveaxis(m.reshape(ng, g, m.shape[1]), 2, 0)  # (R, ng, g), no copy of m before the any
+    gany = jnp.any(m.reshape(m.shape[0], ng, g), axis=2) if axis == 1 else \
+        jnp.any(m.reshape(ng, g, m.shape[1]), axis=1).T
+    gi = jnp.arange(ng, dtype=jnp.int32)[None, :]
+    gf = jnp.min(jnp.where(gany, gi, ng), axis=1)
+    gl = jnp.max(jnp.where(gany, gi, -1), axis=1)
+    k = jnp.arange(g, dtype=jnp.int32)[None, :]
+    in_f = jnp.take_along_axis(grp, jnp.clip(gf, 0, ng - 1)[:, None, None], axis=1)[:, 0]
+    in_l = jnp.take_along_axis(grp, jnp.clip(gl, 0, ng - 1)[:, None, None], axis=1)[:, 0]
+    first = jnp.where(gf < ng, gf * g + jnp.min(jnp.where(in_f, k, g), axis=1), length)
+    last = jnp.where(gl >= 0, gl * g + jnp.max(jnp.where(in_l, k, -1), axis=1), -1)
+    return first.astype(jnp.int32), last.astype(jnp.int32)
 
 
 def obstacle_profiles(obstacle, window):
     """Per row the first/last obstacle column (H,) and per column the first/last obstacle row (W,)
     of the window's obstacle pixels; W / -1 (rows) and H / -1 (columns) where there is none."""
-    # materialised once: otherwise XLA fuses the whole depth -> mask chain into each reduction
-    obs = jax.lax.optimization_barrier(jnp.asarray(obstacle, bool) & jnp.asarray(window, bool))
-    h, w = obs.shape
-    row = jnp.arange(h, dtype=jnp.int32)[:, None]
-    col_t = jnp.arange(w, dtype=jnp.int32)[:, None]
-    obs_t = obs.T  # reductions over the major axis are the fast ones on XLA CPU
-    return (jnp.min(jnp.where(obs_t, col_t, w), axis=0), jnp.max(jnp.where(obs_t, col_t, -1), axis=0),
-            jnp.min(jnp.where(obs, row, h), axis=0), jnp.max(jnp.where(obs, row, -1), axis=0))
+    obs = jnp.asarray(obstacle, bool) & jnp.asarray(window, bool)
+    row_min, row_max = _first_last(obs, 1)
+    col_min, col_max = _first_last(obs, 0)
+    return row_min, row_max, col_min, col_max
 
 
-def gap_candidates(obstacle, window) -> jnp.ndarray:
-    """(H, W) bool: free window pixels with window obstacles left and right (row) or above and below (column)."""
-    row_min, row_max, col_min, col_max = obstacle_profiles(obstacle, window)
+def gap_candidates(obstacle, window, profiles=None) -> jnp.ndarray:
+    """(H, W) bool: free window pixels with window obstacles left and right (row) or above and below
+    (column); ``profiles`` = obstacle_profiles(obstacle, window) when already computed."""
+    row_min, row_max, col_min, col_max = obstacle_profiles(obstacle, window) if profiles is None else profiles
     h, w = row_min.shape[0], col_min.shape[0]
     col = jnp.arange(w, dtype=jnp.int32)[None, :]
     row = jnp.arange(h, dtype=jnp.int32)[:, None]
@@ -267,7 +337,11 @@ def moments_to_gap(s, x0, y0) -> Gap:
 
 def gap_analysis(obstacle, window, cc_iters: int, block: int = 1) -> Gap:
     """Largest gap (Sec. III-C) of (H, W) bool obstacle/window masks: labelling on block x block cells."""
-    cand = gap_candidates(obstacle, window)
+    return largest_gap(gap_candidates(obstacle, window), cc_iters, block)
+
+
+def largest_gap(cand, cc_iters: int, block: int = 1) -> Gap:
+    """Largest 4-connected region of the (H, W) bool gap candidates and its moments (Gap)."""
     h, w = cand.shape
     hc, wc = -(-h // block), -(-w // block)
     cand_p = jnp.pad(cand, ((0, hc * block - h), (0, wc * block - w)))
@@ -289,14 +363,14 @@ def gap_analysis(obstacle, window, cc_iters: int, block: int = 1) -> Gap:
 
 # ----------------------------------------------------------------------------- Table I
 
-def obstacle_extent(depth, obstacle, window, e_cam, camera: CameraParams):
-    """(z_obs, d_top, d_left, d_right) () m: mean depth of the window's obstacles and E's distances to their edges."""
-    d, _ = sanitize_depth(depth, camera)
+def obstacle_extent(depth, obstacle, window, e_cam, camera: CameraParams, profiles=None):
+    """(z_obs, d_top, d_left, d_right) () m: mean depth of the window's obstacles and E's distances to
+    their edges; ``profiles`` = obstacle_profiles(obstacle, window) when already computed."""
     obs = jnp.asarray(obstacle, bool) & jnp.asarray(window, bool)
-    n = jnp.sum(obs, dtype=jnp.float32)
+    n = _count(obs)
     any_obs = n > 0
-    z_obs = _safe_div(jnp.sum(jnp.where(obs, d, 0.0)), n)
-    row_min, row_max, col_min, _ = obstacle_profiles(obstacle, window)
+    z_obs = _safe_div(jnp.sum(jnp.where(obs, jnp.asarray(depth, jnp.float32), 0.0)), n)  # obstacle px are valid
+    row_min, row_max, col_min, _ = obstacle_profiles(obstacle, window) if profiles is None else profiles
     u_min = jnp.min(row_min).astype(jnp.float32)
     u_max = jnp.max(row_max).astype(jnp.float32)
     v_min = jnp.min(col_min).astype(jnp.float32)
@@ -343,13 +417,16 @@ def _no_escape() -> EscapeResult:
 def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width,
            params: PlannerParams, camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> EscapeResult:
     """Sec. III-C / Table I: local-minimum test, then (lax.cond) gap analysis and eqs (7), (8)."""
-    lm = local_minimum(depth, target, v_repf_b, v_attf_b, r_wrist, e_cam, params, camera, depth_margin)
+    n_front = _front_count(depth, target, e_cam, params, camera, depth_margin)
+    lm = _local_minimum_test(n_front, target, v_repf_b, v_attf_b, r_wrist, params)
 
-    def analyse(_):
-        obstacle = obstacle_mask(depth, target, camera, depth_margin)
+    def analyse(ops):
+        d, obstacle = ops
         window = gap_window(target.uv, params, camera)
-        gap = gap_analysis(obstacle, window, params.cc_iters, cc_block(params, camera))
-        z_obs, d_top, d_left, d_right = obstacle_extent(depth, obstacle, window, e_cam, camera)
+        profiles = obstacle_profiles(obstacle, window)
+        cand = gap_candidates(obstacle, window, profiles)
+        gap = largest_gap(cand, params.cc_iters, cc_block(params, camera))
+        z_obs, d_top, d_left, d_right = obstacle_extent(d, obstacle, window, e_cam, camera, profiles)
         w_gap = gap.w_px * z_obs / jnp.sqrt(camera.fx * camera.fy)
         action = table_i_action(gap.found, w_gap, d_top, d_left, d_right, gripper_width, params)
         v_p = escape_velocity(action, gap.phi_gap, d_top, d_left, d_right, r_wrist, params)
@@ -358,4 +435,12 @@ def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper
                             d_top=d_top.astype(jnp.float32), d_left=d_left.astype(jnp.float32),
                             d_right=d_right.astype(jnp.float32), gap_found=gap.found)
 
-    return jax.lax.cond(lm, analyse, lambda _: _no_escape(), None)
+    def masks_then_analyse(depth):
+        d_san, valid = sanitize_depth(depth, camera)
+        obstacle = _obstacle(d_san, valid, target, depth_margin)
+        # a second cond on the same (true) predicate: its operands are materialised once; without
+        # it XLA re-derives the obstacle mask from the depth inside every consumer (~3x slower).
+        # Obstacle pixels are valid, so the raw depth serves for their mean depth.
+        return jax.lax.cond(lm, analyse, lambda _: _no_escape(), (depth, obstacle))
+
+    return jax.lax.cond(lm, masks_then_analyse, lambda _: _no_escape(), jnp.asarray(depth, jnp.float32))
