@@ -52,7 +52,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ariojax.camera import e_depth_space, pixel_grid, sanitize_depth
+from ariojax.camera import e_depth_space, sanitize_depth
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.types import EscapeAction, TargetObs
 
@@ -120,37 +120,15 @@ def cc_block(params: PlannerParams, camera: CameraParams) -> int:
 
 # ----------------------------------------------------------------------------- local-minimum test
 
-def _in_c(d, valid, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
-    """in_ellipsoid_c on an already sanitized depth ``d`` (H, W) with its ``valid`` mask."""
-    e = jnp.asarray(e_cam, jnp.float32)
-    u, v = pixel_grid(camera)
-    z = jnp.maximum(d, e[2])
-    # component-wise with scalar reciprocals (an (H, W, 3) stack is ~10x slower on XLA CPU)
-    inv_ax, inv_ay, inv_az = 1.0 / params.c_ax, 1.0 / params.c_ay, 1.0 / params.c_az
-    kx, ky = inv_ax / camera.fx, inv_ay / camera.fy
-    qx = (u - camera.cx) * z * kx - e[0] * inv_ax
-    qy = (v - camera.cy) * z * ky - e[1] * inv_ay
-    qz = (z - e[2]) * inv_az
-    return valid & (qx * qx + qy * qy + qz * qz < 1.0)
+def _valid(d, camera: CameraParams) -> jnp.ndarray:
+    """camera.valid_depth_mask without the isfinite pass: NaN compares False, +inf exceeds d_max."""
+    return (d > 0) & (d >= camera.d_min) & (d <= camera.d_max)
 
 
-def in_ellipsoid_c(depth, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
-    """Eq (4)'s region: (H, W) bool, valid pixel whose point (Flacco: moved to E's depth if nearer)
-    satisfies sum(((o - e)_i / a_i)^2) < 1."""
-    d, valid = sanitize_depth(depth, camera)
-    return _in_c(d, valid, e_cam, params, camera)
-
-
-def _count(mask) -> jnp.ndarray:
-    """Number of True pixels () float32 (a float sum is the fast reduction on XLA CPU)."""
-    return jnp.sum(jnp.where(mask, 1.0, 0.0).astype(jnp.float32))
-
-
-def _front_count(depth, target: TargetObs, e_cam, params: PlannerParams, camera: CameraParams,
-                 depth_margin: float) -> jnp.ndarray:
-    """front_obstacle_px in one pass over the raw depth (no sanitized copy; invalid pixels fail the
-    range test: NaN compares False, inf exceeds d_max). Separable in u and v."""
-    d = jnp.asarray(depth, jnp.float32)
+def _c_inside(d, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
+    """(H, W) bool: the pixel's point (Flacco: moved to E's depth if nearer) is in C,
+    sum(((o - e)_i / a_i)^2) < 1; separable in u and v (an (H, W, 3) point stack is ~10x slower
+    on XLA CPU). Meaningless on invalid pixels: combine with _valid."""
     e = jnp.asarray(e_cam, jnp.float32)
     inv_ax, inv_ay, inv_az = 1.0 / params.c_ax, 1.0 / params.c_ay, 1.0 / params.c_az
     au = (jnp.arange(camera.width, dtype=jnp.float32) - camera.cx) * (inv_ax / camera.fx)
@@ -159,18 +137,27 @@ def _front_count(depth, target: TargetObs, e_cam, params: PlannerParams, camera:
     qx = au[None, :] * z - e[0] * inv_ax
     qy = av[:, None] * z - e[1] * inv_ay
     qz = (z - e[2]) * inv_az
-    ok = ((d > 0) & (d >= camera.d_min) & (d <= camera.d_max)
-          & (d < jnp.asarray(target.d, jnp.float32) - depth_margin)
-          & (qx * qx + qy * qy + qz * qz < 1.0) & ~jnp.asarray(target.mask, bool))
-    return _count(ok)
+    return qx * qx + qy * qy + qz * qz < 1.0
+
+
+def in_ellipsoid_c(depth, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
+    """Eq (4)'s region (H, W) bool: valid pixels whose point lies in the ellipsoid C around E."""
+    d = jnp.asarray(depth, jnp.float32)
+    return _valid(d, camera) & _c_inside(d, e_cam, params, camera)
+
+
+def _count(mask) -> jnp.ndarray:
+    """Number of True pixels () float32 (a float sum is the fast reduction on XLA CPU)."""
+    return jnp.sum(jnp.where(mask, 1.0, 0.0).astype(jnp.float32))
 
 
 def front_obstacle_px(depth, target: TargetObs, e_cam, params: PlannerParams,
                       camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
-    """Number () float32 of pixels of C \\ T nearer than the target (depth < d_T - margin)."""
-    d, valid = sanitize_depth(depth, camera)
-    front = _obstacle(d, valid, target, depth_margin) & _in_c(d, valid, e_cam, params, camera)
-    return _count(front)
+    """Number () float32 of pixels of C \\ T nearer than the target (depth < d_T - margin); one pass."""
+    d = jnp.asarray(depth, jnp.float32)
+    ok = (_valid(d, camera) & (d < jnp.asarray(target.d, jnp.float32) - depth_margin)
+          & ~jnp.asarray(target.mask, bool) & _c_inside(d, e_cam, params, camera))
+    return _count(ok)
 
 
 def _local_minimum_test(n_front, target: TargetObs, v_repf_b, v_attf_b, r_wrist, params: PlannerParams):
@@ -417,7 +404,7 @@ def _no_escape() -> EscapeResult:
 def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width,
            params: PlannerParams, camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> EscapeResult:
     """Sec. III-C / Table I: local-minimum test, then (lax.cond) gap analysis and eqs (7), (8)."""
-    n_front = _front_count(depth, target, e_cam, params, camera, depth_margin)
+    n_front = front_obstacle_px(depth, target, e_cam, params, camera, depth_margin)
     lm = _local_minimum_test(n_front, target, v_repf_b, v_attf_b, r_wrist, params)
 
     def analyse(ops):
