@@ -146,12 +146,26 @@ def test_grasp_approach_grasp_and_lift_in_closed_loop(robot, step):
     assert bool(cmd.gripper)
     np.testing.assert_allclose(ref.forward_kinematics(q, robot).p_grip, gp, atol=float(PARAMS.grasp_tol))
     z0 = ref.forward_kinematics(q, robot).p_grip[2]
-    for _ in range(12):                       # default P_ext: lift by 0.15 m, gripper closed throughout
+    z_max = z0
+    for _ in range(20):                       # default P_ext: lift by 0.15 m, then home; gripper closed
         q = q + np.asarray(cmd.qdot, float) * float(PARAMS.dt_plan)
         t += float(PARAMS.dt_plan)
         s, cmd, info = step(s, frame(robot, found=True, d=0.25, q=q, t=t), PARAMS)
         assert int(cmd.mode) == Mode.GRASPED and bool(cmd.gripper)
-    assert ref.forward_kinematics(q, robot).p_grip[2] > z0 + 0.1
+        z_max = max(z_max, ref.forward_kinematics(q, robot).p_grip[2])
+    assert bool(s.lifted)
+    assert z_max > z0 + 0.15 - float(PARAMS.grasp_tol)
+    home = ref.forward_kinematics(np.asarray(robot.q_home, float), robot).p_grip
+    np.testing.assert_allclose(ref.forward_kinematics(q, robot).p_grip, home, atol=0.01)
+
+
+def test_state_out_has_the_types_of_state_in(robot):
+    """The returned state can be fed back (lax.scan carry): same tree, shapes, dtypes and weak types."""
+    s0 = init_state(robot)
+    out = jax.eval_shape(lambda s, o: plan_step(s, o, PARAMS, robot), s0, frame(robot))
+    assert jax.tree.structure(out[0]) == jax.tree.structure(s0)
+    for a, b in zip(jax.tree.leaves(jax.eval_shape(lambda: s0)), jax.tree.leaves(out[0])):
+        assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type)
 
 
 # ----------------------------------------------------------------------------- fuzzing
@@ -238,36 +252,31 @@ def _mixed_batch(robot, n):
     return frames, states, stack(frames), stack(states)
 
 
-def test_jit_vmap_over_16_observations_equals_single_calls(robot, step):
+def test_jit_vmap_over_16_observations_and_4_planner_params_equals_single_calls(robot, step):
+    """One jit(vmap(plan_step)) over a batch of 16 (state, observation, PlannerParams): obs and state differ
+    per item, the params take 4 different values (gamma, v_max, c_ax, dls_lambda); each item equals the
+    single call. (One compile serves both batch axes: tests stay short on 2 cores.)"""
     frames, states, obs_b, st_b = _mixed_batch(robot, 16)
-    batched = jax.jit(jax.vmap(lambda s, o: plan_step(s, o, PARAMS, robot)))
-    out_b = batched(st_b, obs_b)
-    modes = set()
+    vals = dict(gamma=[2.0, 4.0, 8.0, 16.0], v_max=[0.1, 0.2, 0.25, 0.4], c_ax=[0.05, 0.08, 0.1, 0.15],
+                dls_lambda=[0.0, 0.02, 0.05, 0.1])
+    per_item = [replace(PARAMS, **{k: jnp.asarray(v[i % 4], F32) for k, v in vals.items()}) for i in range(16)]
+    batch = replace(PARAMS, **{k: jnp.asarray([v[i % 4] for i in range(16)], F32) for k, v in vals.items()})
+    axes = replace(PARAMS, **{fl.name: (0 if fl.name in vals else None)
+                              for fl in dataclasses.fields(PlannerParams) if not fl.metadata.get("static")})
+    batched = jax.jit(jax.vmap(lambda s, o, p: plan_step(s, o, p, robot), in_axes=(0, 0, axes)))
+    out_b = batched(st_b, obs_b, batch)
+    modes, by_params = set(), {}
     for i in range(16):
-        one = step(states[i], frames[i], PARAMS)
+        one = step(states[i], frames[i], per_item[i])
         modes.add(int(one[1].mode))
         for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(out_b)):
             np.testing.assert_allclose(np.asarray(b[i]), np.asarray(a), atol=2e-5, rtol=1e-5)
     assert len(modes) >= 3
-
-
-def test_vmap_over_4_planner_params(robot, step):
-    f = frame(robot, uv=(45.0, 28.0), d=0.45, obstacle=(20, 36, 20, 40, 0.2))
-    s0 = init_state(robot)
-    vals = dict(gamma=[2.0, 4.0, 8.0, 16.0], v_max=[0.1, 0.2, 0.25, 0.4], c_ax=[0.05, 0.08, 0.1, 0.15],
-                dls_lambda=[0.0, 0.02, 0.05, 0.1])
-    batch = replace(PARAMS, **{k: jnp.asarray(v, F32) for k, v in vals.items()})
-    axes = replace(PARAMS, **{fl.name: (0 if fl.name in vals else None)
-                              for fl in dataclasses.fields(PlannerParams) if not fl.metadata.get("static")})
-    out = jax.jit(jax.vmap(lambda p: plan_step(s0, f, p, robot), in_axes=(axes,)))(batch)
-    qdots = []
-    for i in range(4):
-        p = replace(PARAMS, **{k: jnp.asarray(v[i], F32) for k, v in vals.items()})
-        one = step(s0, f, p)
-        qdots.append(np.asarray(one[1].qdot))
-        for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(out)):
-            np.testing.assert_allclose(np.asarray(b[i]), np.asarray(a), atol=2e-5, rtol=1e-5)
-    assert not np.allclose(qdots[0], qdots[3])
+    # the params axis matters: the same frame under two parameter sets gives different commands
+    f = frames[1]
+    a = step(states[1], f, per_item[0])[1].qdot
+    b = step(states[1], f, per_item[3])[1].qdot
+    assert not np.allclose(np.asarray(a), np.asarray(b))
 
 
 # ----------------------------------------------------------------------------- NumPy reference
@@ -307,7 +316,7 @@ def test_equals_numpy_reference_on_constructed_observations(robot, step):
         "lost_with_p_ext": [frame(robot, t=1.0), frame(robot, found=False, t=1.25,
                                                        p_ext=[0.5, 0.1, 0.9, 0.0, 1.0, 0.0])],
         "garbage": [frame(robot, t=1.0), Observation(**{**frame(robot, t=1.25).__dict__,
-                                                       "depth": jnp.full((H, W), jnp.nan).at[:, :40].set(0.2),
+                                                       "depth": jnp.full((H, W), jnp.nan, F32).at[:, :40].set(0.2),
                                                        "q": jnp.asarray(robot.q_home).at[2].set(jnp.nan)})],
     }
     for name, seq in cases.items():
