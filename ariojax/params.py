@@ -108,8 +108,8 @@ class PlannerParams:
     dls_w0: float = leaf(0.005, 1e-8, 1.0, "manipulability below which damping starts")
     # static loop bounds
     cc_iters: int = static_field(48, "iteration bound of the connected-component labelling")
-    cc_grid: int = static_field(80, "width of the coarse grid of the gap labelling: cells of "
-                                "max(1, W // cc_grid) px (4 at 320x240, 2 at 160x120)")
+    cc_grid: int = static_field(40, "width of the coarse grid of the gap labelling: cells of "
+                                "max(1, W // cc_grid) px (8 at 320x240, 4 at 160x120, 2 at 80x60)")
 
 
 @pytree_dataclass

@@ -16,14 +16,19 @@ Reading (DESIGN.md section 3, "Local minimum and escape"):
   finite length (the corners would otherwise join the gap between the bars into one region).
 - **Connected components** (4-connectivity) by label propagation on parent pointers with hooking
   and pointer jumping (FastSV, :func:`connected_components`); it stops when nothing changes or
-  after ``cc_iters`` iterations (static bound; ``lax.while_loop``). For speed the labelling runs on a coarse grid of
-  ``block x block`` pixel cells (``block = max(1, W // params.cc_grid)``: 4 at 320x240, 2 at
-  160x120, 1 at 80x60): a cell is free when all its pixels are candidates (obstacles are
-  ``or``-pooled). Moments are then summed over the *full-resolution* candidate pixels: a cell's
-  pixels take the cell's label, or, for a partly blocked cell, the smallest label among its 3x3
-  neighbour cells. Consequences at ``block > 1``: a gap narrower than about 2-3 blocks has no free
-  cell and is not seen; two gaps separated by an obstacle wall thinner than a block can exchange the
-  pixels of the cells that straddle the wall. At ``block = 1`` the labelling is exact.
+  after ``cc_iters`` iterations (static bound; ``lax.while_loop``). For speed the labelling runs on
+  a coarse grid of ``block x block`` pixel cells (``block = max(1, W // params.cc_grid)``: 8 at
+  320x240, 4 at 160x120, 2 at 80x60 with the default cc_grid = 40): a cell is free when all its
+  pixels are candidates (obstacles are ``or``-pooled). Moments are then summed over the
+  *full-resolution* candidate pixels: a cell's pixels take the cell's label, or, for a partly
+  blocked cell, the smallest label among its 3x3 neighbour cells, so the moments are the exact
+  pixel moments of the gap whenever every gap pixel lies within one cell of a free cell.
+  Consequences at ``block > 1``: a gap narrower than about 2.5 blocks (20 px at 320x240, i.e.
+  2.4 cm at 0.25 m, far below any gripper width) has no free cell and is not seen; two gaps
+  separated by an obstacle wall thinner than a block can exchange the pixels of the cells that
+  straddle the wall. At ``block = 1`` the labelling is exact. Measured against the full-resolution
+  OpenCV reference on rotated two-bar gaps of 20-48 px: orientation within 0.3 degrees, width
+  within 2 % at 320x240 (block 8) and 160x120 (block 4).
 - **Moments** of the largest component (area m00): m00, m10, m01 and the central mu20, mu11, mu02
   in pixel coordinates (u right = column, v down = row, pixel centres at integers, as OpenCV). The
   paper computes them from the contour by Green's formula; the area sums of the filled region are

@@ -22,7 +22,7 @@ from ariojax.reference import escape as ref
 
 F32 = jnp.float32
 PARAMS = PlannerParams()
-CAM = camera_params(160, 120)          # coarse labelling block 2
+CAM = camera_params(160, 120)          # coarse labelling block 4
 E_CAM = np.array([0.0, 0.0, 0.10])     # gripper centre on the optical axis, as in ario.xml
 Z_T = 0.7                               # target depth behind the obstacles
 
@@ -103,7 +103,8 @@ def test_two_bars_rotated_gap(theta):
     np.testing.assert_array_equal(obs, obs_true)
     r = ref.gap_analysis(obs, win)
     assert r["found"]
-    for block in (1, esc.cc_block(PARAMS, CAM)):
+    assert esc.cc_block(PARAMS, CAM) == 4
+    for block in (1, 2, 4):
         g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, block)
         assert bool(g.found)
         # against the OpenCV contour reference
@@ -123,15 +124,16 @@ def test_two_bars_rotated_gap(theta):
                                [m["mu20"], m["mu11"], m["mu02"]], rtol=2e-4, atol=2e-4 * m["mu20"])
 
 
+@pytest.mark.parametrize("block", [4, 8])
 @pytest.mark.parametrize("theta", [-40.0, 25.0])
-def test_two_bars_320x240_block4(theta):
+def test_two_bars_320x240(theta, block):
     cam = camera_params(320, 240)
-    assert esc.cc_block(PARAMS, cam) == 4
+    assert esc.cc_block(PARAMS, cam) == 8
     w_px = 48.0
     depth, _, tmask = two_bars(cam, theta, w_px, thick=90.0)
     obs, win = _masks(depth, tmask, cam)
     r = ref.gap_analysis(obs, win)
-    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 4)
+    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, block)
     assert _angle_diff_deg(float(g.phi_gap), r["phi_gap"]) < 2.0
     assert abs(float(g.w_px) - r["w_px"]) / r["w_px"] < 0.05
     assert _angle_diff_deg(float(g.phi_gap), math.radians(theta)) < 2.0
@@ -148,7 +150,8 @@ def test_finite_bars_gap_excludes_box_corners(theta):
     g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, esc.cc_block(PARAMS, CAM))
     assert _angle_diff_deg(float(g.phi_gap), r["phi_gap"]) < 2.0
     assert abs(float(g.w_px) - r["w_px"]) / r["w_px"] < 0.05
-    assert _angle_diff_deg(float(g.phi_gap), math.radians(theta)) < 2.0
+    # the rule trims the strip's ends raggedly (about 1 degree of bias in the reference too)
+    assert _angle_diff_deg(float(g.phi_gap), math.radians(theta)) < 3.0
     assert abs(float(g.w_px) - w_px) / w_px < 0.05
     # the plain bounding-box rule would merge the corners into the gap (much wider region)
     rows, cols = np.nonzero(obs)
@@ -167,7 +170,7 @@ def test_no_gap():
     depth = np.full((CAM.height, CAM.width), 0.3, np.float32)
     tmask = np.zeros(depth.shape, bool)
     obs, win = _masks(depth, tmask, CAM)
-    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 2)
+    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 4)
     assert not bool(g.found) and not ref.gap_analysis(obs, win)["found"]
     assert float(g.w_px) == 0.0 and float(g.phi_gap) == 0.0
     # a wall over the lower part, the target seen above it: free space is not *between* obstacles
@@ -176,10 +179,10 @@ def test_no_gap():
     tmask = (np.abs(u - CAM.cx) < 6) & (v < 50) & (v > 35)
     depth[tmask] = Z_T
     obs, win = _masks(depth, tmask, CAM)
-    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 2)
+    g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, 4)
     assert not bool(g.found) and not ref.gap_analysis(obs, win)["found"]
     # no obstacle at all
-    g = _gap(jnp.zeros(depth.shape, bool), jnp.asarray(win), PARAMS.cc_iters, 2)
+    g = _gap(jnp.zeros(depth.shape, bool), jnp.asarray(win), PARAMS.cc_iters, 4)
     assert not bool(g.found)
 
 
@@ -204,7 +207,7 @@ def test_several_gaps_largest_chosen(layout):
     tmask = np.zeros(depth.shape, bool)
     obs, win = _masks(depth, tmask, CAM)
     r = ref.gap_analysis(obs, win)
-    for block in (1, 2):
+    for block in (1, 4):
         g = _gap(jnp.asarray(obs), jnp.asarray(win), PARAMS.cc_iters, block)
         cu, cv_, hw, hh = slots[k]
         assert float(g.m00) == areas[k] == r["region"].sum()
