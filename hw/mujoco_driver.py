@@ -26,8 +26,8 @@ model. This module runs it in ``mujoco.MjData`` (not MJX) at the model timestep 
 - mocap bodies follow the scene's scripted paths (``ariojax.sim.paths``).
 - grasping as in the batched sim (``ariojax.sim.grasp``, tested every substep): while the gripper is
   commanded closed, the first substep with the target in the grasp region attaches it; it then
-  follows the gripper; opening releases it. :attr:`grasped` = attached and lifted >= the scene's
-  ``lift_height`` since the attachment (the sim's success).
+  follows the gripper; opening releases it. :attr:`grasped` = the target was attached and lifted
+  >= the scene's ``lift_height`` above its height at attachment (latched, the sim's success).
 """
 
 from __future__ import annotations
@@ -139,6 +139,7 @@ class MujocoDriver:
         self._v = self._w = 0.0
         self._close = False
         self._success = False
+        self.t_grasp: float | None = None
         self._key = jax.random.PRNGKey(seed)
         self._seq = -1
         self._rays = color_rays(camera).reshape(-1, 3)
@@ -206,7 +207,8 @@ class MujocoDriver:
         opening = float(np.min(self.d.qpos[self.idx.finger_qpos]))
         self._gs, success = self._post(self.scene, self._gs, g_pos, g_rot, g_quat, tp, tq, np.float32(opening),
                                        np.bool_(self._close))
-        self._success = bool(success) if bool(self._gs.attached) else False
+        if bool(success) and not self._success:  # latched, as the batched sim's success metric
+            self._success, self.t_grasp = True, float(self.d.time)
         self.steps += 1
 
     # ------------------------------------------------------------------ sensors
@@ -279,7 +281,8 @@ class MujocoDriver:
 
     @property
     def grasped(self) -> bool:
-        """Attached and lifted >= the scene's lift_height since attaching (the batched sim's success)."""
+        """The target has been attached and lifted >= the scene's lift_height (latched: the batched sim's
+        success metric); :attr:`t_grasp` is when."""
         return self._success
 
     @property

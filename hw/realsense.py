@@ -82,9 +82,14 @@ class RealSenseCamera:
         return self._clock()
 
     def read_frame(self) -> Frame | None:
-        """The newest aligned frame, or None when the source has none ready."""
-        frames = self._source.poll_for_frames()
-        if not frames:
+        """The newest aligned frame (older queued ones are dropped), or None when the source has none ready."""
+        frames = None
+        while True:
+            f = self._source.poll_for_frames()
+            if not f:
+                break
+            frames = f
+        if frames is None:
             return None
         frames = frames.as_frameset()
         if frames.size() < 2:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
 import tomllib
 from pathlib import Path
 
@@ -39,26 +38,17 @@ class RobotScenario:
 
 
 def load_robot_scenario(path: str | Path, robot, seed: int = 0) -> RobotScenario:
-    """A scenario file (family: one scene sampled with ``seed``; fixed: as written) -> RobotScenario."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: scenario file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
-    from ariojax.sim.scene import index_scene
-    if "family" in data:
-        from ariojax.scenario import family_from_mapping, family_key, sample
-        fam = family_from_mapping(data, str(path))
-        scene = index_scene(sample(fam, family_key(seed, fam), 1, robot), 0)
-        p_ext = np.asarray(scene.p_ext, np.float64) if bool(scene.has_p_ext) else None
-        return RobotScenario(fam.scene_spec, scene, None, float(fam.horizon_s), None, None, p_ext, str(path), "family")
-    from ariojax.sim.scenario import parse_scenario
-    sc = parse_scenario(data, robot, str(path))
+    """A scenario file or shipped family name -> RobotScenario, through the simulator's own loader
+    (``ariojax.sim.episode.load_any_scenario``: a family is sampled once with ``seed``, as ``ariojax run``)."""
+    from ariojax.scenario import resolve_family_path
+    from ariojax.sim.episode import load_any_scenario
+    path = resolve_family_path(path)
+    sc = load_any_scenario(path, robot, seed)
     p_ext = np.asarray(sc.scene.p_ext, np.float64) if bool(sc.scene.has_p_ext) else None
+    with open(path, "rb") as f:
+        kind = "family" if "family" in tomllib.load(f) else "fixed"
     return RobotScenario(sc.spec, sc.scene, sc.params, float(sc.config.horizon_s), sc.width, sc.height, p_ext,
-                         str(path), "fixed")
+                         str(path), kind)
 
 
 def color_model_for_rgba(rgba):
@@ -97,8 +87,8 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--perception", choices=("camshift", "ground_truth"), default=None,
                    help="target perception: host CamShift (default; the only one for realsense) or the "
                         "simulator's ground-truth segmentation")
-    p.add_argument("--width", type=int, help="depth image width (default: scenario's, else 320)")
-    p.add_argument("--height", type=int, help="depth image height (default: scenario's, else 240)")
+    p.add_argument("--width", type=int, help="depth image width (default: the scenario's; realsense 320)")
+    p.add_argument("--height", type=int, help="depth image height (default: the scenario's; realsense 240)")
     p.add_argument("--seed", type=int, default=0, help="scene sample of a family file and sensor noise seed")
     p.add_argument("--stop-after-grasp", type=float, default=None, metavar="S",
                    help="end the session S seconds after the gripper closes (default 3 for sim)")
@@ -106,17 +96,8 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
                    help="log the colour image every N cycles (0 never; default 1 with CamShift, else 0)")
 
 
-def _compilation_cache() -> None:
-    """JAX's persistent compilation cache for the CLI (DESIGN.md section 4), unless already configured."""
-    import jax
-    if not jax.config.jax_compilation_cache_dir:
-        jax.config.update("jax_compilation_cache_dir",
-                          os.environ.get("ARIOJAX_JAX_CACHE", str(Path.home() / ".cache" / "ariojax" / "jax")))
-
-
 def run_robot_command(args: argparse.Namespace) -> int:
     """``ariojax robot``: set up, run the loop, print the summary and latency statistics; exit code."""
-    _compilation_cache()
     from ariojax.robot import load_camera_params, load_robot_params
     from hw.loop import LoopConfig, run_loop
     from hw.pext_server import PextServer, parse_p_ext

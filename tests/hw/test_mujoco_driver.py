@@ -157,9 +157,10 @@ def test_grasp_attaches_and_lift_succeeds(world, robot, camera):
     np.testing.assert_allclose(drv.target_position() - drv.grip_position(), e - e, atol=0.02)  # carried
     assert drv.target_position()[2] - z0 >= float(drv.scene.lift_height)
     assert drv.grasped
-    drv.send_gripper(False)                      # opening releases
+    assert 1.0 < drv.t_grasp < 1.8
+    drv.send_gripper(False)                      # opening releases; success stays latched
     drv.wait_until(2.3)
-    assert not drv.attached and not drv.grasped
+    assert not drv.attached and drv.grasped
 
 
 def test_gripper_closed_away_from_target_attaches_nothing(world, robot, camera):

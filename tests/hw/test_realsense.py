@@ -24,9 +24,9 @@ FX, FY, PPX, PPY = 50.0, 52.0, 19.5, 14.5
 UNITS = 0.001
 
 
-def _intr():
+def _intr(w=W, h=H):
     i = rs.intrinsics()
-    i.width, i.height, i.fx, i.fy, i.ppx, i.ppy = W, H, FX, FY, PPX, PPY
+    i.width, i.height, i.fx, i.fy, i.ppx, i.ppy = w, h, FX, FY, (w - 1) / 2.0, (h - 1) / 2.0
     i.model, i.coeffs = rs.distortion.none, [0.0] * 5
     return i
 
@@ -39,7 +39,8 @@ class SoftwareCamera:
     timing and proved unreliable in a test.
     """
 
-    def __init__(self, color_fmt=None, translation=(0.0, 0.0, 0.0)):
+    def __init__(self, color_fmt=None, translation=(0.0, 0.0, 0.0), size=(W, H)):
+        self.w, self.h = size
         color_fmt = rs.format.bgr8 if color_fmt is None else color_fmt
         self.dev = rs.software_device()
         self.ds, self.cs = self.dev.add_sensor("Depth"), self.dev.add_sensor("Color")
@@ -63,17 +64,16 @@ class SoftwareCamera:
     def _compose(self, frame, source):
         source.frame_ready(source.allocate_composite_frame([self._pair["d"], self._pair["c"]]))
 
-    @staticmethod
-    def _stream(sensor, kind, uid, fmt, bpp):
+    def _stream(self, sensor, kind, uid, fmt, bpp):
         vs = rs.video_stream()
-        vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = kind, 0, uid, W, H, 30, bpp, fmt
-        vs.intrinsics = _intr()
+        vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = kind, 0, uid, self.w, self.h, 30, bpp, fmt
+        vs.intrinsics = _intr(self.w, self.h)
         return sensor.add_video_stream(vs)
 
     def push(self, z16, color, t_ms):
         for sensor, prof, pix, bpp in ((self.ds, self.dp, z16, 2), (self.cs, self.cp, color, 3)):
             f = rs.software_video_frame()
-            f.pixels, f.bpp, f.stride, f.timestamp = np.ascontiguousarray(pix), bpp, W * bpp, float(t_ms)
+            f.pixels, f.bpp, f.stride, f.timestamp = np.ascontiguousarray(pix), bpp, self.w * bpp, float(t_ms)
             f.domain, f.frame_number, f.profile = rs.timestamp_domain.hardware_clock, self.n, prof.as_video_stream_profile()
             if bpp == 2:
                 f.depth_units = UNITS
@@ -113,12 +113,12 @@ def _read(cam, sw, z16, color, t_ms=0.0, tries=8):
     raise AssertionError("no frameset from the software device")
 
 
-def _scene():
-    z16 = np.full((H, W), 500, np.uint16)          # a wall at 0.5 m
+def _scene(w=W, h=H):
+    z16 = np.full((h, w), 500, np.uint16)          # a wall at 0.5 m
     z16[10:20, 12:24] = 300                        # a box at 0.3 m
     z16[0, :5] = 0                                 # no data
-    color = np.zeros((H, W, 3), np.uint8)
-    color[..., 1] = (np.arange(W)[None, :] // 8) * 40   # vertical bands, 8 px wide
+    color = np.zeros((h, w, 3), np.uint8)
+    color[..., 1] = (np.arange(w)[None, :] // 8) * 40   # vertical bands, 8 px wide
     color[10:20, 12:24] = (10, 20, 250)            # a red box (BGR)
     return z16, color
 

@@ -1,0 +1,167 @@
+"""hw.loop against MujocoDriver: it grasps (static and moving target), keeps the 4 Hz / 3.3 Hz schedule,
+compiles plan_step once before the robot moves, and takes P_ext from the loopback socket."""
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ariojax.params import PlannerParams
+from ariojax.planner.types import Mode
+from ariojax.sim.scene import build_world, make_body, make_scene
+from hw import log as hwlog
+from hw.faults import Faults, FaultyDriver
+from hw.loop import LoopConfig, compiled_variants, run_loop
+from hw.mujoco_driver import MujocoDriver
+from hw.perceive import ground_truth_perception
+from hw.pext_server import PextServer, send_pose
+from hw.replay import load_session
+from hw.session import load_robot_scenario
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _grasp_session(world, scenario, robot, camera, log_dir, duration=12.0):
+    drv = FaultyDriver(MujocoDriver(world, scenario.scene, camera), Faults())   # no faults: records calls
+    variants = []
+    res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(),
+                   LoopConfig(duration=duration, stop_after_grasp_s=3.0), log_dir=log_dir, driver_name="sim",
+                   on_cycle=lambda k, rec: variants.append(compiled_variants()))
+    return res, drv, load_session(log_dir), variants
+
+
+@pytest.fixture(scope="module")
+def static_run(tmp_path_factory, static_world, static_scenario, robot, camera):
+    return _grasp_session(static_world, static_scenario, robot, camera, tmp_path_factory.mktemp("static"))
+
+
+def test_grasps_the_static_target(static_run):
+    res, drv, session, _ = static_run
+    assert res.status == "done" and res.reason == "grasped"
+    assert res.grasped and drv.inner.grasped
+    assert session.complete and len(session.cycles) == res.cycles
+    modes = [c.record["command"]["mode"] for c in session.cycles]
+    assert Mode.GRASP_APPROACH in modes and modes[-1] == Mode.GRASPED
+    # the target was lifted with the gripper (simulator truth logged with every cycle)
+    z = [c.record["sim"]["target"][2] for c in session.cycles]
+    assert max(z) - z[0] >= float(static_run[1].inner.scene.lift_height)
+
+
+def test_grasps_the_moving_target_with_the_base_driving(tmp_path, robot, camera):
+    """Exp. I: the target slides and turns from t = 0, beyond the workspace radius (tests/hw/data)."""
+    sc = load_robot_scenario(REPO / "tests" / "hw" / "data" / "moving_target_exp1.toml", robot)
+    world = build_world(sc.spec)
+    res, drv, session, _ = _grasp_session(world, sc, robot, camera, tmp_path, duration=sc.horizon_s)
+    assert res.grasped and res.reason == "grasped", res.reason
+    sims = [c.record["sim"] for c in session.cycles]
+    first_attached = next(i for i, s in enumerate(sims) if s["attached"])
+    moved = np.linalg.norm(np.subtract(sims[first_attached]["target"], sims[0]["target"]))
+    assert moved > 0.03                                   # it was caught moving
+    assert sims[first_attached]["base"][0] > 0.05         # the base drove toward it
+
+
+def test_schedule_plan_4hz_exec_3_3hz_commands_held(static_run):
+    res, drv, session, _ = static_run
+    t0 = session.header["config"]["t0"]
+    dt_plan, dt_exec = session.header["config"]["dt_plan"], session.header["config"]["dt_exec"]
+    assert (dt_plan, dt_exec) == (0.25, 0.30)
+    ticks = [c.record["t_tick"] - t0 for c in session.cycles]
+    np.testing.assert_allclose(ticks, dt_plan * np.arange(len(ticks)), atol=1e-9)
+    execs = [e for e in session.execs if not e["stop"]]
+    np.testing.assert_allclose([e["t"] - t0 for e in execs], dt_exec * np.arange(len(execs)), atol=1e-9)
+    # each execution sends the newest command planned at or before it, held until the next one
+    for e in execs:
+        newest = [c for c in session.cycles if c.record["t_tick"] <= e["t"] + 1e-9][-1].record["command"]
+        assert e["qdot"] == newest["qdot"] and e["wheels"] == newest["wheels"] and e["gripper"] == newest["gripper"]
+    assert len({tuple(e["qdot"]) for e in execs}) > 3      # the commands change over the session
+
+
+def test_compiled_before_the_robot_moves_and_never_again(static_run):
+    res, drv, session, variants = static_run
+    assert res.compile_s > 0
+    assert drv.calls[0] == "stop"                                  # first act: make sure it stands still
+    assert drv.calls.index("send_joint_rates") > drv.calls.index("read_frame[0]")
+    assert len(set(variants)) == 1                                 # no recompilation during the session
+    start = [m for m in session.events if m["kind"] == "start"][0]
+    assert start["data"]["compile_s"] == pytest.approx(res.compile_s)
+
+
+def test_p_ext_from_the_socket_is_followed(tmp_path, static_world, robot, camera):
+    """Target out of view: SEARCH follows P_ext (eq 9); poses arrive over 127.0.0.1 while running."""
+    target = make_body("capsule", [0.025, 0.06], rgba=(0.9, 0.1, 0.1, 1.0), pos=(-3.0, 0.0, 0.5))
+    scene = make_scene(static_world.spec, robot, target=target, q_arm=[0.0, -1.5, 2.4, -0.6, 0.0])
+    drv = MujocoDriver(static_world, scene, camera)
+    server = PextServer(robot)
+    pose = [0.50, 0.15, 0.95, 0.0, 0.0, 0.0]
+    replies = {}
+
+    def on_cycle(k, rec):
+        if k == 1:
+            def client():
+                replies["bad"] = send_pose(server.port, {"p_ext": [0.5, 0.1]})
+                replies["far"] = send_pose(server.port, {"p_ext": [2.5, 0.0, 0.9, 0.0, 0.0, 0.0]})
+                replies["ok"] = send_pose(server.port, {"p_ext": pose})
+            t = threading.Thread(target=client)
+            t.start()
+            t.join(5.0)
+            time.sleep(0.05)
+    try:
+        res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(), LoopConfig(duration=4.0),
+                       log_dir=tmp_path, pext_server=server, on_cycle=on_cycle)
+    finally:
+        server.close()
+    assert res.status == "done" and not replies["bad"]["ok"] and not replies["far"]["ok"] and replies["ok"]["ok"]
+    s = load_session(tmp_path)
+    kinds = [e["kind"] for e in s.events]
+    assert kinds.count("p_ext_rejected") == 2 and kinds.count("p_ext_accepted") == 1
+    cyc = [c.record for c in s.cycles]
+    assert not cyc[0]["has_p_ext"] and not cyc[1]["has_p_ext"]
+    assert all(c["has_p_ext"] and np.allclose(c["p_ext"], pose) for c in cyc[2:])
+    assert all(c["command"]["mode"] == Mode.SEARCH for c in cyc)
+    # the gripper centre converges on the commanded position (base at the origin, yaw ~0: B0 ~ world)
+    d = [np.linalg.norm(np.subtract(c["sim"]["grip"], pose[:3]) - [c["sim"]["base"][0], c["sim"]["base"][1], 0])
+         for c in cyc]
+    assert d[-1] < 0.5 * d[2] and d[-1] < 0.06
+
+
+def test_realsense_camera_in_the_loop(tmp_path, robot):
+    """A software RealSense device streaming at 30 Hz drives the loop in real time (dry-run actuators)."""
+    pytest.importorskip("pyrealsense2")
+    import test_realsense as trs  # tests/hw is on sys.path (pytest rootdir-relative import)
+    if trs.SKIP:
+        pytest.skip(trs.SKIP)
+    from hw.realsense import RealSenseCamera, realsense_driver
+    from hw.perceive import camshift_perception
+    from ariojax.perception import make_color_model, red_range
+    w, h = camera_size = (80, 60)  # the other loop tests' size: plan_step is already compiled for it
+    sw = trs.SoftwareCamera(size=camera_size)
+    stop = threading.Event()
+    z16, color = trs._scene(w, h)
+
+    def stream():  # the device clock is the host's monotonic clock (ms), as a hardware clock would tick
+        while not stop.is_set():
+            sw.push(z16, color, 1e3 * time.monotonic())
+            time.sleep(1 / 30)
+    th = threading.Thread(target=stream, daemon=True)
+    th.start()
+    try:
+        cam = RealSenseCamera(sw, depth_scale=trs.UNITS)
+        t_end = time.monotonic() + 5.0
+        while cam.intrinsics is None and time.monotonic() < t_end:
+            cam.read_frame()
+        camera = cam.camera_params(d_min=0.15, d_max=1.0)
+        drv = realsense_driver(cam, robot)
+        res = run_loop(drv, PlannerParams(), robot, camera, camshift_perception(make_color_model(hsv_range=red_range())),
+                       LoopConfig(duration=1.5), log_dir=tmp_path, driver_name="realsense")
+    finally:
+        stop.set()
+        th.join(2.0)
+        sw.close()
+    assert res.status == "done", res.reason
+    log = hwlog.read_log(tmp_path)
+    cycles = [m.payload for m in log.topic(hwlog.TOPIC_CYCLE)]
+    assert len(cycles) >= 5 and all(c["planned"] for c in cycles[1:])
+    assert any(c["target"] is not None and c["target"]["found"] for c in cycles)  # the synthetic red box
+    assert not drv.actuators.commanded[0].any()                   # stopped at the end
