@@ -43,6 +43,7 @@ _EPS_NORM = 1e-9       # pivot: |V| or |dV/dt| below this is degenerate
 _EPS_PLANE = 1e-6      # pivot: sin(beta) below this means V (anti-)parallel to dV/dt
 _STALE_FACTOR = 4.0    # pivot: memory older than this many planner periods is not differenced
 _MAX_EXP = 80.0        # eq (5) exponent cap: exp stays finite for any gamma (mag ~ V_m e^-80 there)
+_TINY = 1e-30          # floor under square roots: finite gradients at 0
 
 
 def _safe_norm(x, axis=-1, eps=1e-12):
@@ -79,7 +80,7 @@ def magnitude(dist, c_o, params: PlannerParams):
 
 def _mag_of_q(q, params: PlannerParams):
     """Eq (5) from the quadratic form: |D| * 2 / C(O) = 2 sqrt(q)."""
-    s = jnp.sqrt(jnp.maximum(q, 0.0))
+    s = jnp.sqrt(jnp.maximum(q, _TINY))
     return params.v_max / (1.0 + jnp.exp(jnp.minimum((2.0 * s - 1.0) * params.gamma, _MAX_EXP)))
 
 
@@ -107,12 +108,12 @@ def _offsets(d, e, k_u, k_v):
 def _weights(depth, target_mask, params, camera, e, k_u, k_v):
     """w = mag / (V_m |r|) (H, W) on C minus T, 0 elsewhere; w > 0 exactly on C minus T."""
     obstacle = _valid(depth, camera) & ~jnp.asarray(target_mask, bool)
-    d = jnp.where(depth > e[2], depth, e[2])                      # Flacco's occlusion rule
+    d = jnp.where(obstacle & (depth > e[2]), depth, e[2])         # Flacco's occlusion rule (finite d)
     rx, ry, rz = _offsets(d, e, k_u, k_v)
     q = (rx * (1.0 / params.c_ax)) ** 2 + (ry * (1.0 / params.c_ay)) ** 2 + (rz * (1.0 / params.c_az)) ** 2
     in_c = obstacle & (q < 1.0)
     dist2 = rx * rx + ry * ry + rz * rz
-    s = jnp.sqrt(jnp.where(in_c, q, 1.0))
+    s = jnp.sqrt(jnp.where(in_c, q, 1.0) + _TINY)
     growth = jnp.exp(jnp.minimum((2.0 * s - 1.0) * params.gamma, _MAX_EXP))
     dist = jnp.sqrt(jnp.where(dist2 > 0, dist2, 1.0))              # a point at E: weight kept, r = 0
     return jnp.where(in_c, 1.0 / ((1.0 + growth) * dist), 0.0)
@@ -158,10 +159,9 @@ def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraPa
     k_u, k_v = _pixel_coefficients(camera)
     w = _weights(depth, target_mask, params, camera, e, k_u, k_v)
     inside = w > 0
-    # The occluded depth again, written with maximum (the same values where inside): XLA then
-    # recomputes it in each cheap pass below instead of storing it and |r|^2 as extra images.
-    d = jnp.maximum(depth, e[2])
-    wd = jnp.where(inside, w * d, 0.0)
+    # The occluded depth again, written differently for each of the two cheap passes below (same
+    # values, finite everywhere): XLA then recomputes it in each pass instead of storing an image.
+    wd = jnp.where(inside, w * jnp.where(inside & (depth > e[2]), depth, e[2]), 0.0)
     rows = wd @ jnp.stack([k_u, jnp.ones_like(k_u)], axis=1)          # (H, 2): sum_u wd k_u, sum_u wd
     ones = jnp.ones(camera.width, jnp.float32)
     sum_w = jnp.sum(w @ ones)
@@ -170,13 +170,14 @@ def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraPa
                         k_v @ rows[:, 1] - e[1] * sum_w,               # sum of mag (e - o) / |e - o|
                         jnp.sum(rows[:, 1]) - e[2] * sum_w])
     found = n_px > 0
-    d2_min, r_min = _closest(d, inside, e, k_u, k_v)
+    d2_min, r_min = _closest(jnp.maximum(jnp.where(inside, depth, e[2]), e[2]), inside, e, k_u, k_v)
     r_min = jnp.where(found, r_min, 0.0)
     q_min = jnp.sum((r_min / _axes(params)) ** 2)
     norm, norm_safe = _safe_norm(total)
     defined = found & (norm > _EPS_SUM * n_px)                          # per point |w r| <= 1
     v_rep = jnp.where(defined, total / norm_safe * _mag_of_q(q_min, params), 0.0)
-    d_min = jnp.where(found, jnp.sqrt(jnp.where(found, d2_min, 1.0)), NO_OBSTACLE_DIST)
+    positive = found & (d2_min > 0)
+    d_min = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2_min, 1.0)), jnp.where(found, 0.0, NO_OBSTACLE_DIST))
     return v_rep, d_min.astype(jnp.float32), n_px.astype(jnp.int32)
 
 
@@ -193,7 +194,8 @@ def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):
     along = jnp.dot(rate, a)
     perp = rate - along * a                                           # dV/dt orthogonal to V
     n_p, n_p_safe = _safe_norm(perp)
-    beta = jnp.arctan2(n_p, along)                                    # angle between V and dV/dt
+    defined = n_p * n_p + along * along > _TINY                      # atan2(0, 0) has no gradient
+    beta = jnp.arctan2(jnp.where(defined, n_p, 0.0), jnp.where(defined, along, 1.0))   # angle V, dV/dt
     b = perp / n_p_safe                                               # unit, in the plane, toward dV/dt
     delta = params.pivot_blend * (beta - 0.5 * math.pi)
     turned = n_v * (jnp.cos(delta) * a + jnp.sin(delta) * b)

@@ -202,3 +202,15 @@ def test_vmap_over_alpha():
     fn = jax.jit(jax.vmap(att.attractive_vector, in_axes=(None, None, None, None, None, None, axes, None)))
     _, s_attf, _ = fn(t1, np.zeros(3), np.eye(3), np.zeros(6), 0.25, st, params, CAM)
     np.testing.assert_allclose(np.asarray(s_attf)[:, 2], 0.45 - np.asarray(alphas) * 0.2, atol=1e-6)
+
+
+@pytest.mark.parametrize("uv, d, found", [([CAM.cx, CAM.cy], 0.1, True), ([CAM.cx + 40, CAM.cy], 0.8, True),
+                                          ([CAM.cx, CAM.cy], 0.5, False), ([CAM.cx, CAM.cy], 0.0, True)])
+def test_gradients_stay_finite(uv, d, found):
+    def loss(uv, d, e_r):
+        target = replace(_target([0, 0], 0.5, phi=0.2, found=found), uv=uv, d=d)
+        v, s, _ = att.attractive_vector(target, jnp.array([0.0, 0.0, 0.1]), np.eye(3), e_r, 0.25,
+                                        _state(np.zeros(6), np.zeros(6), 0.0, True), PlannerParams(), CAM)
+        return jnp.sum(v) + jnp.sum(s)
+    grads = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(jnp.asarray(uv, jnp.float32), jnp.float32(d), jnp.zeros(6))
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in grads)

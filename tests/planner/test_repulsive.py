@@ -265,3 +265,38 @@ def test_property_pivot_keeps_norm_and_stays_finite(v, v_prev, blend, dt):
     out = np.asarray(out)
     assert np.all(np.isfinite(out))
     assert np.linalg.norm(out) == pytest.approx(np.linalg.norm(v), rel=1e-5, abs=1e-7)
+
+
+# -------------------------------------------------------------------------------------- gradients
+
+def _rep_loss(depth, gamma, c_ax, e):
+    v, d_min, _ = rep.repulsive_vector(depth, jnp.zeros(depth.shape, bool),
+                                       replace(PlannerParams(), gamma=gamma, c_ax=c_ax), CAM_ODD, e)
+    return jnp.sum(v) + d_min
+
+
+_rep_grad = jax.jit(jax.grad(_rep_loss, argnums=(0, 1, 2, 3)))
+
+
+@pytest.mark.parametrize("fill", [0.25, 0.0, np.nan, np.inf, -np.inf])
+def test_gradients_stay_finite(fill):
+    depth = jnp.full((CAM_ODD.height, CAM_ODD.width), fill, jnp.float32).at[3, 4].set(0.2)
+    for e in (E_AXIS, np.array([0.0, 0.0, 0.2], np.float32)):
+        grads = _rep_grad(depth, 4.0, 0.08, jnp.asarray(e))
+        assert all(bool(jnp.all(jnp.isfinite(g))) for g in grads)
+    at_e = jnp.zeros_like(depth).at[15, 20].set(0.2)   # a point exactly at E = [0, 0, 0.2]
+    grads = _rep_grad(at_e, 4.0, 0.08, jnp.array([0.0, 0.0, 0.2]))
+    assert all(bool(jnp.all(jnp.isfinite(g))) for g in grads)
+
+
+def _pivot_loss(v, v_prev, t):
+    return jnp.sum(rep.pivot(v, t, _state(v_prev), PlannerParams())[0])
+
+
+@pytest.mark.parametrize("v, v_prev", [(RECEDING[1], RECEDING[0]), ([0.0] * 3, [0.0] * 3),
+                                       ([0, 0, -0.1], [0, 0, -0.2]), ([0.1, 0, 0], [0.1, 0, 0])])
+def test_pivot_gradients_stay_finite(v, v_prev):
+    grad = jax.jit(jax.grad(_pivot_loss, argnums=(0, 1)))
+    for t in (0.25, 0.0):
+        grads = grad(jnp.asarray(v, jnp.float32), jnp.asarray(v_prev, jnp.float32), t)
+        assert all(bool(jnp.all(jnp.isfinite(g))) for g in grads)
