@@ -96,7 +96,13 @@ def gap_candidates(obstacle, window) -> np.ndarray:
 def contour_moments(region, contour_upsample: int = 4) -> dict:
     """Raw moments m00, m10, m01, m20, m11, m02 (pixel units) of a bool region by Green's formula on its contours."""
     k = int(contour_upsample)
-    big = np.kron(np.asarray(region, np.uint8), np.ones((k, k), np.uint8))
+    region = np.asarray(region, bool)
+    rows, cols = np.nonzero(region)
+    if rows.size == 0:
+        return dict.fromkeys(("m00", "m10", "m01", "m20", "m11", "m02"), 0.0)
+    r0, c0 = int(rows.min()), int(cols.min())
+    crop = region[r0:rows.max() + 1, c0:cols.max() + 1].astype(np.uint8)
+    big = np.repeat(np.repeat(crop, k, axis=0), k, axis=1)
     big = cv2.copyMakeBorder(big, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     contours, hierarchy = cv2.findContours(big, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
     keys = ("m00", "m10", "m01", "m20", "m11", "m02")
@@ -106,7 +112,7 @@ def contour_moments(region, contour_upsample: int = 4) -> dict:
         mom = cv2.moments(cnt)
         for key in keys:
             tot[key] += sign * mom[key]
-    # sub-pixel coordinates X (with the 1-px border) -> pixel u = (X - 1 - (k - 1) / 2) / k
+    # sub-pixel coordinates X of the crop (with its 1-px border) -> pixel u = c0 + (X - 1 - (k - 1) / 2) / k
     m00 = tot["m00"]
     if m00 <= 0:
         return dict.fromkeys(keys, 0.0)
@@ -116,7 +122,7 @@ def contour_moments(region, contour_upsample: int = 4) -> dict:
     mu02 = tot["m02"] - cy * tot["m01"]
     off = 1.0 + (k - 1) / 2.0
     a = m00 / k ** 2
-    u_c, v_c = (cx - off) / k, (cy - off) / k
+    u_c, v_c = c0 + (cx - off) / k, r0 + (cy - off) / k
     c20, c11, c02 = mu20 / k ** 4, mu11 / k ** 4, mu02 / k ** 4
     return dict(m00=a, m10=a * u_c, m01=a * v_c, m20=c20 + a * u_c ** 2, m11=c11 + a * u_c * v_c,
                 m02=c02 + a * v_c ** 2)

@@ -219,6 +219,23 @@ def test_several_gaps_largest_chosen(layout):
         assert abs(float(g.w_px) - r["w_px"]) / r["w_px"] < 0.05
 
 
+def test_reference_contour_moments_hand_values():
+    """The oracle itself: Green's formula on the (k-times upsampled) contours of an n x m pixel
+    rectangle with a one-pixel hole. The outer contour runs through the boundary sub-pixel centres,
+    (n - 1/k)(m - 1/k); the hole's contour through the centres of the sub-pixels around it, a square
+    of side (k + 1)/k with its four corners cut by half a sub-pixel^2: ((k + 1)^2 - 2) / k^2."""
+    region = np.zeros((40, 50), bool)
+    region[5:17, 10:40] = True           # 12 rows x 30 columns, centre (u, v) = (24.5, 10.5)
+    region[8, 20] = False                 # a hole
+    for k in (1, 4):
+        m = ref.contour_moments(region, k)
+        full = (30 - 1 / k) * (12 - 1 / k)
+        hole = ((k + 1) ** 2 - 2) / k ** 2
+        assert m["m00"] == pytest.approx(full - hole, rel=1e-9)
+        assert m["m10"] == pytest.approx(full * 24.5 - hole * 20, rel=1e-9)
+        assert m["m01"] == pytest.approx(full * 10.5 - hole * 8, rel=1e-9)
+
+
 @pytest.mark.parametrize("seed,density", [(0, 0.55), (1, 0.62), (2, 0.7)])
 def test_connected_components_matches_opencv(seed, density):
     mask = np.random.default_rng(seed).random((30, 40)) < density
