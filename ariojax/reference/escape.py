@@ -4,9 +4,10 @@ Written from DESIGN.md section 3 and the brief of :mod:`ariojax.planner.escape` 
 code): full-resolution ``cv2.connectedComponentsWithStats`` (4-connectivity), the largest
 component's contour (``cv2.findContours``) and ``cv2.moments`` on it (Green's formula, as the
 paper). ``cv2.findContours`` traces pixel *centres*, which shrinks a region by half a pixel on each
-side; to measure the pixel region itself the component mask is upsampled ``contour_upsample`` times
-(nearest) before tracing, which leaves a bias of half a sub-pixel (``0.5 / contour_upsample`` px).
-Holes (obstacle islands inside a gap) are subtracted (``RETR_CCOMP``). Float64 throughout.
+side; to measure the pixel region itself the component's bounding-box crop is upsampled
+``contour_upsample`` times (nearest) before tracing, which leaves a bias of half a sub-pixel
+(``0.5 / contour_upsample`` px) on each side. Holes (obstacle islands inside a gap) are subtracted
+(``RETR_CCOMP``); their traced contours are half a sub-pixel too large. Float64 throughout.
 """
 
 from __future__ import annotations
