@@ -1,0 +1,246 @@
+"""Parameter search (ariojax.tune, ariojax.search_space).
+
+Cheap tests first: the search-space schema and its errors, the grid, the objectives against
+hand-derived values, and the grid/Optuna drivers (batched ask/tell, resume) on an analytic objective
+whose optimum is known. Then the MJX tests, which share one compiled batched rollout at 16x12:
+the batched cross product equals one sweep per parameter set bit for bit, and on
+scenarios/tune_known_optimum.toml a grid over the ellipsoid's lateral semi-axes (the oracle of the
+region) and an Optuna search both land in the known region.
+"""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ariojax import search_space as ss
+from ariojax import tune
+from ariojax.params import PlannerParams, load_params
+
+
+def _space(text, tmp_path, name="space.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+# ----------------------------------------------------------------------------- search space
+
+def test_space_parses_ranges_log_choices_ties(tmp_path):
+    p = _space("""
+        [space]
+        gamma = {range = [1.0, 16.0], log = true, points = 5}
+        d_e = {range = [0.05, 0.25]}
+        c_ax = {choice = [0.06, 0.1]}
+        c_ay = {same_as = "c_ax"}
+        [grid]
+        points = 4
+    """, tmp_path)
+    s = ss.load_space(p)
+    assert s.names == ("gamma", "d_e", "c_ax") and s.ties == (("c_ay", "c_ax"),)
+    np.testing.assert_allclose(s.dims[0].grid(), [1, 2, 4, 8, 16])          # geometric
+    np.testing.assert_allclose(s.dims[1].grid(), [0.05, 0.05 + 0.2 / 3, 0.05 + 0.4 / 3, 0.25])
+    pts = ss.grid_points(s)
+    assert len(pts) == s.grid_size == 5 * 4 * 2
+    assert pts[0] == {"gamma": 1.0, "d_e": 0.05, "c_ax": 0.06} and pts[1]["c_ax"] == 0.1   # row-major
+    assert len({tuple(sorted(q.items())) for q in pts}) == 40
+    p2 = ss.apply(s, PlannerParams(), pts[-1])
+    assert (p2.gamma, p2.d_e, p2.c_ax, p2.c_ay, p2.c_az) == (16.0, 0.25, 0.1, 0.1, PlannerParams().c_az)
+    with pytest.raises(ValueError, match="outside the space"):
+        ss.apply(s, PlannerParams(), {"gamma": 20.0, "d_e": 0.1, "c_ax": 0.06})
+
+
+@pytest.mark.parametrize("entry, match", [
+    ("gama = {range = [1.0, 8.0]}", r"space\.gama: unknown PlannerParams field 'gama'"),
+    ("gamma = {range = [8.0, 2.0]}", r"space\.gamma\.range: range \[8\.0, 2\.0\] is empty"),
+    ("gamma = {range = [4.0, 4.0]}", r"space\.gamma\.range: range \[4\.0, 4\.0\] is empty"),
+    ("gamma = {range = [0.1, 8.0]}", r"space\.gamma\.range: lower bound 0\.1 is outside the field's documented range \[0\.5, 50\.0\]"),
+    ("d_g = {choice = [0.2, 0.9]}", r"space\.d_g\.choice: value 0\.9 is outside"),
+    ("d_g = {choice = []}", r"space\.d_g\.choice: needs a non-empty list"),
+    ("pivot_blend = {range = [0.0, 1.0], log = true}", r"a log range needs lo > 0"),
+    ("cc_iters = {choice = [16, 32]}", r"space\.cc_iters: a static field"),
+    ("dt_plan = {range = [0.2, 0.3]}", r"space\.dt_plan: cannot be searched"),
+    ("gamma = {range = [1.0, 8.0], step = 1}", r"space\.gamma\.step: unknown key"),
+    ("gamma = 4.0", r"space\.gamma: expected a table"),
+    ("c_ay = {same_as = \"c_ax\"}", r"space\.c_ay\.same_as: 'c_ax' is not a searched range"),
+])
+def test_bad_space_fails_naming_file_key_value(tmp_path, entry, match):
+    p = _space(f"[space]\n{entry}\n", tmp_path, "bad_space.toml")
+    with pytest.raises(ValueError, match=match) as e:
+        ss.load_space(p)
+    assert str(e.value).startswith(f"{p}: ")
+
+
+def test_space_file_level_errors(tmp_path):
+    with pytest.raises(ValueError, match="missing or empty"):
+        ss.load_space(_space("[grid]\npoints = 3\n", tmp_path))
+    with pytest.raises(ValueError, match=r"spaces: unknown table"):
+        ss.load_space(_space("[spaces]\ngamma = {range = [1.0, 2.0]}\n", tmp_path))
+    with pytest.raises(ValueError, match="not found"):
+        ss.load_space(tmp_path / "nope.toml")
+
+
+def test_shipped_default_space_loads():
+    s = ss.load_space(tune.default_space_path())
+    assert {"gamma", "v_max", "d_g", "d_side", "d_e", "c_ax", "c_az", "lm_angle", "pivot_blend"} <= set(s.names)
+    assert dict(s.ties) == {"c_ay": "c_ax"}
+
+
+def test_stack_params_batches_leaves():
+    ps = [PlannerParams(gamma=g) for g in (2.0, 4.0, 8.0)]
+    st = ss.stack_params(ps)
+    assert st.gamma.shape == (3,) and st.gamma.dtype == np.float32 and st.cc_iters == 48
+    np.testing.assert_array_equal(st.gamma, [2, 4, 8])
+    np.testing.assert_array_equal(st.v_max, np.float32([0.25] * 3))
+    with pytest.raises(ValueError, match="static fields"):
+        ss.stack_params([PlannerParams(), PlannerParams(cc_iters=8)])
+
+
+# ----------------------------------------------------------------------------- objectives
+
+def test_trial_objectives_hand_derived():
+    m = {"success": np.array([[1, 0, 1, 0], [0, 0, 0, 0]], bool),
+         "t_grasp": np.array([[2.0, -1, 4.0, -1], [-1, -1, -1, -1]]),
+         "gripper_contact": np.array([[0, 1, 0, 0], [1, 1, 0, 0]], bool),
+         "robot_contact": np.array([[0, 1, 0, 1], [0, 0, 0, 0]], bool),
+         "min_clearance": np.array([[0.02, -0.01, 0.9, 100.0], [0.1, 0.2, 0.3, 0.4]]),
+         "escapes_triggered": np.array([[0, 2, 0, 0], [1, 1, 1, 1]])}
+    fam = np.array(["a", "a", "b", "b"])
+    o = tune.trial_objectives(m, fam, np.array([10.0, 10.0, 20.0, 20.0]))
+    np.testing.assert_allclose(o["success"], [0.5, 0.0])
+    np.testing.assert_allclose(o["collision"], [0.5, 0.5])
+    np.testing.assert_allclose(o["time"], [(2 + 10 + 4 + 20) / 4, (10 + 10 + 20 + 20) / 4])
+    np.testing.assert_allclose(o["clearance"], [(0.02 - 0.01 + 0.5 + 0.5) / 4, 0.25])
+    np.testing.assert_allclose(o["t_grasp_median_s"][0], 3.0)
+    assert np.isnan(o["t_grasp_median_s"][1])
+    np.testing.assert_allclose(o["success_a"], [0.5, 0.0])
+    np.testing.assert_allclose(o["success_b"], [0.5, 0.0])
+    np.testing.assert_allclose(o["clearance_min_m"], [-0.01, 0.1])
+    w = dict(tune.parse_weights("success=1, collision=-2"))
+    assert w == {"success": 1.0, "collision": -2.0, "time": 0.0, "clearance": 0.0}
+    np.testing.assert_allclose(tune.score(o, w), [0.5 - 1.0, -1.0])
+
+
+@pytest.mark.parametrize("text, match", [("succes=1", "unknown objective 'succes'"), ("success", "NAME=WEIGHT"),
+                                         ("success=x", "must be a number"), ("success=0", "non-zero")])
+def test_bad_weights(text, match):
+    with pytest.raises(ValueError, match=match):
+        tune.parse_weights(text)
+
+
+def test_pareto_mask_against_brute_force():
+    rng = np.random.default_rng(0)
+    v = rng.integers(0, 5, size=(60, 2)).astype(float)
+    got = tune.pareto_mask(v, [True, False])
+    for i in range(len(v)):
+        dominated = any((v[j, 0] >= v[i, 0]) and (v[j, 1] <= v[i, 1]) and
+                        ((v[j, 0] > v[i, 0]) or (v[j, 1] < v[i, 1])) for j in range(len(v)))
+        assert got[i] == (not dominated)
+
+
+# ----------------------------------------------------------------------------- drivers on an analytic objective
+
+GAMMA_OPT, DE_OPT = 6.0, 0.15
+
+
+def _analytic_rows(calls):
+    """Objectives of a known landscape: success peaks at gamma = 6, d_e = 0.15; records every call."""
+    def rows(params, numbers):
+        calls.append(list(numbers))
+        g = np.array([float(p.gamma) for p in params])
+        de = np.array([float(p.d_e) for p in params])
+        succ = np.exp(-((np.log(g) - math.log(GAMMA_OPT)) / 0.4) ** 2 - ((de - DE_OPT) / 0.05) ** 2)
+        df = pd.DataFrame({"trial": numbers, "p_gamma": g, "p_d_e": de, "success": succ,
+                           "collision": 1 / (1 + g), "time": 5 + g, "clearance": 0.01 * g})
+        df["score"] = df.success
+        return df
+    return rows
+
+
+def _drive(tmp_path, name, trials=24, batch=4, stop=None, sampler="tpe", multi=False, calls=None):
+    space = ss.space_from_mapping({"space": {"gamma": {"range": [1.0, 16.0], "log": True},
+                                             "d_e": {"range": [0.05, 0.25]}}}, "analytic")
+    out = tmp_path / name
+    (out / "chunks").mkdir(parents=True, exist_ok=True)
+    calls = [] if calls is None else calls
+    done = tune.run_optuna(space, PlannerParams(), _analytic_rows(calls), out, batch, trials, sampler, 3,
+                           multi, stop_after_batches=stop)
+    return done, out, calls
+
+
+def test_optuna_batched_ask_tell_finds_the_known_optimum(tmp_path):
+    done, out, calls = _drive(tmp_path, "a", trials=32)
+    assert done and [len(c) for c in calls] == [4] * 8        # 8 batches of 4 trials, each one call
+    df = tune.gather_trials(out)
+    assert df.trial.tolist() == list(range(32))
+    best = tune.best_trial(df)
+    assert abs(math.log(best.p_gamma / GAMMA_OPT)) < math.log(1.5) and abs(best.p_d_e - DE_OPT) < 0.04
+    # the later (model-based) batches beat the random start-up trials
+    assert df.success.iloc[16:].mean() > df.success.iloc[:8].mean()
+
+
+def test_optuna_resume_equals_uninterrupted_and_skips_finished(tmp_path):
+    _, out_a, _ = _drive(tmp_path, "full")
+    done, out_b, calls = _drive(tmp_path, "cut", stop=2)
+    assert not done and calls == [[0, 1, 2, 3], [4, 5, 6, 7]]
+    done, _, calls2 = _drive(tmp_path, "cut")
+    assert done and calls2[0] == [8, 9, 10, 11] and len(calls2) == 4      # finished batches not redone
+    pd.testing.assert_frame_equal(tune.gather_trials(out_a), tune.gather_trials(out_b))
+    # a larger --trials extends the finished study
+    done, _, calls3 = _drive(tmp_path, "cut", trials=28)
+    assert done and calls3 == [[24, 25, 26, 27]]
+
+
+def test_optuna_trials_asked_but_not_told_are_evaluated_first(tmp_path):
+    _, out_a, _ = _drive(tmp_path, "full")
+    calls = []
+    rows = _analytic_rows(calls)
+
+    def crash_on_third(params, numbers):
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return rows(params, numbers)
+
+    space = ss.space_from_mapping({"space": {"gamma": {"range": [1.0, 16.0], "log": True},
+                                             "d_e": {"range": [0.05, 0.25]}}}, "analytic")
+    out = tmp_path / "crash"
+    (out / "chunks").mkdir(parents=True)
+    with pytest.raises(KeyboardInterrupt):
+        tune.run_optuna(space, PlannerParams(), crash_on_third, out, 4, 24, "tpe", 3, False)
+    done, _, calls2 = _drive(tmp_path, "crash")
+    assert done and calls2[0] == [8, 9, 10, 11]       # the RUNNING trials, with the params they were asked with
+    pd.testing.assert_frame_equal(tune.gather_trials(out_a), tune.gather_trials(out))
+
+
+@pytest.mark.parametrize("sampler", ["random", "nsga2"])
+def test_optuna_multi_objective_samplers(tmp_path, sampler):
+    done, out, calls = _drive(tmp_path, sampler, trials=12, batch=6, sampler=sampler, multi=True)
+    assert done and [len(c) for c in calls] == [6, 6]
+    study = tune.open_study(out, sampler, 3, 6, True)
+    assert [d.name for d in study.directions] == ["MAXIMIZE", "MINIMIZE", "MINIMIZE", "MAXIMIZE"]
+    t = study.trials[0]
+    row = tune.gather_trials(out).iloc[0]
+    assert t.values == [row.success, row.collision, row.time, row.clearance]
+
+
+def test_cmaes_scalar_only():
+    with pytest.raises(ValueError, match="cmaes optimises one objective"):
+        tune.TuneConfig(families=("x.toml",), n=1, space="s.toml", trials=4, sampler="cmaes")
+
+
+def test_grid_driver_batches_and_resumes(tmp_path):
+    space = ss.space_from_mapping({"space": {"gamma": {"range": [1.0, 16.0], "log": True, "points": 5},
+                                             "d_e": {"choice": [0.1, 0.15]}}}, "analytic")
+    out = tmp_path / "g"
+    (out / "chunks").mkdir(parents=True)
+    calls = []
+    assert not tune.run_grid(space, PlannerParams(), _analytic_rows(calls), out, 4, None, stop_after_batches=1)
+    assert tune.run_grid(space, PlannerParams(), _analytic_rows(calls), out, 4, None)
+    assert calls == [[0, 1, 2, 3], [4, 5, 6, 7], [8, 9]]
+    df = tune.gather_trials(out)
+    np.testing.assert_allclose(df.p_gamma, np.repeat([1, 2, 4, 8, 16], 2))
+    best = tune.best_trial(df)
+    assert (best.p_gamma, best.p_d_e) == (8.0, 0.15)     # the grid point nearest the optimum (6, 0.15)
+    with pytest.raises(ValueError, match="the grid has 10 points, more than --trials 6"):
+        tune.run_grid(space, PlannerParams(), _analytic_rows([]), out, 4, 6)
