@@ -221,11 +221,12 @@ def _first_last(m, axis: int):
     g = _group(length)
     ng = length // g
     if axis == 1:
-        grp = m.reshape(m.shape[0], ng, g)                     # (R, ng, g)
+        grp = m.reshape(m.shape[0], ng, g)             # (R, ng, g), R = H
+        gany = jnp.any(grp, axis=2)                     # (R, ng)
     else:
-        grp = jnp.moveaxis(m.reshape(ng, g, m.shape[1]), 2, 0)  # (R, ng, g), no copy of m before the any
-    gany = jnp.any(m.reshape(m.shape[0], ng, g), axis=2) if axis == 1 else \
-        jnp.any(m.reshape(ng, g, m.shape[1]), axis=1).T
+        cols = m.reshape(ng, g, m.shape[1])            # grouped without transposing the mask
+        gany = jnp.any(cols, axis=1).T                  # (R, ng), R = W
+        grp = jnp.moveaxis(cols, 2, 0)                  # (R, ng, g)
     gi = jnp.arange(ng, dtype=jnp.int32)[None, :]
     gf = jnp.min(jnp.where(gany, gi, ng), axis=1)
     gl = jnp.max(jnp.where(gany, gi, -1), axis=1)
@@ -337,7 +338,7 @@ def largest_gap(cand, cc_iters: int, block: int = 1) -> Gap:
     h, w = cand.shape
     hc, wc = -(-h // block), -(-w // block)
     cand_p = jnp.pad(cand, ((0, hc * block - h), (0, wc * block - w)))
-    # candidate pixels per cell (int sums are the fast reduction on XLA CPU)
+    # candidate pixels per cell; a cell is free when all its pixels are candidates
     count = cand_p.astype(jnp.int32).reshape(hc * block, wc, block).sum(-1)
     count = count.reshape(hc, block, wc).sum(1)
     free_cell = count == block * block
