@@ -219,6 +219,23 @@ def test_several_gaps_largest_chosen(layout):
         assert abs(float(g.w_px) - r["w_px"]) / r["w_px"] < 0.05
 
 
+@pytest.mark.parametrize("shape,density", [((120, 160), 0.01), ((60, 80), 0.05), ((30, 45), 0.2)])
+def test_gap_candidates_and_extent_match_reference(shape, density):
+    """Exact equality on random sparse obstacles (rows/columns without any, sizes not divisible by 16)."""
+    rng = np.random.default_rng(3)
+    h, w = shape
+    cam = camera_params(w, h)
+    obs = rng.random(shape) < density
+    obs[:, : w // 3] = False                        # empty columns and rows
+    obs[: h // 4] = False
+    depth = np.where(obs, rng.uniform(0.2, 0.6, shape), 0.9).astype(np.float32)
+    win = ref.gap_window([w * 0.6, h * 0.5], replace(PARAMS, gap_window=0.3), cam)
+    cand = np.asarray(esc.gap_candidates(jnp.asarray(obs), jnp.asarray(win)))
+    np.testing.assert_array_equal(cand, ref.gap_candidates(obs, win))
+    got = esc.obstacle_extent(jnp.asarray(depth), jnp.asarray(obs), jnp.asarray(win), jnp.asarray(E_CAM, F32), cam)
+    np.testing.assert_allclose([float(x) for x in got], ref.obstacle_extent(depth, obs, win, E_CAM, cam), rtol=1e-5)
+
+
 def test_reference_contour_moments_hand_values():
     """The oracle itself: Green's formula on the (k-times upsampled) contours of an n x m pixel
     rectangle with a one-pixel hole. The outer contour runs through the boundary sub-pixel centres,
