@@ -40,10 +40,10 @@ def print_table(summary: pd.DataFrame, title: str = "ariojax sweep") -> str:
     table.add_column(summary.index.name or "")
     for c in summary.columns:
         table.add_column(c, justify="right")
-    for idx, row in summary.iterrows():
+    for idx in summary.index:
         cells = []
         for c in summary.columns:
-            v = row[c]
+            v = summary.at[idx, c]
             if isinstance(v, (int, np.integer)):
                 cells.append(str(int(v)))
             elif isinstance(v, (float, np.floating)):
@@ -107,8 +107,8 @@ def sweep_report(df: pd.DataFrame, out: Path, title: str = "Robustness sweep",
             data.append(t)
             labels.append(fam)
     if data:
-        ax.boxplot(data, labels=labels)
-        ax.tick_params(axis="x", rotation=20)
+        ax.boxplot(data)
+        ax.set_xticks(np.arange(1, len(labels) + 1), labels, rotation=20)
     ax.set_ylabel("time to grasp, s (successful episodes)")
     figs.append(("Time-to-grasp distribution", _savefig(fig, out / "time_to_grasp.png")))
 
