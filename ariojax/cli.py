@@ -24,6 +24,11 @@ def _setup_jax() -> None:
     cache = Path(os.environ.get("ARIOJAX_CACHE", Path.home() / ".cache" / "ariojax" / "jax"))
     jax.config.update("jax_compilation_cache_dir", str(cache))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    import contextlib
+    import io
+
+    with contextlib.redirect_stdout(io.StringIO()):  # mjx prints "Failed to import warp" (optional backend)
+        from mujoco import mjx  # noqa: F401
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
@@ -85,6 +90,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return _run_sweep(args, [str(p) for p in default_demo_families()], "ariojax demo")
 
 
+def cmd_tune(args: argparse.Namespace) -> int:
+    """``ariojax tune FAMILY.toml... --n N --trials T --out DIR``: parameter search (grid or Optuna) with
+    every trial batched against the same scenes -> best_params.toml, trials.parquet, report; resumable."""
+    from ariojax.tune import run_tune_command
+    return run_tune_command(args)
+
+
 def cmd_robot(args: argparse.Namespace) -> int:
     """``ariojax robot``: the on-robot loop against a simulated, recorded or real robot (code in hw/)."""
     from hw.session import run_robot_command
@@ -128,6 +140,12 @@ def build_parser() -> argparse.ArgumentParser:
                        description=cmd_demo.__doc__)
     _add_sweep_arguments(p, default_n=4, default_res="40x30")
     p.set_defaults(func=cmd_demo, horizon=12.0)
+
+    from ariojax.tune import add_tune_arguments
+    p = sub.add_parser("tune", help="parameter search over PlannerParams (grid or Optuna), batched",
+                       description=cmd_tune.__doc__)
+    add_tune_arguments(p)
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("run", help="one closed-loop episode in the MJX world: metrics, plot, optional video",
                        description=cmd_run.__doc__)
