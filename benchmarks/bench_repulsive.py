@@ -2,8 +2,8 @@
 
 Prints one JSON line per resolution with the DESIGN.md section 6 keys: bench, device, resolution,
 batch, median_ms (>= 200 jitted calls, each ``block_until_ready``), reference_median_ms (the NumPy
-reference on the same inputs, same run), speedup_vs_reference, compile_s, plus p10/p90, threads and
-the number of obstacle pixels in C.
+reference on the same inputs, same run), speedup_vs_reference, compile_s, plus p10/p90, threads,
+the number of obstacle pixels in C and the 1-minute load average (the machine may be shared).
 
 The frame: a table plane sloping away below the image centre, a target (masked) at 0.45 m, an
 obstacle block beside the gripper inside C, depth noise and 1 % dropped pixels; E = ARIO's grip
@@ -15,6 +15,7 @@ Run: ``python benchmarks/bench_repulsive.py`` (all cores; ``--cores 1`` pins one
 from __future__ import annotations
 
 import argparse
+import os
 
 from _common import device_name, emit, setup_cpu, time_host, time_jitted
 
@@ -60,7 +61,8 @@ def bench(width: int, height: int, n: int, n_ref: int, threads: int) -> dict:
                 median_ms=jit["median_ms"], p10_ms=jit["p10_ms"], p90_ms=jit["p90_ms"],
                 reference_median_ms=ref["median_ms"],
                 speedup_vs_reference=ref["median_ms"] / jit["median_ms"], compile_s=jit["compile_s"],
-                n_calls=n, threads=threads, n_obstacle_px=int(n_px), d_min=float(d_min))
+                n_calls=n, threads=threads, n_obstacle_px=int(n_px), d_min=float(d_min),
+                load_avg_1m=os.getloadavg()[0])
 
 
 def main(argv=None) -> None:
@@ -71,7 +73,6 @@ def main(argv=None) -> None:
     ap.add_argument("--resolutions", default="320x240,160x120")
     args = ap.parse_args(argv)
     threads = setup_cpu(args.cores)
-    import os
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     for res in args.resolutions.split(","):
         w, h = (int(x) for x in res.lower().split("x"))

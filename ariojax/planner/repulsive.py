@@ -85,13 +85,17 @@ def _mag_of_q(q, params: PlannerParams):
 
 
 def _pixel_coefficients(camera: CameraParams):
-    """(k_u (W,), k_v (H,)): x = d k_u[u], y = d k_v[v] (a small matrix product keeps k_u in memory)."""
-    iu = np.stack([np.arange(camera.width), np.ones(camera.width)], 1).astype(np.float32)
-    iv = np.stack([np.arange(camera.height), np.ones(camera.height)], 1).astype(np.float32)
-    fx, fy = jnp.asarray(camera.fx, jnp.float32), jnp.asarray(camera.fy, jnp.float32)
-    k_u = jnp.asarray(iu) @ jnp.stack([1.0 / fx, -camera.cx / fx])
-    k_v = jnp.asarray(iv) @ jnp.stack([1.0 / fy, -camera.cy / fy])
-    return k_u, k_v
+    """(k_u (W,), k_v (H,)): x = d k_u[u], y = d k_v[v], from tables of pixel offsets to the image centre.
+
+    (A constant offset table, unlike ``arange``, stays a table in memory: XLA would otherwise rebuild
+    every pixel's index from an integer iota inside the fused pixel loop.)
+    """
+    def coeff(n, c, f):
+        mid = (n - 1) / 2.0
+        offsets = jnp.asarray(np.arange(n, dtype=np.float32) - np.float32(mid))
+        f = jnp.asarray(f, jnp.float32)
+        return offsets / f + (mid - c) / f
+    return coeff(camera.width, camera.cx, camera.fx), coeff(camera.height, camera.cy, camera.fy)
 
 
 def _valid(depth, camera: CameraParams):
@@ -162,13 +166,14 @@ def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraPa
     # The occluded depth again, written differently for each of the two cheap passes below (same
     # values, finite everywhere): XLA then recomputes it in each pass instead of storing an image.
     wd = jnp.where(inside, w * jnp.where(inside & (depth > e[2]), depth, e[2]), 0.0)
-    rows = wd @ jnp.stack([k_u, jnp.ones_like(k_u)], axis=1)          # (H, 2): sum_u wd k_u, sum_u wd
     ones = jnp.ones(camera.width, jnp.float32)
-    sum_w = jnp.sum(w @ ones)
-    n_px = jnp.sum(inside.astype(jnp.float32) @ ones)
-    total = -jnp.stack([jnp.sum(rows[:, 0]) - e[0] * sum_w,          # eq (6) numerator / V_m:
-                        k_v @ rows[:, 1] - e[1] * sum_w,               # sum of mag (e - o) / |e - o|
-                        jnp.sum(rows[:, 1]) - e[2] * sum_w])
+    per_row = jnp.concatenate([wd @ jnp.stack([k_u, ones], axis=1),                # (H, 4): per row
+                               (w @ ones)[:, None], (inside.astype(jnp.float32) @ ones)[:, None]], axis=1)
+    sums = jnp.stack([jnp.ones_like(k_v), k_v]) @ per_row                       # (2, 4)
+    sum_wd_ku, sum_wd, sum_w, n_px = sums[0, 0], sums[0, 1], sums[0, 2], sums[0, 3]
+    total = -jnp.stack([sum_wd_ku - e[0] * sum_w,                    # eq (6) numerator / V_m:
+                        sums[1, 1] - e[1] * sum_w,                   # sum of mag (e - o) / |e - o|
+                        sum_wd - e[2] * sum_w])
     found = n_px > 0
     d2_min, r_min = _closest(jnp.maximum(jnp.where(inside, depth, e[2]), e[2]), inside, e, k_u, k_v)
     r_min = jnp.where(found, r_min, 0.0)
