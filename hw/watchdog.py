@@ -20,7 +20,6 @@ Rules (all bounds in :class:`WatchdogConfig`):
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 
 import numpy as np
 
@@ -44,23 +43,24 @@ class WatchdogConfig:
 
 @dataclasses.dataclass(frozen=True)
 class WatchdogState:
-    """Memory of the checks: session start, last frame time/seq/digest, repeat counters, missed deadlines."""
+    """Memory of the checks: session start, last frame time/seq, a copy of its pixels (depth, colour),
+    repeat counters, missed deadlines."""
 
     t_start: float = 0.0
     last_t: float | None = None
     last_seq: int | None = None
-    last_digest: bytes | None = None
+    last_pixels: tuple[np.ndarray, np.ndarray] | None = None
     same_frame: int = 0
     same_pixels: int = 0
     missed: int = 0
 
 
-def frame_digest(frame: Frame) -> bytes:
-    """A 16-byte digest of a frame's pixels (depth and colour)."""
-    h = hashlib.blake2b(digest_size=16)
-    h.update(np.ascontiguousarray(frame.depth).tobytes())
-    h.update(np.ascontiguousarray(frame.color).tobytes())
-    return h.digest()
+def same_pixels(a: tuple[np.ndarray, np.ndarray] | None, frame: Frame) -> bool:
+    """Bit-identical depth and colour (NaN-safe: compared as bytes)."""
+    if a is None:
+        return False
+    return all(x.shape == y.shape and x.dtype == y.dtype and np.array_equal(x.view(np.uint8), y.view(np.uint8))
+               for x, y in zip(a, (np.ascontiguousarray(frame.depth), np.ascontiguousarray(frame.color))))
 
 
 def check_frame(state: WatchdogState, frame: Frame | None, now: float, dt_plan: float,
@@ -83,12 +83,12 @@ def check_frame(state: WatchdogState, frame: Frame | None, now: float, dt_plan: 
     age = now - t
     if age > stale_after + TIME_EPS:
         return state, f"stale frame: timestamp {t:.3f} s is {age:.3f} s old (> {stale_after:.3f} s)"
-    digest = frame_digest(frame)
-    same_pixels = state.same_pixels + 1 if (digest == state.last_digest and moving) else 0
-    new = dataclasses.replace(state, last_t=t, last_seq=frame.seq, last_digest=digest,
-                              same_frame=same_frame, same_pixels=same_pixels)
-    if same_pixels >= cfg.frozen_pixel_repeats:
-        return new, f"frozen camera: identical pixels {same_pixels} times in a row"
+    n_same = state.same_pixels + 1 if (moving and same_pixels(state.last_pixels, frame)) else 0
+    pixels = (np.array(frame.depth, copy=True), np.array(frame.color, copy=True))  # drivers may reuse buffers
+    new = dataclasses.replace(state, last_t=t, last_seq=frame.seq, last_pixels=pixels,
+                              same_frame=same_frame, same_pixels=n_same)
+    if n_same >= cfg.frozen_pixel_repeats:
+        return new, f"frozen camera: identical pixels {n_same} times in a row"
     return new, None
 
 
