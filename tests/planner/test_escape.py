@@ -447,7 +447,8 @@ def test_front_obstacle_px_matches_reference():
 
 def test_vmap_over_inputs_and_params_equals_single_calls():
     z = 0.25
-    scenes = [_plate(CAM, z, -0.06, 0.15, -1.0), _plate(CAM, z, -0.15, 0.06, -1.0), _plate(CAM, 0.2, -0.12, 0.12, -0.05)]
+    scenes = [_plate(CAM, z, -0.06, 0.15, -1.0), _plate(CAM, z, -0.15, 0.06, -1.0),
+              _plate(CAM, 0.2, -0.12, 0.12, -0.05)]
     depth = np.stack([s[0] for s in scenes])
     targets = [_target(CAM, s[2]) for s in scenes]
     tb = jax.tree.map(lambda *x: jnp.stack(x), *targets)
