@@ -408,6 +408,9 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
                         if writer is not None:
                             writer.flush()
                         m += 1
+                        now_e = _now_or(driver, t_exec)
+                        while t0 + m * dt_exec < now_e - 1e-9:  # late: skip, never bunch executions up
+                            m += 1
             except KeyboardInterrupt as e:
                 status, reason = "interrupted", f"interrupt: {e or 'SIGINT (Ctrl-C)'}"
             except EndOfStream:
