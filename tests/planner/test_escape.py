@@ -230,9 +230,10 @@ def test_gap_candidates_and_extent_match_reference(shape, density):
     obs[: h // 4] = False
     depth = np.where(obs, rng.uniform(0.2, 0.6, shape), 0.9).astype(np.float32)
     win = ref.gap_window([w * 0.6, h * 0.5], replace(PARAMS, gap_window=0.3), cam)
-    cand = np.asarray(esc.gap_candidates(jnp.asarray(obs), jnp.asarray(win)))
+    cand = np.asarray(jax.jit(esc.gap_candidates)(jnp.asarray(obs), jnp.asarray(win)))
     np.testing.assert_array_equal(cand, ref.gap_candidates(obs, win))
-    got = esc.obstacle_extent(jnp.asarray(depth), jnp.asarray(obs), jnp.asarray(win), jnp.asarray(E_CAM, F32), cam)
+    got = jax.jit(esc.obstacle_extent)(jnp.asarray(depth), jnp.asarray(obs), jnp.asarray(win),
+                                       jnp.asarray(E_CAM, F32), cam)
     np.testing.assert_allclose([float(x) for x in got], ref.obstacle_extent(depth, obs, win, E_CAM, cam), rtol=1e-5)
 
 
