@@ -410,8 +410,12 @@ def _no_escape() -> EscapeResult:
 def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width,
            params: PlannerParams, camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> EscapeResult:
     """Sec. III-C / Table I: local-minimum test, then (lax.cond) gap analysis and eqs (7), (8)."""
-    n_front = front_obstacle_px(depth, target, e_cam, params, camera, depth_margin)
-    lm = _local_minimum_test(n_front, target, v_repf_b, v_attf_b, r_wrist, params)
+    # the vector conditions first (an infinite count passes the pixel test): the image pass that
+    # counts the front pixels runs only when they hold (lax.cond; a select under vmap)
+    vectors_ok = _local_minimum_test(jnp.inf, target, v_repf_b, v_attf_b, r_wrist, params)
+    n_front = jax.lax.cond(vectors_ok, lambda: front_obstacle_px(depth, target, e_cam, params, camera, depth_margin),
+                           lambda: jnp.zeros((), jnp.float32))
+    lm = vectors_ok & (n_front >= params.lm_min_px)
 
     def analyse(ops):
         d, obstacle = ops
