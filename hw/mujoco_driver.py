@@ -7,9 +7,9 @@ model. This module runs it in ``mujoco.MjData`` (not MJX) at the model timestep 
 
 - clock: simulated time. ``realtime=False`` (fast): ``now()`` is the simulation time and physics
   advances only in ``wait_until``, so the loop's computation takes no simulated time.
-  ``realtime=True``: ``now()`` is the wall-clock time since the start, and the simulation catches up
-  to it (stepping the held command) whenever the loop reads or waits, so computation costs real
-  (simulated) time, as on the robot.
+  ``realtime=True``: ``now()`` is the wall-clock time since its first call (the loop's start, after
+  compiling), and the simulation catches up to it (stepping the held command) whenever the loop
+  reads or waits, so computation costs real (simulated) time, as on the robot.
 - wrist camera by ``mujoco.mj_multiRay`` (no OpenGL): one ray per colour pixel of a camera whose
   colour image is ``color_scale`` (2, as the DS325) times the depth resolution, registered by
   CameraParams (depth pixel (u, v) = colour pixel (2u, 2v)): the colour rays at the even pixels are
@@ -147,10 +147,12 @@ class MujocoDriver:
         self._colors = np.asarray(geom_colors(m))[:, :3]
         self._geomgroup = np.asarray(CAMERA_GEOMGROUP, np.uint8)
         self._sense = _jitted_sense()
+        robot = world.robot
+        self._twist = jax.jit(lambda wheels: actuation.wheels_to_twist(wheels, robot))
         self._set_mocap(0.0)
         mujoco.mj_forward(m, d)
         self._warm_up()
-        self._wall0 = wall()
+        self._wall0: float | None = None  # realtime: the clock starts at the first now() (the loop's start)
         self.steps = 0
 
     def _warm_up(self) -> None:
@@ -158,12 +160,18 @@ class MujocoDriver:
         g_pos, g_rot, g_quat = self._grip()
         _, tp, tq = self._set_mocap(0.0)
         self._post(self.scene, self._gs, g_pos, g_rot, g_quat, tp, tq, np.float32(0.0), np.bool_(False))
-        self._sense(np.zeros((self.camera.height, self.camera.width), np.float32), self._key, self.scene.sensor)
+        jax.block_until_ready(self._sense(np.zeros((self.camera.height, self.camera.width), np.float32), self._key,
+                                          self.scene.sensor))
+        jax.block_until_ready(self._twist(np.zeros(2, np.float32)))
 
     # ------------------------------------------------------------------ clock
     def now(self) -> float:
-        """Simulated time (fast) or wall time since the start (realtime), s."""
-        return float(self._wall() - self._wall0) if self.realtime else float(self.d.time)
+        """Simulated time (fast) or wall time since the first call (realtime), s."""
+        if not self.realtime:
+            return float(self.d.time)
+        if self._wall0 is None:
+            self._wall0 = self._wall() - float(self.d.time)
+        return float(self._wall() - self._wall0)
 
     def _advance_to(self, t: float) -> None:
         """Physics substeps until the simulated time reaches t (the held command is executed)."""
@@ -234,8 +242,8 @@ class MujocoDriver:
                        np.asarray(BACKGROUND_RGB, np.float64)).astype(np.uint8)
         gid_d, dist_d = gid[np.ix_(self._rows, self._cols)], dist[np.ix_(self._rows, self._cols)]
         true_depth = np.where(gid_d >= 0, dist_d, 0.0).astype(np.float32)
-        self._key, k = jax.random.split(self._key)
-        depth = np.asarray(self._sense(true_depth, k, self.scene.sensor), np.float32)
+        depth, self._key = self._sense(true_depth, self._key, self.scene.sensor)
+        depth = np.asarray(depth, np.float32)
         self._seq += 1
         t = float(self.d.time)
         return Frame(color=np.ascontiguousarray(rgb[..., ::-1]), depth=depth, t_color=t, t_depth=t, seq=self._seq,
@@ -257,7 +265,7 @@ class MujocoDriver:
 
     def send_wheels(self, wheels) -> None:
         self._catch_up()
-        v, w = actuation.wheels_to_twist(jnp.asarray(wheels, jnp.float32), self.world.robot)
+        v, w = self._twist(np.asarray(wheels, np.float32).reshape(2))
         self._v, self._w = float(v), float(w)
 
     def send_gripper(self, close: bool) -> None:
@@ -308,8 +316,12 @@ class MujocoDriver:
 
 @functools.lru_cache(maxsize=None)
 def _jitted_sense():
-    """``ariojax.sim.sensor.sense_depth`` jitted once per process (drivers share the compilation)."""
-    return jax.jit(sense_depth)
+    """(true depth, key, sensor) -> (measured depth, next key): ``ariojax.sim.sensor.sense_depth`` with the
+    key split inside, jitted once per process (drivers share the compilation)."""
+    def sense(depth, key, sensor):
+        key, k = jax.random.split(key)
+        return sense_depth(depth, k, sensor), key
+    return jax.jit(sense)
 
 
 @functools.lru_cache(maxsize=8)

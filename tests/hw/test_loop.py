@@ -165,3 +165,20 @@ def test_realsense_camera_in_the_loop(tmp_path, robot):
     assert len(cycles) >= 5 and all(c["planned"] for c in cycles[1:])
     assert any(c["target"] is not None and c["target"]["found"] for c in cycles)  # the synthetic red box
     assert not drv.actuators.commanded[0].any()                   # stopped at the end
+
+
+def test_realtime_simulation_keeps_the_schedule(tmp_path, static_world, static_scenario, robot, camera):
+    """--realtime: the simulation follows the wall clock; computation costs simulated time."""
+    drv = MujocoDriver(static_world, static_scenario.scene, camera, realtime=True)
+    w0 = time.monotonic()
+    res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(), LoopConfig(duration=1.5),
+                   log_dir=tmp_path)
+    wall = time.monotonic() - w0
+    assert res.status == "done" and res.reason == "duration" and res.skipped == 0
+    assert res.planned == 7
+    assert 1.5 <= wall < 1.5 + 10.0                     # real time (plus set-up), not faster
+    s = load_session(tmp_path)
+    lat = [c.record["now"] - c.record["t_tick"] for c in s.cycles]
+    assert max(lat) < 0.5 * 0.25                         # every tick started within its deadline
+    ages = [c.record["now"] - c.record["frame"]["t_depth"] for c in s.cycles]
+    assert min(ages) >= 0.0 and max(ages) < 0.05         # frames rendered at the current simulated time

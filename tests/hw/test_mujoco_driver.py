@@ -180,6 +180,7 @@ def test_realtime_clock_catches_up(world, robot, camera):
 
     drv = MujocoDriver(world, _scene(world, robot, obstacle=False), camera, realtime=True, sleep=sleep,
                        wall=lambda: wall[0])
+    wall[0] += 7.0                               # compiling: the clock has not started yet
     assert drv.now() == 0.0
     drv.wait_until(0.5)
     assert slept == [pytest.approx(0.5)] and drv.d.time == pytest.approx(0.5, abs=0.006)
