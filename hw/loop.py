@@ -42,9 +42,8 @@ from ariojax.planner.step import init_state, plan_step
 from ariojax.planner.types import Command, Mode, Observation, StepInfo, TargetObs
 from hw import log as hwlog
 from hw import watchdog as wd
-from hw.driver import (EndOfStream, Frame, JointState, Odometry, RobotDriver, check_frame, check_joints,
-                       check_odometry)
-from hw.perceive import Perception, as_target, not_found
+from hw.driver import EndOfStream, RobotDriver, check_frame, check_joints, check_odometry
+from hw.perceive import Perception, not_found
 from hw.pext_server import PextServer
 
 
@@ -249,7 +248,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
 
     def tick(k: int, t_tick: float) -> _Tick:
         """One planner tick (reads, checks, perception, plan_step); no exception escapes but KeyboardInterrupt."""
-        nonlocal state, wstate, pstate, socket_pose
+        nonlocal state, wstate, pstate
         rec = {"cycle": k, "t_tick": t_tick, "now": None, "t": None, "planned": False, "frame": None, "q": None,
                "odom": None, "target": None, "p_ext": None, "has_p_ext": False, "command": None, "info": None,
                "timing": {}, "reason": None}

@@ -2,7 +2,6 @@
 and every cycle recorded before it still in the (readable) log."""
 
 import numpy as np
-import pytest
 
 from ariojax.params import PlannerParams
 from hw import log as hwlog
