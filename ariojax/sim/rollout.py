@@ -60,7 +60,8 @@ class RolloutConfig:
     of the model timestep); max_delay_ticks: capacity of the observation ring buffer (Sensor.delay_ticks
     <= this); cmd_slots: command queue length (latency <= (cmd_slots - 1) dt_plan); record_every:
     trajectory decimation in ticks; record_frames: keep the measured depth/RGB per recorded tick;
-    min_target_px, fit_theta: the default detector's settings.
+    min_target_px, fit_theta: the default detector's settings; render_method: the ray caster of
+    ``ariojax.sim.render.render`` ("fused", default, O(pixels) memory; "mjx", vmapped mjx.ray: the same frames).
     """
 
     horizon_s: float = 20.0
@@ -71,6 +72,7 @@ class RolloutConfig:
     record_frames: bool = False
     min_target_px: int = 3
     fit_theta: bool = True
+    render_method: str = "fused"
 
     @property
     def n_ticks(self) -> int:
@@ -294,7 +296,7 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
             g_pos, g_rot, g_quat = grip_frame(d)
             mp, mq, tp, _ = mocap_poses(scene, t, gs, g_pos, g_rot, g_quat)
             d = mjx.camlight(model, mjx.kinematics(model, d.replace(mocap_pos=mp, mocap_quat=mq)))
-            frame = render(model, d, cam, camera)
+            frame = render(model, d, cam, camera, method=config.render_method)
             depth = sense_depth(frame.depth, k_depth, scene.sensor)
             target = detection_noise(perceive(frame.rgb, depth, frame.seg), k_det, scene.sensor)
             q = d.qpos[idx.chain_qpos]

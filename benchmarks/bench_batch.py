@@ -1,0 +1,460 @@
+"""Benchmark: batched closed-loop MJX episodes (render, perceive, plan_step, physics) on one device.
+
+Each row is one (family, resolution, batch): ``jit(vmap(rollout))`` of ``ariojax.sweep.make_batch_runner``
+(the sweep's own runner: metrics only) over ``batch`` scenes sampled from the family, each a full
+closed-loop episode of ``--horizon`` s (planner at 1 / dt_plan = 4 Hz, physics 0.01 s). The family's own
+model layout is used (``scenario.merged_spec([family])``, what ``ariojax sweep FAMILY`` compiles).
+
+JSON lines (DESIGN.md section 6 keys): bench="batch", device, family, resolution, batch, horizon_s,
+episodes_per_s (batch / median wall time of ``--reps`` timed calls after compile), seconds_for_10k_episodes
+(10,000 / episodes_per_s), median_s, times_s, compile_s (``lower().compile()``), peak_mem_per_scene_mb
+(device ``memory_stats()['peak_bytes_in_use']`` / batch when the process peak rose during this row, else
+the executable's ``memory_analysis`` total: ``mem_source`` says which), exec_mem_per_scene_mb
+(memory_analysis: arguments + outputs + temporaries), world_steps_per_s, rays_per_s, and, with
+``--cpu-baseline FILE`` (the JSON lines of ``bench_cpu_baseline.py`` run on this machine's CPUs in the
+same command), cpu_baseline_episodes_per_s and speedup_vs_cpu_baseline for the same family and
+resolution. Rows that do not fit say ``skipped`` (out of memory at compile or run) instead.
+
+``--profile`` times the pieces at one batch instead (bench="batch_profile"): render (fused vs vmapped
+``mjx.ray``), one planner tick of physics (n_sub ``mjx.step``) and ``plan_step``, each vmapped alone on
+the scenes' start states, and the full rollout with physics variants (``--variants``).
+
+CPU smoke run: ``python benchmarks/bench_batch.py --batches 2 --resolutions 16x12 --horizon 1 --reps 1``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import gc
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import emit  # noqa: E402
+
+FAMILIES = ("dynamic_obstacle", "clutter")
+RESOLUTIONS = ("80x60", "160x120", "320x240")
+BATCHES = (256, 1024, 4096, 16384)
+
+
+def parse_res(s: str) -> tuple[int, int]:
+    w, h = (int(x) for x in s.lower().split("x"))
+    return w, h
+
+
+def is_oom(err: BaseException) -> bool:
+    msg = str(err)
+    return "RESOURCE_EXHAUSTED" in msg or "Out of memory" in msg or "out of memory" in msg.lower()
+
+
+def device_info() -> dict:
+    import jax
+    dev = jax.devices()[0]
+    return {"device": dev.device_kind, "platform": dev.platform, "jax": jax.__version__}
+
+
+def mem_stats() -> dict:
+    import jax
+    return jax.devices()[0].memory_stats() or {}
+
+
+def exec_bytes(compiled) -> int | None:
+    """Arguments + outputs + temporaries of a compiled executable (XLA's memory analysis), bytes."""
+    try:
+        ma = compiled.memory_analysis()
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        return None
+    if ma is None:
+        return None
+    return int(ma.argument_size_in_bytes + ma.output_size_in_bytes + ma.temp_size_in_bytes
+               - getattr(ma, "alias_size_in_bytes", 0))
+
+
+# ----------------------------------------------------------------------------- worlds and variants
+
+def family_world(name: str, variant: dict | None = None):
+    """(family, world) with the family's own model layout; ``variant`` edits the model (profiling):
+    max_geom_pairs / max_contact_points (MJX's broad-phase custom numerics), iterations, ls_iterations,
+    no_contact."""
+    import mujoco
+    from mujoco import mjx
+
+    from ariojax import scenario as sc
+    from ariojax.sim.scene import build_world, compose_spec
+
+    fam = sc.load_family(sc.resolve_family_path(name))
+    world = build_world(sc.merged_spec([fam]))
+    if not variant:
+        return fam, world
+    mspec = compose_spec(world.spec, world.source)
+    for key in ("max_geom_pairs", "max_contact_points"):
+        if variant.get(key) is not None:
+            mspec.add_numeric(name=key, data=[float(variant[key])])
+    m = mspec.compile()
+    if variant.get("iterations") is not None:
+        m.opt.iterations = int(variant["iterations"])
+    if variant.get("ls_iterations") is not None:
+        m.opt.ls_iterations = int(variant["ls_iterations"])
+    if variant.get("no_contact"):
+        m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    model = mjx.put_model(m)
+    return fam, dataclasses.replace(world, mj_model=m, model=model, data0=mjx.make_data(model))
+
+
+def sample_scenes(fam, world, n: int, seed: int = 0):
+    import jax
+
+    from ariojax import scenario as sc, sweep
+    from ariojax.robot import load_robot_params
+
+    key = sc.family_key(seed, fam)
+    scenes = sc.sample(fam, key, n, load_robot_params(), spec=world.spec)
+    keys = sweep.episode_keys(key, 0, n)
+    return jax.block_until_ready((scenes, keys))
+
+
+def take(tree, n: int):
+    import jax
+    return jax.tree.map(lambda x: x[:n], tree)
+
+
+# ----------------------------------------------------------------------------- one row
+
+def time_runner(runner, args, reps: int) -> dict:
+    """Compile (AOT) and run ``reps`` times: compile_s, times_s, exec bytes; raises on OOM."""
+    import jax
+    t0 = time.perf_counter()
+    compiled = runner.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        out = compiled(*args)
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t0)
+        del out
+    return {"compile_s": compile_s, "times_s": times, "exec_bytes": exec_bytes(compiled)}
+
+
+def bench_row(fam, world, camera, scenes, keys, batch: int, horizon: float, reps: int, params,
+              render_method: str = "fused", label: dict | None = None, baseline: dict | None = None) -> dict:
+    """One JSON row (module docstring)."""
+    import numpy as np
+
+    res = f"{camera.width}x{camera.height}"
+    row = dict(bench="batch", **device_info(), family=fam.name, resolution=res, batch=batch, horizon_s=horizon,
+               render_method=render_method, **(label or {}))
+    runner, cfg = make_runner(world, camera, horizon, float(params.dt_plan), render_method)
+    peak0 = mem_stats().get("peak_bytes_in_use", 0)
+    try:
+        t = time_runner(runner, (take(scenes, batch), params, take(keys, batch)), reps)
+    except Exception as err:  # noqa: BLE001
+        if not is_oom(err):
+            raise
+        gc.collect()
+        return emit(**row, skipped="out of memory: " + str(err).splitlines()[0][:200])
+    med = float(np.median(t["times_s"]))
+    eps = batch / med
+    peak1 = mem_stats().get("peak_bytes_in_use", 0)
+    n_sub = cfg.n_sub(float(world.mj_model.opt.timestep))
+    out = dict(row, episodes_per_s=eps, seconds_for_10k_episodes=1e4 / eps, median_s=med,
+               times_s=[round(x, 4) for x in t["times_s"]], compile_s=t["compile_s"],
+               world_steps_per_s=eps * cfg.n_ticks * n_sub,
+               rays_per_s=eps * cfg.n_ticks * camera.width * camera.height,
+               n_ticks=cfg.n_ticks, n_sub=n_sub)
+    if t["exec_bytes"] is not None:
+        out["exec_mem_per_scene_mb"] = t["exec_bytes"] / batch / 2**20
+    if peak1 > peak0:
+        out.update(peak_mem_per_scene_mb=peak1 / batch / 2**20, mem_source="memory_stats.peak_bytes_in_use")
+    elif t["exec_bytes"] is not None:
+        out.update(peak_mem_per_scene_mb=t["exec_bytes"] / batch / 2**20, mem_source="memory_analysis")
+    if baseline:
+        b = baseline.get((fam.name, res))
+        if b:
+            out.update(cpu_baseline_episodes_per_s=b, speedup_vs_cpu_baseline=eps / b)
+    return emit(**out)
+
+
+def make_runner(world, camera, horizon: float, dt_plan: float, render_method: str = "fused"):
+    """``sweep.make_batch_runner`` with the rollout's render method set (the default is the sweep's)."""
+    import jax
+
+    from ariojax import sweep
+    from ariojax.sim.rollout import RolloutConfig, make_rollout
+
+    if render_method == "fused":
+        return sweep.make_batch_runner(world, camera, horizon, dt_plan)
+    cfg = RolloutConfig(horizon_s=horizon, dt_plan=dt_plan, render_method=render_method)
+    cfg = dataclasses.replace(cfg, record_every=max(cfg.n_ticks, 1))
+    rollout = make_rollout(world, camera, cfg)
+    return jax.jit(jax.vmap(lambda s, p, k: rollout(s, p, k)[0], in_axes=(0, None, 0))), cfg
+
+
+def read_baseline(path: str | None) -> dict:
+    """{(family, resolution): episodes_per_s} from bench_cpu_baseline.py's JSON lines."""
+    if not path or not Path(path).exists():
+        return {}
+    out = {}
+    for line in Path(path).read_text().splitlines():
+        line = line.strip()
+        if line.startswith("{"):
+            r = json.loads(line)
+            if r.get("bench") == "cpu_baseline" and "episodes_per_s" in r:
+                out[(r["family"], r["resolution"])] = r["episodes_per_s"]
+    return out
+
+
+# ----------------------------------------------------------------------------- profile
+
+def start_data(world, scene):
+    """The rollout's initial MJX data of one scene (joints from the scene, fingers open, mocap at t = 0).
+
+    (The model, ``scene_model(world, scene)``, is rebuilt inside each timed function: passed as an
+    argument its static fields would be traced.)"""
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from ariojax.sim import grasp
+    from ariojax.sim.paths import path_position, path_quat
+    from ariojax.sim.scene import park_position, scene_model
+
+    m, idx = world.mj_model, world.index
+    region = grasp.grasp_region(m, world.grip_body, [g for g in idx.gripper_geoms
+                                                     if m.geom(int(g)).name.startswith("finger_")], idx.finger_qpos)
+    model = scene_model(world, scene)
+    qpos = jnp.asarray(m.qpos0, jnp.float32)
+    qpos = qpos.at[idx.base_xy_qpos].set(scene.base[:2]).at[idx.chain_qpos[0]].set(scene.base[2])
+    qpos = qpos.at[idx.chain_qpos[1:]].set(scene.q_arm).at[idx.finger_qpos].set(region.open_max)
+    pos = jnp.zeros((m.nmocap, 3), jnp.float32).at[world.target_mocap].set(path_position(scene.target.path, 0.0))
+    pos = pos.at[world.table_mocap].set(jnp.where(scene.table.active, path_position(scene.table.path, 0.0),
+                                                  jnp.array([100.0, 0.0, -50.0])))
+    quat = jnp.zeros((m.nmocap, 4), jnp.float32).at[:, 0].set(1.0)
+    quat = quat.at[world.target_mocap].set(path_quat(scene.target.path, 0.0))
+    if world.spec.n_obstacles:
+        import jax
+        op = jax.vmap(path_position, in_axes=(0, None))(scene.obstacles.path, 0.0)
+        park = jnp.asarray([park_position(i) for i in range(world.spec.n_obstacles)], jnp.float32)
+        pos = pos.at[world.obstacle_mocap].set(jnp.where(scene.obstacles.active[:, None], op, park))
+        quat = quat.at[world.obstacle_mocap].set(jax.vmap(path_quat, in_axes=(0, None))(scene.obstacles.path, 0.0))
+    d = world.data0.replace(qpos=qpos, mocap_pos=pos, mocap_quat=quat)
+    return mjx.camlight(model, mjx.kinematics(model, d))
+
+
+def time_fn(fn, *args, reps: int = 5) -> dict:
+    import jax
+    import numpy as np
+    t0 = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    out = jax.block_until_ready(compiled(*args))
+    times = []
+    for _ in range(reps):
+        del out
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(compiled(*args))
+        times.append(time.perf_counter() - t0)
+    return {"median_s": float(np.median(times)), "compile_s": compile_s, "exec_bytes": exec_bytes(compiled),
+            "out": out}
+
+
+def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[str], params,
+            rollouts: tuple[str, ...] = ("default",), rollout_renders: tuple[str, ...] = ("fused",)) -> None:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mujoco import mjx
+
+    from ariojax.planner.step import init_state, plan_step
+    from ariojax.planner.types import Observation
+    from ariojax.robot import load_camera_params
+    from ariojax.sim.observe import segmentation_perception
+    from ariojax.sim.render import render
+    from ariojax.sim.scene import scene_model
+
+    w, h = parse_res(res)
+    camera = load_camera_params(width=w, height=h)
+    fam, world = family_world(fam_name)
+    scenes, keys = sample_scenes(fam, world, batch)
+    base = dict(bench="batch_profile", **device_info(), family=fam.name, resolution=res, batch=batch)
+    datas = jax.jit(jax.vmap(lambda s: start_data(world, s)))(scenes)
+    cam = world.index.wrist_cam
+    frames = {}
+
+    def render_fn(world_v, method):
+        return lambda s, d: jax.vmap(lambda ss, dd: render(scene_model(world_v, ss), dd, cam, camera,
+                                                           method=method))(s, d)
+    for method in ("fused", "mjx"):
+        fn = render_fn(world, method)
+        try:
+            t = time_fn(fn, scenes, datas)
+            frames[method] = t.pop("out")
+            emit(**base, part=f"render_{method}", median_ms=t["median_s"] * 1e3, compile_s=t["compile_s"],
+                 rays_per_s=batch * w * h / t["median_s"],
+                 exec_mem_per_scene_mb=(t["exec_bytes"] or 0) / batch / 2**20)
+        except Exception as err:  # noqa: BLE001
+            if not is_oom(err):
+                raise
+            emit(**base, part=f"render_{method}", skipped="out of memory")
+    if len(frames) == 2:
+        a, b = frames["fused"], frames["mjx"]
+        emit(**base, part="render_agreement", seg_equal=float(jnp.mean(a.seg == b.seg)),
+             rgb_equal=float(jnp.mean(a.rgb == b.rgb)), depth_exact=float(jnp.mean(a.depth == b.depth)),
+             depth_max_rel_ppm=1e6 * float(jnp.max(jnp.abs(a.depth - b.depth) / jnp.maximum(b.depth, 1e-6))))
+    frames = None
+    n_sub = int(round(float(params.dt_plan) / float(world.mj_model.opt.timestep)))
+
+    def physics(world_v):
+        def tick(s, d):
+            m = scene_model(world_v, s)
+
+            def sub(d, _):
+                return mjx.step(m, d), None
+            d, _ = jax.lax.scan(sub, d, None, length=n_sub)
+            return d
+        return lambda s, d: jax.vmap(tick)(s, d)
+
+    def physics_row(v):
+        _, world_v = family_world(fam_name, variant_opts(v))
+        datas_v = jax.jit(jax.vmap(lambda s: start_data(world_v, s)))(scenes)
+        t = time_fn(physics(world_v), scenes, datas_v, reps=3)
+        d1 = t.pop("out")
+        niter = np.asarray(d1._impl.solver_niter)
+        emit(**base, part="physics_tick", variant=v, median_ms=t["median_s"] * 1e3, compile_s=t["compile_s"],
+             world_steps_per_s=batch * n_sub / t["median_s"], ncon=int(d1._impl.contact.dist.shape[-1]),
+             nefc=int(d1._impl.efc_J.shape[-2]), solver_niter_mean=float(niter.mean()),
+             solver_niter_max=int(niter.max()))
+
+    for v in variants:
+        guarded(base, f"physics_tick:{v}", physics_row, v)
+    perceive = segmentation_perception(world.target_geom, camera)
+    robot = world.robot
+
+    def planner(fr, d):
+        target = perceive(fr.rgb, fr.depth, fr.seg)
+        q = d.qpos[world.index.chain_qpos]
+        obs = Observation(depth=fr.depth, target=target, q=q, t=jnp.asarray(0.25, jnp.float32),
+                          p_ext=jnp.zeros(6, jnp.float32), has_p_ext=jnp.asarray(False))
+        return plan_step(init_state(robot), obs, params, robot, camera)
+
+    def planner_row():
+        fr = jax.jit(render_fn(world, "fused"))(scenes, datas)
+        t = time_fn(lambda f, d: jax.vmap(planner)(f, d), fr, datas)
+        t.pop("out")
+        emit(**base, part="perceive+plan_step", median_ms=t["median_s"] * 1e3, compile_s=t["compile_s"],
+             exec_mem_per_scene_mb=(t["exec_bytes"] or 0) / batch / 2**20)
+
+    guarded(base, "perceive+plan_step", planner_row)
+    for v in rollouts:
+        _, world_v = family_world(fam_name, variant_opts(v))
+        for method in rollout_renders:
+            guarded(base, f"rollout:{v}:{method}", bench_row, fam, world_v, camera, scenes, keys, batch, horizon, 1,
+                    params, method, label={"variant": v, "profile": True})
+
+
+def guarded(base: dict, part: str, fn, *args, **kw):
+    """Run one profile piece; on an error emit a row saying so and go on with the next piece."""
+    try:
+        return fn(*args, **kw)
+    except Exception as err:  # noqa: BLE001 - a profile reports and continues
+        import traceback
+        traceback.print_exc()
+        gc.collect()
+        emit(**base, part=part, error=f"{type(err).__name__}: {str(err).splitlines()[0][:300] if str(err) else ''}")
+
+
+def variant_opts(v: str) -> dict:
+    """Named model variants for --profile: default, lean<k> (max_geom_pairs k), it<n> (iterations n,
+    ls_iterations 2n), nocontact; joined by '+'."""
+    opts: dict = {}
+    for part in v.split("+"):
+        if part == "default":
+            continue
+        if part.startswith("lean"):
+            opts["max_geom_pairs"] = int(part[4:])
+        elif part.startswith("it"):
+            opts["iterations"] = int(part[2:])
+            opts["ls_iterations"] = 2 * int(part[2:])
+        elif part == "nocontact":
+            opts["no_contact"] = True
+        else:
+            raise ValueError(f"unknown variant {part!r}")
+    return opts
+
+
+# ----------------------------------------------------------------------------- main
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--families", default=",".join(FAMILIES))
+    ap.add_argument("--resolutions", default=",".join(RESOLUTIONS))
+    ap.add_argument("--batches", default=",".join(str(b) for b in BATCHES))
+    ap.add_argument("--grid", default=None,
+                    help="explicit RES:B1/B2,... pairs (overrides --resolutions/--batches), e.g. 160x120:256/1024")
+    ap.add_argument("--horizon", type=float, default=20.0, help="episode length, s")
+    ap.add_argument("--reps", type=int, default=2, help="timed calls per row after compile (median)")
+    ap.add_argument("--reps-large", type=int, default=None, help="timed calls for batches >= 8192 (default --reps)")
+    ap.add_argument("--render", default="fused", choices=("fused", "mjx"))
+    ap.add_argument("--cpu-baseline", default=None, help="bench_cpu_baseline.py JSON lines of this machine")
+    ap.add_argument("--profile", action="store_true", help="time the pieces (module docstring)")
+    ap.add_argument("--variants", default="default", help="--profile physics variants, comma-separated")
+    ap.add_argument("--rollouts", default="default", help="--profile: variants of full rollouts timed ('' none)")
+    ap.add_argument("--rollout-renders", default="fused", help="--profile: render methods of those rollouts")
+    ap.add_argument("--cache", default=None, help="JAX persistent compilation cache directory")
+    args = ap.parse_args(argv)
+
+    import jax
+    if jax.devices()[0].platform == "cpu":
+        from _common import setup_cpu
+        setup_cpu(0)
+    if args.cache:
+        jax.config.update("jax_compilation_cache_dir", args.cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from ariojax.params import PlannerParams
+    from ariojax.robot import load_camera_params
+
+    params = PlannerParams()
+    fams = [f for f in args.families.split(",") if f]
+    if args.profile:
+        res = args.resolutions.split(",")[0]
+        batch = int(args.batches.split(",")[0])
+        for f in fams:
+            profile(f, res, batch, args.horizon, args.variants.split(","), params,
+                    tuple(v for v in args.rollouts.split(",") if v), tuple(args.rollout_renders.split(",")))
+        return
+    if args.grid:
+        grid = []
+        for item in args.grid.split(","):
+            r, bs = item.split(":")
+            grid += [(r, int(b)) for b in bs.split("/")]
+    else:
+        grid = [(r, int(b)) for r in args.resolutions.split(",") for b in args.batches.split(",")]
+    # ascending expected memory, so the process's peak rises row by row (peak_mem_per_scene_mb)
+    grid.sort(key=lambda rb: parse_res(rb[0])[0] * parse_res(rb[0])[1] * rb[1])
+    baseline = read_baseline(args.cpu_baseline)
+    for f in fams:
+        fam, world = family_world(f)
+        n_max = max(b for _, b in grid)
+        scenes, keys = sample_scenes(fam, world, n_max)
+        skipped_from: dict[str, int] = {}
+        for r, b in grid:
+            if r in skipped_from and b >= skipped_from[r]:
+                emit(bench="batch", **device_info(), family=fam.name, resolution=r, batch=b, horizon_s=args.horizon,
+                     skipped=f"not run: batch {skipped_from[r]} already did not fit")
+                continue
+            w, h = parse_res(r)
+            reps = args.reps_large if (args.reps_large and b >= 8192) else args.reps
+            row = bench_row(fam, world, load_camera_params(width=w, height=h), scenes, keys, b, args.horizon,
+                            reps, params, args.render, baseline=baseline)
+            if "skipped" in row:
+                skipped_from[r] = b
+            gc.collect()
+        del scenes, keys
+        gc.collect()
+
+
+if __name__ == "__main__":
+    main()
