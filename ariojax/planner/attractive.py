@@ -43,6 +43,23 @@ def _target_found(target: TargetObs):
             & jnp.isfinite(target.d) & (target.d > 0))
 
 
+ELONGATION = 1.2   # a target whose length is below 1.2 x its width has no in-plane angle to align
+
+
+def grasp_roll(target: TargetObs):
+    """The in-plane angle phi_T of S_att_rot: wrist roll that puts the jaws across the target, rad.
+
+    TargetObs.phi is the major axis' angle in the image (u right, v down; an upright bottle gives
+    pi/2). The jaws close along the camera x axis, so they are across the target when its major axis
+    lies along the image v axis: phi_T = wrap(phi - pi/2) into [-pi/2, pi/2). A blob without a clear
+    major axis (length < ELONGATION x width) asks for no roll.
+    """
+    phi = jnp.asarray(target.phi, jnp.float32) - 0.5 * jnp.pi
+    phi = phi - jnp.pi * jnp.floor((phi + 0.5 * jnp.pi) / jnp.pi)
+    wh = jnp.asarray(target.wh, jnp.float32)
+    return jnp.where(wh[0] > ELONGATION * wh[1], phi, 0.0)
+
+
 def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraParams):
     """Eq (1) + S_att: [R_wrist (t - e), R_wrist [0, theta_T, phi_T]] -> s_att (6,) in B0; zeros if not found."""
     found = _target_found(target)
@@ -50,8 +67,7 @@ def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraPar
     d = jnp.where(found, jnp.asarray(target.d, jnp.float32), 0.0)
     t_cam = backproject(uv[0], uv[1], d, camera)
     d_te = t_cam - jnp.asarray(e_cam, jnp.float32)
-    r_cam = jnp.stack([jnp.zeros_like(d), jnp.asarray(target.theta, jnp.float32),
-                       jnp.asarray(target.phi, jnp.float32)])
+    r_cam = jnp.stack([jnp.zeros_like(d), jnp.asarray(target.theta, jnp.float32), grasp_roll(target)])
     r_cam = jnp.where(found & jnp.all(jnp.isfinite(r_cam)), r_cam, 0.0)
     r_wrist = jnp.asarray(r_wrist, jnp.float32)
     s_att = jnp.concatenate([r_wrist @ d_te, r_wrist @ r_cam])

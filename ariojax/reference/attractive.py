@@ -67,7 +67,10 @@ def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraPar
                       (v - float(camera.cy)) * d / float(camera.fy), d])
     r = np.asarray(r_wrist, dtype=np.float64)
     d_te = t_cam - np.asarray(e_cam, dtype=np.float64)            # D(T, E), eq (1)
-    r_cam = np.array([0.0, float(target.theta), float(target.phi)])   # [psi_T = 0, theta_T, phi_T]
+    # phi_T: the roll that puts the jaws (camera x) across the target's major axis (at target.phi)
+    wh = np.asarray(target.wh, dtype=np.float64)
+    roll = (float(target.phi) - np.pi / 2 + np.pi / 2) % np.pi - np.pi / 2 if wh[0] > 1.2 * wh[1] else 0.0
+    r_cam = np.array([0.0, float(target.theta), roll])             # [psi_T = 0, theta_T, phi_T]
     if not np.all(np.isfinite(r_cam)):
         r_cam = np.zeros(3)                                       # unknown angles: no rotation
     return np.concatenate([r @ d_te, r @ r_cam])

@@ -37,9 +37,22 @@ def _rotvec(r):
 
 
 def _target(uv, d, phi=0.0, theta=0.0, found=True):
+    """An elongated target (30 x 10 px) needing wrist roll ``phi``: its major axis is at phi + pi/2."""
     return TargetObs(found=jnp.asarray(found), uv=jnp.asarray(uv, jnp.float32), d=jnp.float32(d),
-                     wh=jnp.zeros(2, jnp.float32), phi=jnp.float32(phi), theta=jnp.float32(theta),
-                     mask=jnp.zeros((CAM.height, CAM.width), bool))
+                     wh=jnp.array([30.0, 10.0], jnp.float32), phi=jnp.float32(phi + math.pi / 2),
+                     theta=jnp.float32(theta), mask=jnp.zeros((CAM.height, CAM.width), bool))
+
+
+@pytest.mark.parametrize("phi, wh, roll", [
+    (math.pi / 2, (40.0, 10.0), 0.0),           # upright bottle: jaws (camera x) already across it
+    (0.0, (40.0, 10.0), -math.pi / 2),          # lying along u: roll a quarter turn
+    (math.pi / 2 - 0.3, (40.0, 10.0), -0.3),
+    (-math.pi / 2 + 0.2, (40.0, 10.0), 0.2),    # wraps into [-pi/2, pi/2)
+    (0.7, (11.0, 10.0), 0.0),                   # no clear major axis: no roll
+])
+def test_grasp_roll_puts_the_jaws_across_the_major_axis(phi, wh, roll):
+    t = replace(_target([CAM.cx, CAM.cy], 0.5), phi=jnp.float32(phi), wh=jnp.asarray(wh, jnp.float32))
+    assert float(att.grasp_roll(t)) == pytest.approx(roll, abs=1e-6)
 
 
 def _state(s_att=np.zeros(6), e_r=np.zeros(6), t=0.0, valid=False):
@@ -184,7 +197,7 @@ def test_random_inputs_match_reference(seed):
     v, s_attf, new = attractive_jit(target, E_CAM, r_wrist, e_r, t, state, params, CAM)
     np_state = AttractiveState(s_att=np.asarray(state.s_att, np.float64), e_r=np.asarray(state.e_r, np.float64),
                                t=0.0, valid=True)
-    np_target = TargetObs(found=True, uv=np.asarray(target.uv), d=float(target.d), wh=np.zeros(2),
+    np_target = TargetObs(found=True, uv=np.asarray(target.uv), d=float(target.d), wh=np.asarray(target.wh),
                           phi=float(target.phi), theta=float(target.theta), mask=None)
     v_ref, s_ref, new_ref = ref.attractive_vector(np_target, E_CAM, r_wrist, e_r, t, np_state, params, CAM)
     np.testing.assert_allclose(np.asarray(s_attf), s_ref, rtol=1e-4, atol=1e-5)
