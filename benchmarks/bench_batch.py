@@ -38,6 +38,7 @@ from _common import emit  # noqa: E402
 
 FAMILIES = ("dynamic_obstacle", "clutter")
 RESOLUTIONS = ("80x60", "160x120", "320x240")
+PIECE_S = 45.0   # --profile: a piece is not started later than this before the deadline
 BATCHES = (256, 1024, 4096, 16384)
 
 
@@ -77,19 +78,25 @@ def exec_bytes(compiled) -> int | None:
 # ----------------------------------------------------------------------------- worlds and variants
 
 def family_world(name: str, variant: dict | None = None):
-    """(family, world) with the family's own model layout; ``variant`` edits the model (profiling):
-    max_geom_pairs / max_contact_points (MJX's broad-phase custom numerics), iterations, ls_iterations,
-    no_contact."""
+    """(family, world) with the family's own model layout (``variant``: see :func:`families_world`)."""
+    fams, world = families_world([name], variant)
+    return fams[0], world
+
+
+def families_world(names, variant: dict | None = None):
+    """(families, world): one model holding every family's obstacles (``scenario.merged_spec``, what
+    ``ariojax sweep`` compiles for them). ``variant`` edits the model (profiling): max_geom_pairs /
+    max_contact_points (MJX's broad-phase custom numerics), iterations, ls_iterations, no_contact."""
     import mujoco
     from mujoco import mjx
 
     from ariojax import scenario as sc
     from ariojax.sim.scene import build_world, compose_spec
 
-    fam = sc.load_family(sc.resolve_family_path(name))
-    world = build_world(sc.merged_spec([fam]))
+    fams = [sc.load_family(sc.resolve_family_path(n)) for n in names]
+    world = build_world(sc.merged_spec(fams))
     if not variant:
-        return fam, world
+        return fams, world
     mspec = compose_spec(world.spec, world.source)
     for key in ("max_geom_pairs", "max_contact_points"):
         if variant.get(key) is not None:
@@ -102,7 +109,7 @@ def family_world(name: str, variant: dict | None = None):
     if variant.get("no_contact"):
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     model = mjx.put_model(m)
-    return fam, dataclasses.replace(world, mj_model=m, model=model, data0=mjx.make_data(model))
+    return fams, dataclasses.replace(world, mj_model=m, model=model, data0=mjx.make_data(model))
 
 
 def sample_scenes(fam, world, n: int, seed: int = 0):
@@ -140,43 +147,70 @@ def time_runner(runner, args, reps: int) -> dict:
     return {"compile_s": compile_s, "times_s": times, "exec_bytes": exec_bytes(compiled)}
 
 
-def bench_row(fam, world, camera, scenes, keys, batch: int, horizon: float, reps: int, params,
-              render_method: str = "fused", label: dict | None = None, baseline: dict | None = None) -> dict:
-    """One JSON row (module docstring)."""
+def bench_config(fams, world, camera, data: dict, batch: int, horizon: float, reps: int, params,
+                 render_method: str = "fused", label: dict | None = None, baseline: dict | None = None) -> list[dict]:
+    """Compile one (resolution, batch) and time it on each family's scenes: one JSON row per family.
+
+    ``data``: {family name: (scenes, keys)} with at least ``batch`` scenes each (same model layout)."""
+    import jax
     import numpy as np
 
     res = f"{camera.width}x{camera.height}"
-    row = dict(bench="batch", **device_info(), family=fam.name, resolution=res, batch=batch, horizon_s=horizon,
-               render_method=render_method, **(label or {}))
+    base = dict(bench="batch", **device_info(), resolution=res, batch=batch, horizon_s=horizon,
+                render_method=render_method, n_obstacle_slots=world.spec.n_obstacles, **(label or {}))
     runner, cfg = make_runner(world, camera, horizon, float(params.dt_plan), render_method)
+    n_sub = cfg.n_sub(float(world.mj_model.opt.timestep))
+    scenes0, keys0 = data[fams[0].name]
     peak0 = mem_stats().get("peak_bytes_in_use", 0)
+    rows = []
     try:
-        t = time_runner(runner, (take(scenes, batch), params, take(keys, batch)), reps)
+        t0 = time.perf_counter()
+        compiled = runner.lower(take(scenes0, batch), params, take(keys0, batch)).compile()
+        compile_s = time.perf_counter() - t0
+        ex = exec_bytes(compiled)
+        for fam in fams:
+            scenes, keys = (take(x, batch) for x in data[fam.name])
+            times = []
+            for _ in range(reps):
+                t0 = time.perf_counter()
+                out = jax.block_until_ready(compiled(scenes, params, keys))
+                times.append(time.perf_counter() - t0)
+                success = float(np.mean(np.asarray(out.success)))
+                del out
+            med = float(np.median(times))
+            eps = batch / med
+            peak1 = mem_stats().get("peak_bytes_in_use", 0)
+            row = dict(base, family=fam.name, episodes_per_s=eps, seconds_for_10k_episodes=1e4 / eps, median_s=med,
+                       times_s=[round(x, 4) for x in times], compile_s=compile_s,
+                       world_steps_per_s=eps * cfg.n_ticks * n_sub,
+                       rays_per_s=eps * cfg.n_ticks * camera.width * camera.height,
+                       n_ticks=cfg.n_ticks, n_sub=n_sub, success_rate=success)
+            if ex is not None:
+                row["exec_mem_per_scene_mb"] = ex / batch / 2**20
+            if peak1 > peak0:
+                row.update(peak_mem_per_scene_mb=peak1 / batch / 2**20, mem_source="memory_stats.peak_bytes_in_use")
+                peak0 = peak1
+            elif ex is not None:
+                row.update(peak_mem_per_scene_mb=ex / batch / 2**20, mem_source="memory_analysis")
+            b = (baseline or {}).get((fam.name, res))
+            if b:
+                row.update(cpu_baseline_episodes_per_s=b, speedup_vs_cpu_baseline=eps / b)
+            rows.append(emit(**row))
     except Exception as err:  # noqa: BLE001
         if not is_oom(err):
             raise
         gc.collect()
-        return emit(**row, skipped="out of memory: " + str(err).splitlines()[0][:200])
-    med = float(np.median(t["times_s"]))
-    eps = batch / med
-    peak1 = mem_stats().get("peak_bytes_in_use", 0)
-    n_sub = cfg.n_sub(float(world.mj_model.opt.timestep))
-    out = dict(row, episodes_per_s=eps, seconds_for_10k_episodes=1e4 / eps, median_s=med,
-               times_s=[round(x, 4) for x in t["times_s"]], compile_s=t["compile_s"],
-               world_steps_per_s=eps * cfg.n_ticks * n_sub,
-               rays_per_s=eps * cfg.n_ticks * camera.width * camera.height,
-               n_ticks=cfg.n_ticks, n_sub=n_sub)
-    if t["exec_bytes"] is not None:
-        out["exec_mem_per_scene_mb"] = t["exec_bytes"] / batch / 2**20
-    if peak1 > peak0:
-        out.update(peak_mem_per_scene_mb=peak1 / batch / 2**20, mem_source="memory_stats.peak_bytes_in_use")
-    elif t["exec_bytes"] is not None:
-        out.update(peak_mem_per_scene_mb=t["exec_bytes"] / batch / 2**20, mem_source="memory_analysis")
-    if baseline:
-        b = baseline.get((fam.name, res))
-        if b:
-            out.update(cpu_baseline_episodes_per_s=b, speedup_vs_cpu_baseline=eps / b)
-    return emit(**out)
+        done = {r["family"] for r in rows}
+        rows += [emit(**base, family=f.name, skipped="out of memory: " + str(err).splitlines()[0][:200])
+                 for f in fams if f.name not in done]
+    return rows
+
+
+def bench_row(fam, world, camera, scenes, keys, batch: int, horizon: float, reps: int, params,
+              render_method: str = "fused", label: dict | None = None, baseline: dict | None = None) -> dict:
+    """One family's row (:func:`bench_config` with one family)."""
+    return bench_config([fam], world, camera, {fam.name: (scenes, keys)}, batch, horizon, reps, params,
+                        render_method, label, baseline)[0]
 
 
 def make_runner(world, camera, horizon: float, dt_plan: float, render_method: str = "fused"):
@@ -262,7 +296,11 @@ def time_fn(fn, *args, reps: int = 5) -> dict:
 
 
 def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[str], params,
-            rollouts: tuple[str, ...] = ("default",), rollout_renders: tuple[str, ...] = ("fused",)) -> None:
+            rollouts: tuple[str, ...] = ("default",), rollout_renders: tuple[str, ...] = ("fused",),
+            names: list[str] | None = None, deadline: float | None = None) -> None:
+    """The pieces at one (resolution, batch) (module docstring); ``names``: the families of a merged
+    model (default the family alone); ``deadline`` (perf_counter time): skip pieces that would start
+    less than PIECE_S before it."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -277,9 +315,13 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
 
     w, h = parse_res(res)
     camera = load_camera_params(width=w, height=h)
-    fam, world = family_world(fam_name)
+    names = list(names or [fam_name])
+    fams, world = families_world(names)
+    fam = fams[names.index(fam_name)]
     scenes, keys = sample_scenes(fam, world, batch)
-    base = dict(bench="batch_profile", **device_info(), family=fam.name, resolution=res, batch=batch)
+    base = dict(bench="batch_profile", **device_info(), family=fam.name, resolution=res, batch=batch,
+                n_obstacle_slots=world.spec.n_obstacles)
+    late = lambda: deadline is not None and time.perf_counter() > deadline - PIECE_S  # noqa: E731
     datas = jax.jit(jax.vmap(lambda s: start_data(world, s)))(scenes)
     cam = world.index.wrist_cam
     frames = {}
@@ -288,6 +330,9 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
         return lambda s, d: jax.vmap(lambda ss, dd: render(scene_model(world_v, ss), dd, cam, camera,
                                                            method=method))(s, d)
     for method in ("fused", "mjx"):
+        if late():
+            emit(**base, part=f"render_{method}", skipped="not run: time budget")
+            continue
         fn = render_fn(world, method)
         try:
             t = time_fn(fn, scenes, datas)
@@ -318,7 +363,7 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
         return lambda s, d: jax.vmap(tick)(s, d)
 
     def physics_row(v):
-        _, world_v = family_world(fam_name, variant_opts(v))
+        _, world_v = families_world(names, variant_opts(v))
         datas_v = jax.jit(jax.vmap(lambda s: start_data(world_v, s)))(scenes)
         t = time_fn(physics(world_v), scenes, datas_v, reps=3)
         d1 = t.pop("out")
@@ -329,6 +374,9 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
              solver_niter_max=int(niter.max()))
 
     for v in variants:
+        if late():
+            emit(**base, part=f"physics_tick:{v}", skipped="not run: time budget")
+            continue
         guarded(base, f"physics_tick:{v}", physics_row, v)
     perceive = segmentation_perception(world.target_geom, camera)
     robot = world.robot
@@ -347,9 +395,15 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
         emit(**base, part="perceive+plan_step", median_ms=t["median_s"] * 1e3, compile_s=t["compile_s"],
              exec_mem_per_scene_mb=(t["exec_bytes"] or 0) / batch / 2**20)
 
-    guarded(base, "perceive+plan_step", planner_row)
+    if late():
+        emit(**base, part="perceive+plan_step", skipped="not run: time budget")
+    else:
+        guarded(base, "perceive+plan_step", planner_row)
     for v in rollouts:
-        _, world_v = family_world(fam_name, variant_opts(v))
+        if late():
+            emit(**base, part=f"rollout:{v}", skipped="not run: time budget")
+            continue
+        _, world_v = families_world(names, variant_opts(v))
         for method in rollout_renders:
             guarded(base, f"rollout:{v}:{method}", bench_row, fam, world_v, camera, scenes, keys, batch, horizon, 1,
                     params, method, label={"variant": v, "profile": True})
@@ -385,6 +439,106 @@ def variant_opts(v: str) -> dict:
     return opts
 
 
+# ----------------------------------------------------------------------------- plots
+
+def plot(paths: list[str], out_dir: str) -> list[Path]:
+    """docs PNGs from bench="batch" JSON lines: episodes/s vs batch (per family and resolution) and
+    peak memory per scene vs resolution (per batch)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for p in paths for line in Path(p).read_text().splitlines() if line.startswith("{")]
+    rows = [r for r in rows if r.get("bench") == "batch" and "episodes_per_s" in r and not r.get("profile")]
+    if not rows:
+        raise ValueError(f"{paths}: no bench='batch' rows with episodes_per_s")
+    device = rows[0]["device"]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for (fam, res) in sorted({(r["family"], r["resolution"]) for r in rows}):
+        pts = sorted((r["batch"], r["episodes_per_s"]) for r in rows if r["family"] == fam and r["resolution"] == res)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{fam} {res}")
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("batch (scenes at once)")
+    ax.set_ylabel("episodes / s (20 s closed-loop episodes)")
+    ax.set_title(f"Throughput vs batch, {device}", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    files.append(out / "benchmarks_throughput.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    mem = [r for r in rows if "peak_mem_per_scene_mb" in r]
+    for (fam, b) in sorted({(r["family"], r["batch"]) for r in mem}):
+        pts = sorted((parse_res(r["resolution"])[0] * parse_res(r["resolution"])[1], r["peak_mem_per_scene_mb"],
+                      r["resolution"]) for r in mem if r["family"] == fam and r["batch"] == b)
+        if len(pts) > 1:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{fam}, batch {b}")
+            for p in pts:
+                ax.annotate(p[2], (p[0], p[1]), fontsize=6)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("depth pixels per frame")
+    ax.set_ylabel("peak device memory per scene, MB")
+    ax.set_title(f"Memory vs resolution, {device}", fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    files.append(out / "benchmarks_memory.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+    return files
+
+
+def tables(paths: list[str]) -> str:
+    """Markdown tables of bench="batch", "batch_profile" and "cpu_baseline" JSON lines (docs/benchmarks.md)."""
+    rows = [json.loads(line) for p in paths for line in Path(p).read_text().splitlines() if line.startswith("{")]
+    out = []
+    base = {(r["family"], r["resolution"]): r["episodes_per_s"] for r in rows if r.get("bench") == "cpu_baseline"}
+    batch = [r for r in rows if r.get("bench") == "batch"]
+    for r in batch:   # rows run before the baseline of the same command: the ratio from its file
+        b = base.get((r.get("family"), r.get("resolution")))
+        if b and "episodes_per_s" in r and "speedup_vs_cpu_baseline" not in r:
+            r.update(cpu_baseline_episodes_per_s=b, speedup_vs_cpu_baseline=r["episodes_per_s"] / b)
+    if batch:
+        out += ["| family | resolution | batch | episodes/s | s for 10k episodes | peak MB/scene | compile s | "
+                "speedup vs CPU baseline | note |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in batch:
+            if "episodes_per_s" in r:
+                sp = f"{r['speedup_vs_cpu_baseline']:.0f}x" if "speedup_vs_cpu_baseline" in r else ""
+                out.append(f"| {r['family']} | {r['resolution']} | {r['batch']} | {r['episodes_per_s']:.1f} | "
+                           f"{r['seconds_for_10k_episodes']:.1f} | {r.get('peak_mem_per_scene_mb', float('nan')):.2f} | "
+                           f"{r['compile_s']:.0f} | {sp} | reps {len(r['times_s'])} |")
+            else:
+                out.append(f"| {r['family']} | {r['resolution']} | {r['batch']} | | | | | | {r.get('skipped', '')} |")
+    cpu = [r for r in rows if r.get("bench") == "cpu_baseline"]
+    if cpu:
+        out += ["", "| family | resolution | procs | episodes | planner | episodes/s | s/episode | physics / frame / "
+                "perception / plan_step s per episode | if bare mj_step, episodes/s |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in cpu:
+            p = r["part_s"]
+            out.append(f"| {r['family']} | {r['resolution']} | {r['procs']} | {r['episodes']} | {r['planner']} | "
+                       f"{r['episodes_per_s']:.2f} | {r['seconds_per_episode']:.2f} | {p['physics']:.2f} / "
+                       f"{p['frame']:.2f} / {p['perception']:.2f} / {p['plan_step']:.2f} | "
+                       f"{r.get('episodes_per_s_if_bare_mj_step', float('nan')):.2f} |")
+    prof = [r for r in rows if r.get("bench") == "batch_profile"]
+    if prof:
+        out += ["", "| piece | batch | median ms | compile s | other |", "|---|---|---|---|---|"]
+        keys = ("rays_per_s", "world_steps_per_s", "exec_mem_per_scene_mb", "ncon", "nefc", "seg_equal",
+                "rgb_equal", "depth_exact", "depth_max_rel_ppm", "skipped", "error")
+        for r in prof:
+            part = r["part"] + (f" ({r['variant']})" if "variant" in r else "")
+            other = ", ".join(f"{k}={r[k]:.4g}" if isinstance(r[k], float) else f"{k}={r[k]}" for k in keys if k in r)
+            med = f"{r['median_ms']:.2f}" if "median_ms" in r else ""
+            comp = f"{r['compile_s']:.0f}" if "compile_s" in r else ""
+            out.append(f"| {part} | {r['batch']} | {med} | {comp} | {other} |")
+    return "\n".join(out)
+
+
 # ----------------------------------------------------------------------------- main
 
 def main(argv=None) -> None:
@@ -404,7 +558,19 @@ def main(argv=None) -> None:
     ap.add_argument("--rollouts", default="default", help="--profile: variants of full rollouts timed ('' none)")
     ap.add_argument("--rollout-renders", default="fused", help="--profile: render methods of those rollouts")
     ap.add_argument("--cache", default=None, help="JAX persistent compilation cache directory")
+    ap.add_argument("--merged", action="store_true",
+                    help="one model for all families (merged_spec, as one sweep over them): one compile per row")
+    ap.add_argument("--deadline", type=float, default=None,
+                    help="skip rows (and profile pieces) predicted to end later than this many s after the start")
+    ap.add_argument("--profile-after", default=None, help="RES:BATCH: after the grid, the --profile pieces")
+    ap.add_argument("--plot", nargs="*", default=None, help="JSONL files: write the docs PNGs (no benchmark run)")
+    ap.add_argument("--plot-dir", default=str(Path(__file__).resolve().parents[1] / "docs"))
     args = ap.parse_args(argv)
+    if args.plot is not None:
+        print(tables(args.plot))
+        for f in plot(args.plot, args.plot_dir):
+            print(f)
+        return
 
     import jax
     if jax.devices()[0].platform == "cpu":
@@ -421,40 +587,60 @@ def main(argv=None) -> None:
     if args.profile:
         res = args.resolutions.split(",")[0]
         batch = int(args.batches.split(",")[0])
-        for f in fams:
+        deadline = time.perf_counter() + args.deadline if args.deadline else None
+        for f in (fams[:1] if args.merged else fams):
             profile(f, res, batch, args.horizon, args.variants.split(","), params,
-                    tuple(v for v in args.rollouts.split(",") if v), tuple(args.rollout_renders.split(",")))
+                    tuple(v for v in args.rollouts.split(",") if v), tuple(args.rollout_renders.split(",")),
+                    names=fams if args.merged else None, deadline=deadline)
         return
-    if args.grid:
+    if args.grid:   # explicit: run in the order given (priority)
         grid = []
         for item in args.grid.split(","):
             r, bs = item.split(":")
             grid += [(r, int(b)) for b in bs.split("/")]
-    else:
+    else:           # ascending expected memory, so the process's peak rises row by row
         grid = [(r, int(b)) for r in args.resolutions.split(",") for b in args.batches.split(",")]
-    # ascending expected memory, so the process's peak rises row by row (peak_mem_per_scene_mb)
-    grid.sort(key=lambda rb: parse_res(rb[0])[0] * parse_res(rb[0])[1] * rb[1])
+        grid.sort(key=lambda rb: parse_res(rb[0])[0] * parse_res(rb[0])[1] * rb[1])
     baseline = read_baseline(args.cpu_baseline)
-    for f in fams:
-        fam, world = family_world(f)
-        n_max = max(b for _, b in grid)
-        scenes, keys = sample_scenes(fam, world, n_max)
+    groups = [fams] if args.merged else [[f] for f in fams]
+    t_start = time.perf_counter()
+    n_max = max(b for _, b in grid)
+    for names in groups:
+        fam_objs, world = families_world(names)
+        data = {f.name: sample_scenes(f, world, n_max) for f in fam_objs}
         skipped_from: dict[str, int] = {}
+        compile_est, per_scene_px = 90.0, None   # s; s per scene-episode per pixel (from the rows so far)
         for r, b in grid:
-            if r in skipped_from and b >= skipped_from[r]:
-                emit(bench="batch", **device_info(), family=fam.name, resolution=r, batch=b, horizon_s=args.horizon,
-                     skipped=f"not run: batch {skipped_from[r]} already did not fit")
-                continue
             w, h = parse_res(r)
-            reps = args.reps_large if (args.reps_large and b >= 8192) else args.reps
-            row = bench_row(fam, world, load_camera_params(width=w, height=h), scenes, keys, b, args.horizon,
-                            reps, params, args.render, baseline=baseline)
-            if "skipped" in row:
+            reps = args.reps_large if (args.reps_large and b >= 4096) else args.reps
+            why = None
+            if r in skipped_from and b >= skipped_from[r]:
+                why = f"not run: batch {skipped_from[r]} already did not fit"
+            elif args.deadline and per_scene_px is not None:
+                est = compile_est + len(fam_objs) * reps * b * w * h * per_scene_px
+                if time.perf_counter() - t_start + est > args.deadline:
+                    why = f"not run: time budget (--deadline {args.deadline:.0f} s, estimated {est:.0f} s)"
+            if why:
+                for f in fam_objs:
+                    emit(bench="batch", **device_info(), family=f.name, resolution=r, batch=b,
+                         horizon_s=args.horizon, skipped=why)
+                continue
+            rows = bench_config(fam_objs, world, load_camera_params(width=w, height=h), data, b, args.horizon, reps,
+                                params, args.render, baseline=baseline)
+            ok = [x for x in rows if "skipped" not in x]
+            if len(ok) < len(rows):
                 skipped_from[r] = b
+            if ok:
+                compile_est = max(compile_est if per_scene_px is not None else 0.0, ok[0]["compile_s"])
+                per_scene_px = max(per_scene_px or 0.0, max(x["median_s"] / (b * w * h) for x in ok))
             gc.collect()
-        del scenes, keys
+        del data
         gc.collect()
-
+    if args.profile_after:
+        res, batch = args.profile_after.split(":")
+        for f in fams[:1] if args.merged else fams:
+            profile(f, res, int(batch), 2.0, args.variants.split(","), params, (), ("fused",),
+                    names=fams if args.merged else None, deadline=(t_start + args.deadline) if args.deadline else None)
 
 if __name__ == "__main__":
     main()

@@ -304,12 +304,13 @@ def main(argv=None) -> None:
     ap.add_argument("--no-pin", action="store_true", help="do not pin each worker to a core")
     args = ap.parse_args(argv)
     procs = args.procs or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
+    planner = args.planner
     with tempfile.TemporaryDirectory(prefix="ariojax_cpu_cache_") as cache:
         setup_process(cache, None)
         for fam in args.families.split(","):
-            if fam:
-                run_family(fam, args.resolution, procs, args.episodes, args.horizon, args.planner,
-                           not args.no_pin, cache)
+            if fam:   # "auto" times both planners on the first family and keeps the faster
+                planner = run_family(fam, args.resolution, procs, args.episodes, args.horizon, planner,
+                                     not args.no_pin, cache)["planner"]
 
 
 if __name__ == "__main__":
