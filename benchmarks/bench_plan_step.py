@@ -17,20 +17,9 @@ JAX starts; ``--parts`` also times the pieces of plan_step separately).
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import sys
-import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-
-def _pin(cores: int) -> int:
-    if cores > 0 and hasattr(os, "sched_setaffinity"):
-        avail = sorted(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, set(avail[:cores]))
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+from _common import device_name, emit, setup_cpu, time_host, time_jitted
 
 
 def make_case(case: str, width: int, height: int, robot, seed: int = 0):
@@ -52,8 +41,8 @@ def make_case(case: str, width: int, height: int, robot, seed: int = 0):
     mask = (np.abs(uu - tu) < 18 * sx) & (np.abs(vv - tv) < 28 * sy)
     depth = np.where(mask, 0.45, depth)
     if case == "approach":
-        obstacle = (uu > 0.25 * width) & (uu < 0.42 * width) & (np.abs(vv - 0.5 * height) < 40 * sy)
-        depth = np.where(obstacle, 0.22, depth)
+        obstacle = (uu > 0.05 * width) & (uu < 0.3 * width) & (np.abs(vv - 0.5 * height) < 40 * sy)
+        depth = np.where(obstacle, 0.16, depth)
     elif case == "escape":
         wall = (np.abs(uu - 0.5 * width) < 70 * sx) & (np.abs(vv - 0.5 * height) < 60 * sy) & ~mask
         depth = np.where(wall | ((np.abs(uu - tu) < 24 * sx) & (np.abs(vv - tv) < 34 * sy) & ~mask), 0.2, depth)
@@ -76,18 +65,9 @@ def _to_numpy(tree):
     return jax.tree.map(lambda x: np.asarray(x), tree)
 
 
-def _median_ms(fn, n: int) -> float:
-    import numpy as np
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e3)
-
-
 def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, parts: bool) -> list[dict]:
     import jax
+    import jax.numpy as jnp
 
     from ariojax.params import PlannerParams
     from ariojax.planner.step import plan_step
@@ -95,28 +75,18 @@ def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, 
     from ariojax.robot import load_robot_params
 
     robot = load_robot_params()
-    params = PlannerParams()
+    params = jax.tree.map(jnp.asarray, PlannerParams())     # leaves as arrays, as a robot loop holds them
     cam, state, obs = make_case(case, width, height, robot)
     step = jax.jit(lambda s, o, p: plan_step(s, o, p, robot, cam))
-    t0 = time.perf_counter()
-    jax.block_until_ready(step(state, obs, params))
-    compile_s = time.perf_counter() - t0
-    for _ in range(20):
-        jax.block_until_ready(step(state, obs, params))
-    med = _median_ms(lambda: jax.block_until_ready(step(state, obs, params)), n)
-
-    np_state, np_obs = _to_numpy(state), _to_numpy(obs)
-    np_robot, np_params = _to_numpy(robot), params
-    ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
-    ref_med = _median_ms(lambda: ref_plan_step(np_state, np_obs, np_params, np_robot, cam), n_ref)
-
+    jit = time_jitted(step, state, obs, params, n=n, warmup=20)
+    np_state, np_obs, np_robot = _to_numpy(state), _to_numpy(obs), _to_numpy(robot)
+    ref = time_host(ref_plan_step, np_state, np_obs, PlannerParams(), np_robot, cam, n=n_ref)
     _, cmd, info = step(state, obs, params)
-    row = dict(bench="plan_step", device=jax.devices()[0].device_kind, resolution=f"{width}x{height}",
-               case=case, batch=1, median_ms=round(med, 4), reference_median_ms=round(ref_med, 3),
-               speedup_vs_reference=round(ref_med / med, 1), compile_s=round(compile_s, 2), threads=threads,
-               n_calls=n, mode=int(cmd.mode), local_minimum=bool(info.local_minimum),
-               n_obstacle_px=int(info.n_obstacle_px))
-    rows = [row]
+    rows = [emit(bench="plan_step", device=device_name(), resolution=f"{width}x{height}", case=case, batch=1,
+                 median_ms=jit["median_ms"], p10_ms=jit["p10_ms"], p90_ms=jit["p90_ms"],
+                 reference_median_ms=ref["median_ms"], speedup_vs_reference=ref["median_ms"] / jit["median_ms"],
+                 compile_s=jit["compile_s"], threads=threads, n_calls=n, mode=int(cmd.mode),
+                 local_minimum=bool(info.local_minimum), n_obstacle_px=int(info.n_obstacle_px))]
     if parts:
         rows += _bench_parts(width, height, case, robot, params, cam, state, obs, n)
     return rows
@@ -150,13 +120,9 @@ def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list
     }
     rows = []
     for name, (fn, args) in pieces.items():
-        f = jax.jit(fn)
-        jax.block_until_ready(f(*args))
-        for _ in range(10):
-            jax.block_until_ready(f(*args))
-        med = _median_ms(lambda: jax.block_until_ready(f(*args)), n)
-        rows.append(dict(bench="plan_step_part", part=name, resolution=f"{width}x{height}", case=case,
-                         median_ms=round(med, 4)))
+        t = time_jitted(jax.jit(fn), *args, n=n)
+        rows.append(emit(bench="plan_step_part", part=name, resolution=f"{width}x{height}", case=case,
+                         median_ms=t["median_ms"], p10_ms=t["p10_ms"]))
     return rows
 
 
@@ -169,16 +135,12 @@ def main(argv=None) -> None:
     ap.add_argument("--cases", default="approach,escape")
     ap.add_argument("--parts", action="store_true", help="also time the pieces of plan_step")
     args = ap.parse_args(argv)
-    threads = _pin(args.cores)
+    threads = setup_cpu(args.cores)
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    flag = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
-    if flag not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
     for res in args.resolutions.split(","):
         w, h = (int(x) for x in res.lower().split("x"))
         for case in args.cases.split(","):
-            for row in bench(w, h, case, max(args.n, 200), args.n_ref, threads, args.parts):
-                print(json.dumps(row), flush=True)
+            bench(w, h, case, max(args.n, 200), args.n_ref, threads, args.parts)
 
 
 if __name__ == "__main__":

@@ -67,23 +67,34 @@ class Decision:
     lifted: jnp.ndarray
 
 
+def _sumsq(v) -> jnp.ndarray:
+    """Sum of squares of a short vector (..., n) -> (...), written as n products (no reduction op:
+    XLA on CPU fuses it with its neighbours)."""
+    return sum(v[..., i] * v[..., i] for i in range(v.shape[-1]))
+
+
 def clip_norm(v, max_norm) -> jnp.ndarray:
     """v scaled down to norm max_norm when longer (direction kept); (n,) -> (n,), finite at v = 0."""
-    n2 = jnp.sum(v * v)
+    n2 = _sumsq(v)
     n = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
     return v * jnp.where(n2 > 0, jnp.minimum(1.0, max_norm / n), 1.0)
 
 
 def clip_twist(v6, params: PlannerParams) -> jnp.ndarray:
-    """Translation clipped to v_max, rotation to omega_max; (6,) -> (6,)."""
-    return jnp.concatenate([clip_norm(v6[:3], params.v_max), clip_norm(v6[3:], params.omega_max)])
+    """Translation clipped to v_max, rotation to omega_max (both norms at once); (6,) -> (6,)."""
+    parts = v6.reshape(2, 3)
+    n2 = _sumsq(parts)
+    limit = jnp.stack([jnp.asarray(params.v_max, v6.dtype), jnp.asarray(params.omega_max, v6.dtype)])
+    n = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
+    scale = jnp.where(n2 > 0, jnp.minimum(1.0, limit / n), 1.0)
+    return (parts * scale[:, None]).reshape(6)
 
 
 def twist_toward(p_goal, r_goal, p_e, r_e, params: PlannerParams) -> jnp.ndarray:
     """Eq (9) on matrices: [(p_goal - p_E)/dt, so3_log(R_goal R_E^T)/dt], clipped; (3,), (3,3), (3,), (3,3) -> (6,)."""
     dt = jnp.maximum(params.dt_plan, 1e-6)
     trans = (p_goal - p_e) / dt
-    rot = so3_log(r_goal @ r_e.T) / dt
+    rot = so3_log(jnp.sum(r_goal[:, None, :] * r_e[None, :, :], axis=-1)) / dt     # R_goal R_E^T
     return clip_twist(jnp.concatenate([trans, rot]), params)
 
 
@@ -108,11 +119,15 @@ def home_q(q, robot: RobotParams) -> jnp.ndarray:
     return jnp.asarray(robot.q_home).at[0].set(q[0])
 
 
+def target_distance2(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarray:
+    """|D(T, E)|^2: squared distance from the target point (uv, d back-projected) to E, camera frame; () m^2."""
+    t_cam = backproject(target.uv[0], target.uv[1], target.d, camera)
+    return _sumsq(t_cam - e_cam)
+
+
 def target_distance(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarray:
     """|D(T, E)|: distance from the target point (uv, d back-projected) to E, camera frame; () m."""
-    t_cam = backproject(target.uv[0], target.uv[1], target.d, camera)
-    d = t_cam - e_cam
-    n2 = jnp.sum(d * d)
+    n2 = target_distance2(target, e_cam, camera)
     return jnp.where(n2 > 0, jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
 
 
@@ -134,11 +149,11 @@ def base_motion(p_expected, q, robot: RobotParams, params: PlannerParams) -> tup
     mount = jnp.stack([c * robot.arm_mount[0] - s * robot.arm_mount[1],
                        s * robot.arm_mount[0] + c * robot.arm_mount[1]])
     d = p_expected[:2] - mount
-    r2 = jnp.sum(d * d)
+    r2 = _sumsq(d)
     r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
     unit = jnp.where(r2 > 0, d / r, 0.0)
     excess = jnp.maximum(jnp.where(r2 > 0, r, 0.0) - params.workspace_radius, 0.0)
-    v_fwd = jnp.clip(params.k_base * excess * jnp.dot(unit, heading), 0.0, robot.v_base_max)
+    v_fwd = jnp.clip(params.k_base * excess * (unit[0] * c + unit[1] * s), 0.0, robot.v_base_max)
     return v_fwd, v_fwd * heading
 
 
@@ -158,22 +173,21 @@ def next_mode(mode, found, near, local_min, holding, at_grasp) -> jnp.ndarray:
     return m.astype(jnp.int32)
 
 
-def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, kin: Kinematics,
-           home: Kinematics, q, t, p_ext, has_p_ext, robot: RobotParams, params: PlannerParams,
-           camera: CameraParams) -> Decision:
+def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, kin: Kinematics, q, t,
+           p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams) -> Decision:
     """Eqs (7)-(10), the phases and the base motion of one step (module docstring).
 
     target: sanitized TargetObs; depth (H, W); v_attf (6,), s_attf (6,) from eq (3) in B0; v_repf (3,)
     in B0; esc: the escape result (``local_minimum``, ``action``, ``v_p`` (6,)); kin: the current
-    Kinematics (E_R and R_wrist), home: that of :func:`home_q`; q (6,); t (); p_ext (6,) pose;
-    has_p_ext () bool.
+    Kinematics (E_R and R_wrist); q (6,); t (); p_ext (6,) pose; has_p_ext () bool. The home pose's
+    kinematics are computed only when the phase can need them (lax.cond).
     """
     found = jnp.asarray(target.found, bool)
     mode = jnp.asarray(state.mode, jnp.int32)
     p_e = kin.p_grip
-    near = target_distance(target, robot.e_cam, camera) < params.d_g
+    near = target_distance2(target, robot.e_cam, camera) < params.d_g ** 2
     holding = (mode == Mode.ESCAPE) & (t < state.escape_until)
-    at_grasp = jnp.sum((state.grasp_point - p_e) ** 2) < params.grasp_tol ** 2
+    at_grasp = _sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
     new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp)
 
     # escape bookkeeping: a new action starts when ESCAPE is entered without a hold running
@@ -190,22 +204,29 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
                       lambda: grasp_point(depth, target, robot.e_cam, p_e, kin.r_cam, camera),
                       lambda: state.grasp_point)
 
-    # the external command (eq 9): SEARCH -> P_ext or home; GRASPED -> P_ext or lift, then home
+    # the external command (eq 9): SEARCH -> P_ext or home; GRASPED -> P_ext or lift, then home. Only
+    # SEARCH (target not found) and the grasp phases use it: computed under lax.cond
     grasped_before = mode == Mode.GRASPED
     lift_p = gp + jnp.array([0.0, 0.0, LIFT_HEIGHT], gp.dtype)
-    lifted = state.lifted | (grasped_before & (jnp.sum((lift_p - p_e) ** 2) < params.grasp_tol ** 2))
+    lifted = state.lifted | (grasped_before & (_sumsq(lift_p - p_e) < params.grasp_tol ** 2))
     use_lift = (new_mode == Mode.GRASPED) & ~lifted & ~has_p_ext
-    goal_p = jnp.where(has_p_ext, p_ext[:3], jnp.where(use_lift, lift_p, home.p_grip))
-    goal_r = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(use_lift, kin.r_grip, home.r_grip))
-    v_ext = twist_toward(goal_p, goal_r, p_e, kin.r_grip, params)
 
+    def external():
+        home = jax.lax.cond(has_p_ext, lambda: kin, lambda: home_kinematics(q, robot))
+        goal_p = jnp.where(has_p_ext, p_ext[:3], jnp.where(use_lift, lift_p, home.p_grip))
+        goal_r = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(use_lift, kin.r_grip, home.r_grip))
+        return twist_toward(goal_p, goal_r, p_e, kin.r_grip, params)
+
+    v_ext = jax.lax.cond(~found | (mode >= Mode.GRASP_APPROACH), external, lambda: jnp.zeros(6, p_e.dtype))
+
+    # V_p of the phase, then one clip (eq 10's sum; eqs 7, 8 and the grasp approach are clipped alike)
     dt = jnp.maximum(params.dt_plan, 1e-6)
-    v_search = potential_vector(v_ext, v_repf, params)
-    v_approach = potential_vector(v_attf, v_repf, params)
-    v_escape = clip_twist(esc_v_p, params)
-    v_ga = jnp.concatenate([clip_norm((gp - p_e) / dt, params.v_max), jnp.zeros(3, p_e.dtype)])
+    rep = jnp.concatenate([v_repf, jnp.zeros(3, v_repf.dtype)])
+    v_ga = jnp.concatenate([(gp - p_e) / dt, jnp.zeros(3, p_e.dtype)])
     v_grasped = jnp.where(grasped_before, v_ext, 0.0)
-    v_p = jnp.stack([v_search, v_approach, v_escape, v_ga, v_grasped])[new_mode]
+    v_p = clip_twist(jnp.select([new_mode == Mode.SEARCH, new_mode == Mode.APPROACH, new_mode == Mode.ESCAPE,
+                                 new_mode == Mode.GRASP_APPROACH],
+                                [v_ext + rep, v_attf + rep, esc_v_p, v_ga], v_grasped), params)
 
     # base motion
     p_expected = jnp.where(new_mode == Mode.APPROACH, p_e + s_attf[:3], p_e + v_p[:3] * dt)

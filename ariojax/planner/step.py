@@ -10,8 +10,10 @@ The camera: ``plan_step`` takes an optional ``camera`` (CameraParams, static siz
 (74 x 58 degrees). Pass the wrist camera's own numbers (``ariojax.robot.load_camera_params``) when the
 depth comes from that model.
 
-Sanitizing (flagged in ``StepInfo.sanitized``): non-finite depth pixels -> 0 (invalid); a non-finite
-joint position -> that joint's home value; a non-finite time -> the previous step's time; a non-finite
+Sanitizing (flagged in ``StepInfo.sanitized``): non-finite depth pixels are invalid pixels, like 0:
+every consumer's valid-depth rule rejects them (NaN fails every comparison, +-inf the range), so the
+image is not rewritten (that would be one more pass over it); a non-finite joint position -> that
+joint's home value; a non-finite time -> the previous step's time; a non-finite
 external command -> no external command; a target with a non-finite centre, depth or angle -> not
 found. Fixed shapes, no Python branching on traced values: jittable and vmappable over any leading
 axis of ``obs``, ``state`` and ``params``; never raises inside jit.
@@ -26,7 +28,7 @@ from ariojax.kinematics import forward_kinematics, jacobian, so3_log
 from ariojax.params import CameraParams, PlannerParams, RobotParams, camera_params, replace
 from ariojax.planner.attractive import attractive_vector
 from ariojax.planner.control import joint_rates, wheel_speeds
-from ariojax.planner.decision import decide, home_q
+from ariojax.planner.decision import decide
 from ariojax.planner.escape import escape
 from ariojax.planner.repulsive import pivot, repulsive_vector
 from ariojax.planner.types import (AttractiveState, Command, EscapeAction, Mode, Observation, PivotState,
@@ -45,54 +47,53 @@ def init_state(robot: RobotParams) -> PlannerState:
         escape_v_p=jnp.zeros(6, jnp.float32), lifted=jnp.asarray(False))
 
 
-def _finite_or(x, fallback):
-    """(x with non-finite entries replaced by fallback, whether any was replaced)."""
-    ok = jnp.isfinite(x)
-    return jnp.where(ok, x, fallback), ~jnp.all(ok)
+def _all_finite(*xs) -> jnp.ndarray:
+    """() bool: every entry of the float arrays xs is finite (one reduction over their concatenation)."""
+    return jnp.all(jnp.isfinite(jnp.concatenate([jnp.ravel(jnp.asarray(x, jnp.float32)) for x in xs])))
 
 
 def sanitize_target(target: TargetObs, camera: CameraParams) -> tuple[TargetObs, jnp.ndarray]:
-    """A target with non-finite uv, d, wh, phi or theta becomes 'not found' with neutral values."""
+    """A target with non-finite uv, d, wh, phi or theta, or a depth <= 0, becomes 'not found' with neutral
+    values; the mask is kept as given (plan_step gates it with ``found`` where it matters)."""
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     uv, d, wh, phi, theta = f32(target.uv), f32(target.d), f32(target.wh), f32(target.phi), f32(target.theta)
-    finite = (jnp.all(jnp.isfinite(uv)) & jnp.isfinite(d) & jnp.all(jnp.isfinite(wh))
-              & jnp.isfinite(phi) & jnp.isfinite(theta))
+    finite = _all_finite(uv, d, wh, phi, theta)
     found = jnp.asarray(target.found, bool) & finite & (d > 0)
     centre = jnp.stack([jnp.asarray(camera.cx, jnp.float32), jnp.asarray(camera.cy, jnp.float32)])
     clean = TargetObs(found=found, uv=jnp.where(finite, uv, centre), d=jnp.where(finite, d, 0.0),
                       wh=jnp.where(finite, wh, 0.0), phi=jnp.where(finite, phi, 0.0),
-                      theta=jnp.where(finite, theta, 0.0), mask=jnp.asarray(target.mask, bool) & found)
+                      theta=jnp.where(finite, theta, 0.0), mask=jnp.asarray(target.mask, bool))
     return clean, ~finite
 
 
 def sanitize_observation(obs: Observation, state: PlannerState, robot: RobotParams,
                          camera: CameraParams) -> tuple[Observation, jnp.ndarray]:
     """Observation with every non-finite input replaced by a safe value, and the flag () bool."""
-    depth, bad_depth = _finite_or(jnp.asarray(obs.depth, jnp.float32), 0.0)
-    q, bad_q = _finite_or(jnp.asarray(obs.q, jnp.float32), robot.q_home)
+    depth = jnp.asarray(obs.depth, jnp.float32)
+    bad_depth = ~jnp.all(jnp.isfinite(depth))     # flagged; the pixels stay (see the module docstring)
+    q = jnp.asarray(obs.q, jnp.float32)
+    q = jnp.where(jnp.isfinite(q), q, robot.q_home)
     t_prev = jnp.where(jnp.isfinite(state.pivot.t), state.pivot.t, 0.0)
-    t, bad_t = _finite_or(jnp.asarray(obs.t, jnp.float32), t_prev)
+    t = jnp.asarray(obs.t, jnp.float32)
+    t = jnp.where(jnp.isfinite(t), t, t_prev)
     p_ext = jnp.asarray(obs.p_ext, jnp.float32)
-    bad_p = ~jnp.all(jnp.isfinite(p_ext))
-    has_p_ext = jnp.asarray(obs.has_p_ext, bool) & ~bad_p
+    ok_p = _all_finite(p_ext)
+    has_p_ext = jnp.asarray(obs.has_p_ext, bool)
     target, bad_target = sanitize_target(obs.target, camera)
+    bad_small = ~_all_finite(obs.q, obs.t, jnp.where(has_p_ext, p_ext, 0.0))
+    has_p_ext = has_p_ext & ok_p
     clean = Observation(depth=depth, target=target, q=q, t=t, p_ext=jnp.where(has_p_ext, p_ext, 0.0),
                         has_p_ext=has_p_ext)
-    return clean, bad_depth | bad_q | bad_t | (bad_p & jnp.asarray(obs.has_p_ext, bool)) | bad_target
+    return clean, bad_depth | bad_small | bad_target
 
 
 def _finite_tree(tree):
-    """(tree with non-finite float leaves set to 0, whether any was)."""
+    """(tree with non-finite float leaves set to 0, whether any was); one reduction for the flag."""
     leaves, treedef = jax.tree.flatten(tree)
-    bad = jnp.asarray(False)
-    out = []
-    for x in leaves:
-        x = jnp.asarray(x)
-        if jnp.issubdtype(x.dtype, jnp.floating):
-            ok = jnp.isfinite(x)
-            bad = bad | ~jnp.all(ok)
-            x = jnp.where(ok, x, 0.0)
-        out.append(x)
+    floats = [jnp.asarray(x) for x in leaves if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    bad = ~_all_finite(*floats) if floats else jnp.asarray(False)
+    out = [jnp.where(jnp.isfinite(x), x, 0.0) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating) else x
+           for x in (jnp.asarray(y) for y in leaves)]
     return jax.tree.unflatten(treedef, out), bad
 
 
@@ -105,19 +106,19 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     obs, bad_in = sanitize_observation(obs, state, robot, camera)
     q, t, target = obs.q, obs.t, obs.target
 
-    both = jax.vmap(forward_kinematics, in_axes=(0, None))(jnp.stack([q, home_q(q, robot)]), robot)
-    kin, home = jax.tree.map(lambda x: x[0], both), jax.tree.map(lambda x: x[1], both)
+    kin = forward_kinematics(q, robot)
     r_wrist = kin.r_cam
     e_r = jnp.concatenate([kin.p_grip, so3_log(kin.r_grip)])
     jac = jacobian(q, robot)
 
     v_attf, s_attf, att = attractive_vector(target, robot.e_cam, r_wrist, e_r, t, state.att, params, camera)
-    v_rep_cam, d_min, n_px = repulsive_vector(obs.depth, target.mask, params, camera, robot.e_cam)
+    # repulsion excludes the mask of a found target only; the escape and the grasp point use the mask
+    # only for a found target (the raw mask there: no gated image materialised for their lax.conds)
+    v_rep_cam, d_min, n_px = repulsive_vector(obs.depth, target.mask & target.found, params, camera, robot.e_cam)
     v_repf, piv = pivot(r_wrist @ v_rep_cam, t, state.pivot, params)
     esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera)
-
-    dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, home, q, t, obs.p_ext,
-                 obs.has_p_ext, robot, params, camera)
+    dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, q, t, obs.p_ext, obs.has_p_ext,
+                 robot, params, camera)
     qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
     wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)
 

@@ -150,7 +150,7 @@ def test_grasp_point_is_the_mask_point_closest_to_e(robot):
 
 @pytest.fixture(scope="module")
 def kin_fns(robot):
-    return (jax.jit(lambda q: forward_kinematics(q, robot)), jax.jit(lambda q: decision.home_kinematics(q, robot)))
+    return (jax.jit(lambda q: forward_kinematics(q, robot)),)
 
 
 def _random_case(rng, robot, kin_fns):
@@ -185,9 +185,8 @@ def _random_case(rng, robot, kin_fns):
     has_p_ext = bool(rng.random() < 0.5)
     target = _target(found, uv, d, mask)
     kin = replace(kin_fns[0](jnp.asarray(q, F32)), p_grip=jnp.asarray(e_r[:3], F32))
-    home = kin_fns[1](jnp.asarray(q, F32))
     args = [state, target, jnp.asarray(depth), jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
-            jnp.asarray(v_repf, F32), esc, kin, home, jnp.asarray(q, F32),
+            jnp.asarray(v_repf, F32), esc, kin, jnp.asarray(q, F32),
             jnp.asarray(t, F32), jnp.asarray(p_ext, F32), jnp.asarray(has_p_ext)]
     home_q = np.asarray(robot.q_home, float).copy()
     home_q[0] = q[0]
@@ -222,13 +221,12 @@ def test_phase_rules(robot, decide_jit):
     q = jnp.asarray(robot.q_home)
     e_r = gripper_pose(q, robot)
     kin = forward_kinematics(q, robot)
-    home = decision.home_kinematics(q, robot)
     z6, z3 = jnp.zeros(6, F32), jnp.zeros(3, F32)
     depth = jnp.zeros((CAM.height, CAM.width), F32)
     s0 = init_state(robot)
 
     def run(state, target, esc=_esc(), t=1.0, p_ext=z6, has=False, v_attf=z6):
-        return decide_jit(state, target, depth, v_attf, z6, z3, esc, kin, home, q, jnp.asarray(t, F32),
+        return decide_jit(state, target, depth, v_attf, z6, z3, esc, kin, q, jnp.asarray(t, F32),
                           p_ext, jnp.asarray(has), PARAMS)
 
     far = _target(True, [40.0, 30.0], 0.6)
