@@ -8,6 +8,7 @@ scenarios/tune_known_optimum.toml a grid over the ellipsoid's lateral semi-axes 
 region) and an Optuna search both land in the known region.
 """
 
+import dataclasses
 import math
 
 import numpy as np
@@ -244,3 +245,161 @@ def test_grid_driver_batches_and_resumes(tmp_path):
     assert (best.p_gamma, best.p_d_e) == (8.0, 0.15)     # the grid point nearest the optimum (6, 0.15)
     with pytest.raises(ValueError, match="the grid has 10 points, more than --trials 6"):
         tune.run_grid(space, PlannerParams(), _analytic_rows([]), out, 4, 6)
+
+
+# ----------------------------------------------------------------------------- MJX: batched evaluation and the known optimum
+#
+# scenarios/tune_known_optimum.toml: a bottle sliding at 1.5 cm/s; d_g too small -> the target drops
+# below the camera's 0.15 m minimum range before the grasp phase (never grasped); d_g too large -> the
+# grasp point is fixed early and the open-loop approach closes beside the slid bottle (missed).
+
+KNOWN = "scenarios/tune_known_optimum.toml"
+W, H, HORIZON, N_SCENES, CHUNK = 40, 30, 5.0, 4, 12
+CHEAP = (0.05, 0.12, 0.3)                 # too small, inside the region, too large
+GRID = (0.05, 0.07, 0.09, 0.12, 0.15, 0.2, 0.3)
+REGION = (0.08, 0.18)                     # where the grid (the oracle) must put the full-success region
+SEARCH_TRIALS, SEARCH_BATCH = 12, 6
+
+
+def _write_space(path, text):
+    path.write_text(text)
+    return path
+
+
+def _cfg(space, strategy="grid", **kw):
+    return tune.TuneConfig(families=(KNOWN,), n=N_SCENES, space=str(space), strategy=strategy, width=W, height=H,
+                           horizon_s=HORIZON, chunk=CHUNK, **kw)
+
+
+@pytest.fixture(scope="module")
+def spaces(tmp_path_factory):
+    d = tmp_path_factory.mktemp("spaces")
+    return {"cheap": _write_space(d / "cheap.toml", f"[space]\nd_g = {{choice = {list(CHEAP)}}}\n"),
+            "grid": _write_space(d / "grid.toml", f"[space]\nd_g = {{choice = {list(GRID)}}}\n"),
+            "search": _write_space(d / "search.toml", "[space]\nd_g = {range = [0.05, 0.4], log = true}\n")}
+
+
+@pytest.fixture(scope="module")
+def evaluator(spaces):
+    """One evaluator (one compiled batched rollout, 12 episodes a call) for every MJX test of this file."""
+    return tune.make_evaluator(_cfg(spaces["cheap"]), PlannerParams(), log=lambda s: None)
+
+
+@pytest.fixture(scope="module")
+def cheap_metrics(evaluator):
+    evaluate, setup, _ = evaluator
+    return evaluate([PlannerParams(d_g=v) for v in CHEAP]), setup
+
+
+def test_batched_trials_equal_one_sweep_per_parameter_set(cheap_metrics, tmp_path):
+    """K parameter sets in one batched cross product == K sweeps (run_sweep, params unbatched), bit for bit."""
+    from ariojax.sweep import SweepConfig, run_sweep
+
+    m, _ = cheap_metrics
+    assert m["success"].shape == (len(CHEAP), N_SCENES)
+    cfg = SweepConfig(families=(KNOWN,), n=N_SCENES, seed=0, width=W, height=H, chunk=N_SCENES, horizon_s=HORIZON)
+    for k, v in enumerate(CHEAP):
+        df = run_sweep(cfg, tmp_path / f"sweep{k}", PlannerParams(d_g=v), progress=False, log=lambda s: None)
+        assert np.allclose(df.p_d_g, v)
+        for col, arr in m.items():
+            np.testing.assert_array_equal(df[col].to_numpy(), arr[k], err_msg=f"{col} of d_g = {v}")
+    # the parameter sets really behave differently on these scenes (the comparison is not vacuous)
+    assert len({tuple(m["success"][k]) + tuple(m["final_mode"][k]) for k in range(len(CHEAP))}) == len(CHEAP)
+
+
+def test_known_optimum_mechanisms(cheap_metrics):
+    """The cheap variant of the oracle: d_g too small never grasps (target lost), inside the region every
+    episode succeeds without collision, too large grasps beside the target."""
+    from ariojax.planner.types import Mode
+
+    m, setup = cheap_metrics
+    o = tune.trial_objectives(m, setup.family, setup.horizon)
+    np.testing.assert_array_equal(o["collision"], 0.0)
+    assert o["success"][0] == 0.0 and np.all(m["final_mode"][0] <= Mode.APPROACH)       # never reached d_g
+    assert o["success"][1] == 1.0
+    missed = ~m["success"][2] & (m["final_mode"][2] == Mode.GRASPED)                     # closed, but beside it
+    assert o["success"][2] < 1.0 and missed.any()
+    assert o["time"][1] < o["time"][2] < HORIZON
+
+
+def test_run_tune_outputs_and_resume(evaluator, spaces, tmp_path, cheap_metrics):
+    out = tmp_path / "t"
+    cfg = _cfg(spaces["cheap"])
+    df = tune.run_tune(cfg, out, progress=False, log=lambda s: None, evaluator=evaluator)
+    m, setup = cheap_metrics
+    np.testing.assert_allclose(df.success, tune.trial_objectives(m, setup.family, setup.horizon)["success"])
+    np.testing.assert_allclose(df.p_d_g, CHEAP)
+    best = tune.best_trial(df)
+    assert best.p_d_g == 0.12
+    p = load_params(out / "best_params.toml")                          # --params accepts it
+    assert p == ss.apply(ss.load_space(spaces["cheap"]), PlannerParams(), {"d_g": 0.12})
+    for f in ("trials.parquet", "report.md", "success_heatmap.png", "pareto.png", "manifest.json"):
+        assert (out / f).stat().st_size > 0
+    assert "Pareto front" in (out / "report.md").read_text()
+    base = pd.read_parquet(out / "chunks" / "baseline-00000.parquet")
+    assert base.trial.tolist() == [-1] and base.p_d_g.iloc[0] == pytest.approx(0.2)
+    mtimes = {q: q.stat().st_mtime_ns for q in (out / "chunks").glob("*.parquet")}
+    calls = []
+
+    def counting(params):
+        calls.append(len(params))
+        return evaluator[0](params)
+
+    df2 = tune.run_tune(cfg, out, progress=False, log=lambda s: None, evaluator=(counting,) + evaluator[1:])
+    assert calls == [] and mtimes == {q: q.stat().st_mtime_ns for q in (out / "chunks").glob("*.parquet")}
+    pd.testing.assert_frame_equal(df, df2)
+    with pytest.raises(ValueError, match="another configuration"):
+        tune.run_tune(dataclasses.replace(cfg, seed=1), out, progress=False, log=lambda s: None, evaluator=evaluator)
+
+
+@pytest.fixture(scope="module")
+def grid_run(evaluator, spaces, tmp_path_factory):
+    out = tmp_path_factory.mktemp("grid")
+    df = tune.run_tune(_cfg(spaces["grid"]), out, progress=False, log=lambda s: None, evaluator=evaluator)
+    print(df[["trial", "p_d_g", "success", "collision", "time"]].to_string())
+    return out, df
+
+
+@pytest.mark.slow
+def test_grid_oracle_of_the_known_optimum(grid_run):
+    """The full grid over d_g (the oracle): one contiguous full-success region inside REGION, failures on
+    both sides."""
+    _, df = grid_run
+    assert df.p_d_g.tolist() == list(GRID)
+    ok = df[(df.success == 1.0) & (df.collision == 0.0)]
+    assert len(ok) >= 2, df[["p_d_g", "success", "collision"]]
+    lo, hi = ok.p_d_g.min(), ok.p_d_g.max()
+    assert REGION[0] <= lo <= hi <= REGION[1], (lo, hi)
+    assert set(ok.p_d_g) == set(df.p_d_g[(df.p_d_g >= lo) & (df.p_d_g <= hi)])      # contiguous
+    assert df.success[df.p_d_g < lo].max() < 1.0 and df.success[df.p_d_g > hi].max() < 1.0
+
+
+@pytest.mark.slow
+def test_optuna_search_lands_in_the_known_region(grid_run, evaluator, spaces, tmp_path):
+    """TPE with batched ask/tell on the continuous log range finds a d_g between the grid's bracketing failures."""
+    _, grid = grid_run
+    ok = grid[(grid.success == 1.0) & (grid.collision == 0.0)].p_d_g
+    fail = grid.p_d_g[~grid.p_d_g.isin(ok)]
+    lo = max(v for v in fail if v < ok.min())
+    hi = min(v for v in fail if v > ok.max())
+    cfg = _cfg(spaces["search"], strategy="optuna", sampler="tpe", trials=SEARCH_TRIALS, batch=SEARCH_BATCH,
+               objective=tune.parse_weights("success=1,collision=-1,time=-0.01"))
+    df = tune.run_tune(cfg, tmp_path / "search", progress=False, log=lambda s: None, evaluator=evaluator)
+    assert len(df) == SEARCH_TRIALS
+    best = tune.best_trial(df)
+    assert best.success == 1.0 and best.collision == 0.0
+    assert lo < best.p_d_g < hi, (lo, best.p_d_g, hi)
+
+
+def test_cli_tune_refuses_a_bad_space_before_compiling(tmp_path, capsys, monkeypatch):
+    import jax
+
+    from ariojax import cli
+
+    monkeypatch.setenv("ARIOJAX_CACHE", jax.config.jax_compilation_cache_dir)   # keep the session's cache
+    bad = _space("[space]\ngamma = {range = [8.0, 2.0]}\n", tmp_path, "bad.toml")
+    rc = cli.main(["tune", KNOWN, "--n", "1", "--strategy", "grid", "--space", str(bad), "--out", str(tmp_path / "o")])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert f"{bad}: space.gamma.range: range [8.0, 2.0] is empty" in err
+    assert not (tmp_path / "o").exists()
