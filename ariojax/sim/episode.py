@@ -10,6 +10,7 @@ rollout (JAX's persistent compilation cache under ~/.cache/ariojax/jax), runs it
 from __future__ import annotations
 
 import json
+import resource
 import time
 import tomllib
 from pathlib import Path
@@ -30,6 +31,12 @@ def enable_compilation_cache(path: Path = CACHE_DIR) -> Path:
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     return path
+
+
+def cpu_seconds() -> float:
+    """User + system CPU time of this process so far, s."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def load_any_scenario(path: str | Path, robot, seed: int = 0, width: int | None = None,
@@ -106,21 +113,21 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     rollout = jax.jit(make_rollout(world, camera, config))
     key = jax.random.PRNGKey(seed)
     t_build = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), cpu_seconds()
     compiled = rollout.lower(sc.scene, params, key).compile()
-    t_compile = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_compile, c_compile = time.perf_counter() - t0, cpu_seconds() - c0
+    t0, c0 = time.perf_counter(), cpu_seconds()
     met, traj = compiled(sc.scene, params, key)
     jax.block_until_ready(met)
-    t_run = time.perf_counter() - t0
+    t_run, c_run = time.perf_counter() - t0, cpu_seconds() - c0
     metrics = metrics_to_dict(met)
     log(metrics_table(metrics))
-    log(f"episode {config.horizon_s:g} s at {sc.width}x{sc.height}: compile {t_compile:.1f} s, run {t_run:.2f} s "
-        f"(device {jax.devices()[0].device_kind})")
+    log(f"episode {config.horizon_s:g} s at {sc.width}x{sc.height}: compile {t_compile:.1f} s "
+        f"(CPU {c_compile:.1f} s), run {t_run:.2f} s (CPU {c_run:.2f} s) on {jax.devices()[0].device_kind}")
     result = {"scenario": str(scenario_path), "seed": seed, "resolution": f"{sc.width}x{sc.height}",
               "horizon_s": config.horizon_s, "metrics": metrics,
               "timing": {"build_s": t_build, "compile_s": t_compile, "run_s": t_run,
-                         "device": jax.devices()[0].device_kind},
+                         "compile_cpu_s": c_compile, "run_cpu_s": c_run, "device": jax.devices()[0].device_kind},
               "params_toml": params_to_toml(params)}
     (out / "metrics.json").write_text(json.dumps(result, indent=2))
     tr = {k: np.asarray(jax.device_get(v)) for k, v in vars(traj).items() if k not in ("depth", "rgb")}

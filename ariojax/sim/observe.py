@@ -8,16 +8,17 @@ From the mask M = (seg == target geom), with n = |M| pixels (all mask moments ar
 - found: n >= min_px and at least one mask pixel has a valid depth;
 - uv: the centroid of M (pixels);
 - d: the median of the valid depths in M (m), 0 when none;
-- wh, phi from the second central moments (mu20, mu11, mu02 per pixel): the principal variances
-  lambda_max >= lambda_min; for a uniform bar the extent is sqrt(12 lambda). ``wh = [w, h]`` =
-  [extent across the long axis, extent along it]; ``phi`` is the in-plane angle (about the optical z)
-  of the *short* axis from the image u axis, wrapped to [-pi/2, pi/2): the direction in which the
-  gripper's jaws (along camera x at phi = 0) must close, so an upright bottle gives phi = 0. When
-  the blob is nearly isotropic ((lambda_max - lambda_min) < ISOTROPY (lambda_max + lambda_min)) the
-  angle is undefined and phi = 0;
+- wh, phi from the second central moments (mu20, mu11, mu02 per pixel), in the project's TargetObs
+  convention (docs/architecture.md, as ``ariojax.perception_jax``): the principal variances
+  lambda_max >= lambda_min; for a uniform bar the extent is sqrt(12 lambda), so
+  ``wh = [length along phi, width across]`` = [sqrt(12 lambda_max), sqrt(12 lambda_min)];
+  ``phi = 0.5 atan2(2 mu11, mu20 - mu02)``, the major axis' angle in image coordinates (u right,
+  v down: a right-handed rotation about the optical z), wrapped to (-pi/2, pi/2]. (An upright
+  bottle gives phi = pi/2.) When the blob is nearly isotropic
+  ((lambda_max - lambda_min) < ISOTROPY (lambda_max + lambda_min)) its angle is undefined and phi = 0;
 - theta: tilt about the optical y axis from a least-squares plane z = a x + b y + c through the
-  mask's valid 3-D points (camera frame): theta = -atan(a) (a surface turned by theta about y has
-  z = c - tan(theta) x); 0 with fewer than MIN_FIT_PX points or an ill-conditioned fit; clipped to
+  mask's valid 3-D points (camera frame): theta = -atan(a) = atan2(-n_x, -n_z) of the camera-facing
+  normal n = (a, b, -1) (a surface turned by theta about y has z = c - tan(theta) x); 0 with fewer than MIN_FIT_PX points or an ill-conditioned fit; clipped to
   +-THETA_MAX. ``fit_theta=False`` gives theta = 0.
 Detection noise (``detection_noise``): uv + N(0, uv_noise_px^2) per axis; the detection is dropped
 (found = False) with probability miss_p.
@@ -63,19 +64,18 @@ def mask_moments(mask) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray, jnp.ndarr
 
 
 def blob_shape(mu20, mu11, mu02) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """(wh (2,) = [across, along] extents in px, phi () short-axis angle from u in [-pi/2, pi/2))."""
+    """(wh (2,) = [length along phi, width across] in px, phi () major-axis angle in (-pi/2, pi/2])."""
     tr = mu20 + mu02
     diff = mu20 - mu02
     root2 = diff * diff + 4.0 * mu11 * mu11
     root = jnp.sqrt(jnp.where(root2 > 0, root2, 1.0)) * (root2 > 0)
     lam_max = jnp.maximum(0.5 * (tr + root), 0.0)
     lam_min = jnp.maximum(0.5 * (tr - root), 0.0)
-    wh = jnp.stack([jnp.sqrt(12.0 * lam_min), jnp.sqrt(12.0 * lam_max)])
-    long_angle = 0.5 * jnp.arctan2(2.0 * mu11, jnp.where(root2 > 0, diff, 1.0))
-    short = long_angle + 0.5 * jnp.pi
-    short = short - jnp.pi * jnp.floor((short + 0.5 * jnp.pi) / jnp.pi)
+    wh = jnp.stack([jnp.sqrt(12.0 * lam_max), jnp.sqrt(12.0 * lam_min)])
+    phi = 0.5 * jnp.arctan2(2.0 * mu11, jnp.where(root2 > 0, diff, 1.0))   # in [-pi/2, pi/2]
+    phi = jnp.where(phi <= -0.5 * jnp.pi, phi + jnp.pi, phi)
     iso = (lam_max - lam_min) < ISOTROPY * jnp.maximum(lam_max + lam_min, 1e-12)
-    return wh, jnp.where(iso, 0.0, short)
+    return wh, jnp.where(iso, 0.0, phi)
 
 
 def plane_tilt(depth, mask, camera: CameraParams) -> jnp.ndarray:

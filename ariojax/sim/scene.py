@@ -10,6 +10,13 @@ model's ``geom_size``/``geom_rbound``/``geom_aabb``/``geom_rgba`` (``tree_replac
 ``jax.vmap`` those fields become batched and one compiled model serves a whole batch (as MuJoCo
 Playground's randomize.py does; ``batched_model`` gives the (model, in_axes) pair explicitly).
 
+Contacts and solver (speed; DESIGN.md section 4: every contact pair costs): robot-vs-world contacts
+are frictionless (SCENE_CONDIM 1, the scene geoms have priority 1 so their condim wins) and the scene
+model's constraint solver runs at most SOLVER_ITERATIONS iterations: the contacts are there to be
+detected (metrics) and to keep the robot out of obstacles, not for manipulation (grasping is
+geometric). With implicitfast the velocity servos are integrated implicitly, outside the solver.
+(Measured on CPU, batch 64 x 300 steps: 58 s -> 37 s.)
+
 The scene bodies are mocap bodies in geom group 0 without material (colour = geom_rgba):
 - ``table``: a box, contype 0 / conaffinity 1 (the robot touches it; reported as table contact);
 - ``target``: contype 0 / conaffinity 0: no contact at all (grasping is geometric, see
@@ -44,6 +51,9 @@ PARK_Z = -50.0          # z of a parked (inactive) slot, m
 PARK_SPACING = 5.0      # x spacing of parked slots, m
 SCENE_GROUP = 0         # geom group of the scene bodies (the wrist camera sees groups != 2)
 CAMERA_GEOMGROUP = (1, 1, 0, 1, 1, 1)  # mjx.ray group filter: skip the robot's group 2
+SCENE_CONDIM = 1        # frictionless robot-vs-world contacts (priority 1: the scene geom's condim wins)
+SOLVER_ITERATIONS = 10  # constraint solver iterations of the scene model (MuJoCo's default: 100)
+SOLVER_LS_ITERATIONS = 10
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +166,8 @@ def _add_body(world_body, name: str, shape: str, contype: int, conaffinity: int,
     """A mocap body with one geom of the given shape (group 0, no material, explicit contact bits)."""
     b = world_body.add_body(name=name, mocap=True, pos=list(pos))
     b.add_geom(name=f"{name}_geom", type=SHAPES[shape], size=[0.05, 0.05, 0.05], rgba=[0.5, 0.5, 0.5, 1.0],
-               contype=contype, conaffinity=conaffinity, group=SCENE_GROUP, material="", condim=3)
+               contype=contype, conaffinity=conaffinity, group=SCENE_GROUP, material="", condim=SCENE_CONDIM,
+               priority=1)
 
 
 def park_position(slot: int) -> np.ndarray:
@@ -170,6 +181,8 @@ def compose_spec(spec: SceneSpec, robot_xml: str | FsPath | None = None) -> mujo
     if not path.is_file():
         raise ValueError(f"{path}: ARIO model file not found")
     mspec = mujoco.MjSpec.from_file(str(path))
+    mspec.option.iterations = SOLVER_ITERATIONS
+    mspec.option.ls_iterations = SOLVER_LS_ITERATIONS
     wb = mspec.worldbody
     _add_body(wb, "table", "box", 0, 1, (0.0, 0.0, PARK_Z))
     _add_body(wb, "target", spec.target_shape, 0, 0, (0.0, 0.0, PARK_Z))

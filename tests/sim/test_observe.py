@@ -31,16 +31,17 @@ def test_centre_and_moments_match_cv2_moments():
     # widths from the central moments: sqrt(12 lambda) of the covariance
     cov = np.array([[mo["mu20"], mo["mu11"]], [mo["mu11"], mo["mu02"]]]) / mo["m00"]
     lam = np.linalg.eigvalsh(cov)
-    np.testing.assert_allclose(t.wh, np.sqrt(12 * lam), rtol=1e-4)
+    np.testing.assert_allclose(t.wh, np.sqrt(12 * lam[::-1]), rtol=1e-4)   # (along, across)
 
 
-@pytest.mark.parametrize("tilt_deg", [0.0, 15.0, -30.0])
-def test_phi_is_the_short_axis_angle(tilt_deg):
-    # an upright bar (long along v) tilted by tilt_deg: its short axis is at tilt_deg from u
+@pytest.mark.parametrize("tilt_deg, phi_deg", [(0.0, 90.0), (15.0, -75.0), (-30.0, 60.0), (80.0, -10.0)])
+def test_phi_is_the_major_axis_angle(tilt_deg, phi_deg):
+    # an upright bar (8 x 36 px) turned by tilt_deg (OpenCV: clockwise on screen = right-handed about
+    # the optical z); its long axis is at tilt + 90 degrees from u, wrapped to (-90, 90]
     m = _rect_mask(40, 30, 8, 36, tilt_deg)
     t = detect(jnp.asarray(m, bool), jnp.full((60, 80), 0.5, jnp.float32))
-    assert float(t.phi) == pytest.approx(np.radians(tilt_deg), abs=np.radians(3))
-    assert 30 < float(t.wh[1]) < 40 and 6 < float(t.wh[0]) < 10
+    assert float(t.phi) == pytest.approx(np.radians(phi_deg), abs=np.radians(3))
+    assert 30 < float(t.wh[0]) < 40 and 6 < float(t.wh[1]) < 10      # (length along phi, width)
 
 
 def test_isotropic_blob_gives_phi_zero():
