@@ -1,8 +1,10 @@
 """Benchmark: jitted plan_step vs the NumPy reference plan_step, single calls on the CPU.
 
 Prints one JSON object a line (DESIGN.md section 6 keys): bench, device, resolution, case, median_ms
-(>= 200 jitted single calls, each ``block_until_ready``), reference_median_ms (the NumPy reference on
-the same inputs, same run), speedup_vs_reference, compile_s, threads.
+(>= 200 jitted single calls, each ``block_until_ready``), reference_median_ms (the NumPy reference
+plan_step on the same inputs, same run, its calls interleaved with the jitted ones so that both see
+the same machine load), speedup_vs_reference, compile_s, threads, load_avg_1m. PlannerParams are
+passed with array leaves (Python-float leaves would be converted on every call).
 
 Cases (constructed depth images, ARIO at its home pose):
 - ``approach``: table plane, a found target, an obstacle inside C beside the gripper (attraction,
@@ -18,8 +20,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import time
 
-from _common import device_name, emit, setup_cpu, time_host, time_jitted
+from _common import device_name, emit, setup_cpu, time_jitted
 
 
 def make_case(case: str, width: int, height: int, robot, seed: int = 0):
@@ -59,6 +62,14 @@ def make_case(case: str, width: int, height: int, robot, seed: int = 0):
     return cam, init_state(robot), obs
 
 
+def _summary(times_s) -> dict:
+    """median / p10 / p90 in ms and the count of a list of call times in seconds."""
+    import numpy as np
+    t = np.asarray(times_s) * 1e3
+    return dict(median_ms=float(np.median(t)), p10_ms=float(np.percentile(t, 10)),
+                p90_ms=float(np.percentile(t, 90)), n_calls=len(t))
+
+
 def _to_numpy(tree):
     import jax
     import numpy as np
@@ -78,14 +89,28 @@ def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, 
     params = jax.tree.map(jnp.asarray, PlannerParams())     # leaves as arrays, as a robot loop holds them
     cam, state, obs = make_case(case, width, height, robot)
     step = jax.jit(lambda s, o, p: plan_step(s, o, p, robot, cam))
-    jit = time_jitted(step, state, obs, params, n=n, warmup=20)
     np_state, np_obs, np_robot = _to_numpy(state), _to_numpy(obs), _to_numpy(robot)
-    ref = time_host(ref_plan_step, np_state, np_obs, PlannerParams(), np_robot, cam, n=n_ref)
+    np_params = PlannerParams()
+    compiled = time_jitted(step, state, obs, params, n=20, warmup=20)       # compile + warm-up
+    ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
+    # interleaved: n / n_ref jitted calls, then one reference call, so both see the same machine load
+    per_round = max(1, n // max(1, n_ref))
+    jit_t, ref_t = [], []
+    for _ in range(max(1, n_ref)):
+        for _ in range(per_round):
+            t0 = time.perf_counter()
+            jax.block_until_ready(step(state, obs, params))
+            jit_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
+        ref_t.append(time.perf_counter() - t0)
+    jit, ref = _summary(jit_t), _summary(ref_t)
     _, cmd, info = step(state, obs, params)
     rows = [emit(bench="plan_step", device=device_name(), resolution=f"{width}x{height}", case=case, batch=1,
                  median_ms=jit["median_ms"], p10_ms=jit["p10_ms"], p90_ms=jit["p90_ms"],
                  reference_median_ms=ref["median_ms"], speedup_vs_reference=ref["median_ms"] / jit["median_ms"],
-                 compile_s=jit["compile_s"], threads=threads, n_calls=n, mode=int(cmd.mode),
+                 compile_s=compiled["compile_s"], threads=threads, n_calls=jit["n_calls"], n_ref_calls=ref["n_calls"],
+                 load_avg_1m=os.getloadavg()[0], mode=int(cmd.mode),
                  local_minimum=bool(info.local_minimum), n_obstacle_px=int(info.n_obstacle_px))]
     if parts:
         rows += _bench_parts(width, height, case, robot, params, cam, state, obs, n)
@@ -128,8 +153,8 @@ def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n", type=int, default=300, help="jitted calls timed (>= 200)")
-    ap.add_argument("--n-ref", type=int, default=30, help="NumPy reference calls timed")
+    ap.add_argument("--n", type=int, default=400, help="jitted calls timed (>= 200)")
+    ap.add_argument("--n-ref", type=int, default=40, help="NumPy reference calls timed (interleaved)")
     ap.add_argument("--cores", type=int, default=1, help="pin to this many cores before JAX starts (0: all)")
     ap.add_argument("--resolutions", default="320x240,160x120")
     ap.add_argument("--cases", default="approach,escape")

@@ -13,7 +13,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ariojax.kinematics import gripper_pose
 from ariojax.params import PlannerParams, camera_params, replace
 from ariojax.planner import Mode, init_state, plan_step
 from ariojax.planner.types import EscapeAction, Observation, TargetObs
@@ -96,7 +95,7 @@ def test_search_then_approach_when_the_target_appears(robot, step):
 def test_lost_target_gives_search_toward_p_ext(robot, step):
     s, _, _ = step(init_state(robot), frame(robot, found=True, t=1.0), PARAMS)
     assert int(s.mode) == Mode.APPROACH
-    e_r = np.asarray(gripper_pose(jnp.asarray(robot.q_home), robot), float)
+    e_r = ref.gripper_pose(np.asarray(robot.q_home, float), robot)     # NumPy chain (no eager JAX ops)
     p_ext = e_r + np.array([0.0, 0.02, 0.01, 0.0, 0.0, 0.0])
     s, cmd, info = step(s, frame(robot, found=False, t=1.25, p_ext=p_ext), PARAMS)
     assert int(cmd.mode) == Mode.SEARCH
