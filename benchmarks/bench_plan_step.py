@@ -13,7 +13,8 @@ Cases (constructed depth images, ARIO at its home pose):
   minimum is detected and the gap analysis runs (the worst case).
 
 Run: ``python benchmarks/bench_plan_step.py`` (``--cores 1`` pins the process to one core before
-JAX starts; ``--parts`` also times the pieces of plan_step separately).
+JAX starts; ``--parts`` also times pieces of plan_step alone, each jitted with its own dispatch cost,
+and a no-work function with plan_step's inputs and outputs: the call floor of the contract).
 """
 
 from __future__ import annotations
@@ -125,8 +126,12 @@ def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list
     from ariojax.kinematics import forward_kinematics, jacobian
     from ariojax.planner.attractive import attractive_vector
     from ariojax.planner.control import joint_rates
-    from ariojax.planner.escape import escape
+    from ariojax.planner.decision import decide
+    from ariojax.planner.escape import _no_escape, escape
     from ariojax.planner.repulsive import repulsive_vector
+    from ariojax.planner.step import plan_step
+
+    out_shape = jax.eval_shape(lambda s, o: plan_step(s, o, params, robot, cam), state, obs)
 
     kin = forward_kinematics(obs.q, robot)
     r_wrist = kin.r_cam
@@ -138,10 +143,14 @@ def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list
         "attractive": (lambda t, s: attractive_vector(t, robot.e_cam, r_wrist, e_r, obs.t, s, params, cam),
                        (obs.target, state.att)),
         "repulsive": (lambda d, m: repulsive_vector(d, m, params, cam, robot.e_cam), (obs.depth, obs.target.mask)),
-        "escape": (lambda d, t: escape(d, t, v_repf, jnp.concatenate([v_attf, jnp.zeros(3)]), r_wrist, robot.e_cam,
+        "escape (local minimum: analysis runs)": (lambda d, t: escape(d, t, v_repf, jnp.concatenate([v_attf, jnp.zeros(3)]), r_wrist, robot.e_cam,
                                        robot.gripper_width, params, cam), (obs.depth, obs.target)),
         "joint_rates": (lambda q: joint_rates(jacobian(q, robot), jnp.ones(6) * 0.1, q, robot, params), (obs.q,)),
-        "sanitize_depth": (lambda d: (jnp.where(jnp.isfinite(d), d, 0.0), ~jnp.all(jnp.isfinite(d))), (obs.depth,)),
+        "decide": (lambda s, t, d: decide(s, t, d, jnp.concatenate([v_attf, jnp.zeros(3)]), jnp.zeros(6), v_repf,
+                                          _no_escape(), kin, obs.q, obs.t, obs.p_ext, obs.has_p_ext, robot, params,
+                                          cam), (state, obs.target, obs.depth)),
+        "floor (same I/O, no work)": (lambda s, o: jax.tree.map(
+            lambda x: jnp.zeros(x.shape, x.dtype) + o.t.astype(x.dtype), out_shape), (state, obs)),
     }
     rows = []
     for name, (fn, args) in pieces.items():
