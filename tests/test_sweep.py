@@ -69,6 +69,7 @@ def test_interrupted_sweep_resumes_to_the_same_result(baseline, tmp_path):
     pd.testing.assert_frame_equal(_read(out_a), _read(out))
 
 
+@pytest.mark.slow  # a second batch size is a second compile
 def test_chunk_size_does_not_change_rows(baseline, tmp_path):
     out_a, _ = baseline
     run_sweep(_cfg(chunk=4), tmp_path / "c4", progress=False)
@@ -83,6 +84,7 @@ def test_other_configuration_in_same_dir_is_refused(baseline):
     assert manifest["config"]["seed"] == 0
 
 
+@pytest.mark.slow  # a fresh process compiles the sharded program (minutes on 2 cores)
 def test_two_host_devices_give_the_same_rows(baseline, tmp_path):
     out_a, _ = baseline
     out = tmp_path / "two"
