@@ -167,6 +167,7 @@ def test_realsense_camera_in_the_loop(tmp_path, robot):
     assert not drv.actuators.commanded[0].any()                   # stopped at the end
 
 
+@pytest.mark.slow  # follows the wall clock: a loaded machine misses deadlines and the watchdog stops it
 def test_realtime_simulation_keeps_the_schedule(tmp_path, static_world, static_scenario, robot, camera):
     """--realtime: the simulation follows the wall clock; computation costs simulated time."""
     drv = MujocoDriver(static_world, static_scenario.scene, camera, realtime=True)
