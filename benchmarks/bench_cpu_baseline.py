@@ -15,10 +15,13 @@ and one thread (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false intra_op_parallel
 compile first (shared persistent compilation cache), wait at a barrier, then run their episodes at
 the same time. episodes_per_s = sum over workers of episodes / wall time.
 
-JSON lines: bench="cpu_baseline_planner" (jitted vs reference plan_step ms on a real frame; mj_step vs
-the driver's whole substep in us), then per family bench="cpu_baseline": device (CPU model), family,
-resolution, procs, episodes, horizon_s, planner, episodes_per_s, seconds_per_episode (median),
-part_s (mean seconds per episode in physics / frame / perception / plan_step), compile_s.
+JSON lines: bench="cpu_baseline_planner" (jitted vs reference plan_step ms on a real frame), then per
+family bench="cpu_baseline": device (CPU model), family, resolution, procs, episodes, horizon_s,
+planner, episodes_per_s, seconds_per_episode (median), part_s (mean seconds per episode in physics /
+frame / perception / plan_step), compile_s, mj_step_us (bare ``mj_step``) and driver_substep_us (the
+driver's substep: mocap paths, controls and grasp test, jitted JAX helpers, around ``mj_step``), and
+episodes_per_s_if_bare_mj_step: the same episodes with the physics part replaced by bare ``mj_step``
+calls (a bound for a leaner C loop than the driver's; the stronger baseline to compare against).
 
 Smoke run: ``python benchmarks/bench_cpu_baseline.py --procs 1 --episodes 1 --horizon 0.5 --resolution 16x12``.
 """
@@ -235,7 +238,14 @@ def choose_planner(family: str, res: str, scene, cache: str, n: int = 40) -> tup
             jax.block_until_ready(pl.step(state, obs))
             ts.append(time.perf_counter() - t0)
         ms[kind] = float(np.median(ts)) * 1e3
-    # the physics: bare mj_step vs the driver's substep (mocap, controls, grasp test around it)
+    best = min(ms, key=ms.get)
+    return best, dict(plan_step_jit_ms=ms["jit"], plan_step_reference_ms=ms["reference"],
+                      **substep_timing(world, drv))
+
+
+def substep_timing(world, drv) -> dict:
+    """Bare ``mj_step`` vs the driver's whole substep (mocap, controls, grasp test around it), us each."""
+    import mujoco
     t0 = time.perf_counter()
     for _ in range(200):
         drv._substep()
@@ -246,10 +256,7 @@ def choose_planner(family: str, res: str, scene, cache: str, n: int = 40) -> tup
     t0 = time.perf_counter()
     for _ in range(1000):
         mujoco.mj_step(m, d)
-    step_us = (time.perf_counter() - t0) / 1000 * 1e6
-    best = min(ms, key=ms.get)
-    return best, dict(plan_step_jit_ms=ms["jit"], plan_step_reference_ms=ms["reference"], mj_step_us=step_us,
-                      driver_substep_us=sub_us)
+    return dict(mj_step_us=(time.perf_counter() - t0) / 1000 * 1e6, driver_substep_us=sub_us)
 
 
 def run_family(family: str, res: str, procs: int, episodes: int, horizon: float, planner: str, pin: bool,
@@ -260,10 +267,16 @@ def run_family(family: str, res: str, procs: int, episodes: int, horizon: float,
     w, h = parse_res(res)
     fam, world, _ = load(family, w, h)
     scenes = scene_batch(fam, world, procs * episodes, seed)
-    info = {}
     if planner == "auto":
         planner, info = choose_planner(family, res, scenes[0], cache)
         emit(bench="cpu_baseline_planner", device=cpu_name(), family=family, resolution=res, chosen=planner, **info)
+    else:
+        import jax
+
+        from hw.mujoco_driver import MujocoDriver
+        drv = MujocoDriver(world, jax.device_put(scenes[0]), load(family, w, h)[2], realtime=False)
+        drv.wait_until(1.0)
+        info = substep_timing(world, drv)
     ctx = mp.get_context("spawn")
     barrier = ctx.Barrier(procs)
     queue = ctx.Queue()
@@ -285,11 +298,14 @@ def run_family(family: str, res: str, procs: int, episodes: int, horizon: float,
                horizon_s=horizon, planner=planner, episodes_per_s=eps, seconds_per_episode=float(np.median(times)),
                part_s={k: round(v, 4) for k, v in parts.items()},
                compile_s=float(np.median([r[3] for r in results])))
+    row.update(info)
     if info:
-        # the same loop with the driver's substep cost cut to bare mj_step (an upper bound for a leaner loop)
-        glue = (info["driver_substep_us"] - info["mj_step_us"]) * 1e-6 * horizon / float(world.mj_model.opt.timestep)
-        row["episodes_per_s_if_bare_mj_step"] = eps * row["seconds_per_episode"] / max(
-            row["seconds_per_episode"] - glue, 1e-9)
+        # the same loop with each substep costing a bare mj_step (no mocap / grasp / control glue around
+        # it): physics time per episode replaced by n_steps x mj_step_us -- a bound for a leaner C loop
+        n_steps = horizon / float(world.mj_model.opt.timestep)
+        t_ep = row["seconds_per_episode"]
+        t_bare = t_ep - parts["physics"] + n_steps * info["mj_step_us"] * 1e-6
+        row["episodes_per_s_if_bare_mj_step"] = eps * t_ep / max(t_bare, 1e-9)
     return emit(**row)
 
 

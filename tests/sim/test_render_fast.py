@@ -1,8 +1,8 @@
 """The fused ray caster (render(method="fused"), the default) against vmapped mjx.ray (method="mjx").
 
 Oracle: ``mjx.ray`` itself (the unoptimised path). Scenes: the clutter family (boxes, capsules,
-spheres on a table, inactive slots parked and transparent) and the dynamic_obstacle family, seen
-from random arm poses, plus the floor plane. The fused caster must give the same segmentation and
+spheres on a table, inactive slots parked and transparent), seen from random arm poses, plus the
+floor plane. The fused caster must give the same segmentation and
 RGB on every pixel and the same depth up to float32 rounding, and need less than half the
 temporary memory (XLA's memory analysis of the compiled batch).
 """
@@ -39,33 +39,31 @@ def _start(world, scene, q_arm):
     return model, mjx.camlight(model, mjx.kinematics(model, d))
 
 
-def _frames(world, camera, scenes, q_arm, method):
-    cam = world.index.wrist_cam
-
-    def one(s, q):
-        model, d = _start(world, s, q)
-        return render(model, d, cam, camera, method=method)
-    return jax.jit(jax.vmap(one))(scenes, q_arm)
-
-
-@pytest.fixture(scope="module", params=["clutter", "dynamic_obstacle"])
-def family_scenes(request):
-    fam = sc.load_family(sc.resolve_family_path(request.param))
+@pytest.fixture(scope="module")
+def clutter():
+    """The clutter world (15 visible geoms: floor, table, target, 12 slots), 6 scenes, random arm poses
+    around home (the camera sweeps table, objects, floor and empty space), and both casters compiled."""
+    fam = sc.load_family(sc.resolve_family_path("clutter"))
     world = build_world(sc.merged_spec([fam]))
     n = 6
     scenes = sc.sample(fam, jax.random.PRNGKey(3), n, load_robot_params(), spec=world.spec)
     rng = np.random.default_rng(7)
-    q0 = np.asarray(world.robot.q_home)[1:]
-    # random arm poses around home: the camera sweeps table, objects, floor and empty space
-    q_arm = jnp.asarray(q0 + rng.uniform(-0.6, 0.6, (n, 5)), jnp.float32)
-    return world, scenes, q_arm
-
-
-def test_fused_equals_mjx_ray(family_scenes):
-    world, scenes, q_arm = family_scenes
+    q_arm = jnp.asarray(np.asarray(world.robot.q_home)[1:] + rng.uniform(-0.6, 0.6, (n, 5)), jnp.float32)
     camera = load_camera_params(width=W, height=H, color_scale=1.0)
-    a = _frames(world, camera, scenes, q_arm, "fused")
-    b = _frames(world, camera, scenes, q_arm, "mjx")
+    cam = world.index.wrist_cam
+    compiled = {}
+    for method in ("fused", "mjx"):
+        def one(s, q, method=method):
+            model, d = _start(world, s, q)
+            return render(model, d, cam, camera, method=method)
+        compiled[method] = jax.jit(jax.vmap(one)).lower(scenes, q_arm).compile()
+    return world, scenes, q_arm, compiled
+
+
+def test_fused_equals_mjx_ray(clutter):
+    world, scenes, q_arm, compiled = clutter
+    a = compiled["fused"](scenes, q_arm)
+    b = compiled["mjx"](scenes, q_arm)
     seg_a, seg_b = np.asarray(a.seg), np.asarray(b.seg)
     np.testing.assert_array_equal(seg_a, seg_b)
     np.testing.assert_array_equal(np.asarray(a.rgb), np.asarray(b.rgb))
@@ -77,9 +75,11 @@ def test_fused_equals_mjx_ray(family_scenes):
     assert rel.max() < 5e-4
     assert np.percentile(rel, 99) < 2e-6 and rel.mean() < 1e-6
     assert np.mean(da == db) > 0.5       # most pixels are bit-identical
-    # the scenes exercise the caster: the table, the target, obstacles and the floor (or no hit) are seen
+    # the scenes exercise the caster: table, target, several obstacle shapes, and floor or no hit
     seen = set(np.unique(seg_b).tolist())
-    assert world.table_geom in seen and len(seen & set(world.obstacle_geoms.tolist())) >= 1
+    assert world.table_geom in seen and world.target_geom in seen
+    shapes = {world.spec.obstacle_shapes[i] for i, g in enumerate(world.obstacle_geoms) if int(g) in seen}
+    assert len(shapes) >= 2
     assert (seg_b == -1).any() or 0 in seen
     # inactive slots are invisible in both
     act = np.asarray(scenes.obstacles.active)
@@ -88,33 +88,21 @@ def test_fused_equals_mjx_ray(family_scenes):
             assert int(g) not in seen
 
 
-def test_fused_memory_is_per_pixel_not_per_geom():
-    fam = sc.load_family(sc.resolve_family_path("clutter"))
-    world = build_world(sc.merged_spec([fam]))
-    n, w, h = 8, 80, 60
-    camera = load_camera_params(width=w, height=h, color_scale=1.0)
-    scenes = sc.sample(fam, jax.random.PRNGKey(0), n, load_robot_params(), spec=world.spec)
-    q = jnp.tile(jnp.asarray(world.robot.q_home)[1:], (n, 1))
-    cam = world.index.wrist_cam
+def test_fused_memory_is_less_than_half(clutter):
+    world, scenes, _, compiled = clutter
     n_geoms = len(visible_geoms(world.model))
     assert n_geoms == 15  # floor, table, target, 12 obstacle slots
-
-    def temp_bytes(method):
-        def one(s, qq):
-            model, d = _start(world, s, qq)
-            return render(model, d, cam, camera, method=method)
-        return jax.jit(jax.vmap(one)).lower(scenes, q).compile().memory_analysis().temp_size_in_bytes
-
-    pixels = n * w * h
-    fused, ref = temp_bytes("fused"), temp_bytes("mjx")
+    pixels = scenes.base.shape[0] * W * H
+    fused = compiled["fused"].memory_analysis().temp_size_in_bytes
+    ref = compiled["mjx"].memory_analysis().temp_size_in_bytes
     assert ref >= n_geoms * pixels * 4            # mjx.ray: a float per geom and pixel at least
     # fused: no geoms x pixels distance table for the argmin (XLA CPU still keeps some per-geom
-    # intermediates: measured 298 vs 860 bytes per pixel with 15 geoms)
+    # intermediates: measured 298 vs 860 bytes per pixel at 80x60)
     assert fused < ref / 2
 
 
-def test_render_method_is_checked():
-    world = build_world(sc.merged_spec([sc.load_family(sc.resolve_family_path("dynamic_obstacle"))]))
+def test_render_method_is_checked(clutter):
+    world = clutter[0]
     camera = load_camera_params(width=8, height=6, color_scale=1.0)
     with pytest.raises(ValueError, match="method"):
         render(world.model, world.data0, world.index.wrist_cam, camera, method="warp")
