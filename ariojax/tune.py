@@ -56,6 +56,7 @@ CLEARANCE_CAP = 0.5     # m: per-episode clearance is clipped here (and "no obst
 STRATEGIES = ("grid", "optuna")
 SAMPLERS = ("tpe", "random", "nsga2", "cmaes")
 STUDY_NAME = "ariojax-tune"
+THRESHOLDS = ("d_e", "d_side", "d_g", "lm_angle", "lm_min_px", "grasp_tol")   # heatmap y, in this order
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,7 +247,7 @@ def make_evaluator(config: TuneConfig, base: PlannerParams, validate: bool = Tru
     setup = EvalSetup(groups=tuple(groups), family=np.concatenate([g[3] for g in groups]),
                       horizon=np.concatenate([np.full(len(g[3]), g[0]) for g in groups]))
     n_dev = len(jax.devices())
-    chunk = config.chunk or auto_chunk(len(setup.family) * 8, n_dev, config.width, config.height,
+    chunk = config.chunk or auto_chunk(len(setup.family) * 1024, n_dev, config.width, config.height,
                                        24 + spec.n_obstacles)
     chunk = int(math.ceil(chunk / n_dev) * n_dev)
     mesh = _mesh()
@@ -530,7 +531,8 @@ def _complete_numbers(out: Path, config: TuneConfig, batch: int) -> set[int]:
 
 def heatmap_axes(space: ss.SearchSpace, heatmap_y: str | None = None) -> tuple[str, str | None]:
     """(x, y) dimensions of the success heatmap: gamma (or the first dimension) against ``heatmap_y``
-    (default: the first other dimension); y is None for a one-dimensional space."""
+    (default: the first searched threshold of THRESHOLDS, else the first other dimension); y is None
+    for a one-dimensional space."""
     names = list(space.names)
     x = "gamma" if "gamma" in names else names[0]
     if heatmap_y is not None:
@@ -539,7 +541,8 @@ def heatmap_axes(space: ss.SearchSpace, heatmap_y: str | None = None) -> tuple[s
                              f"(searched: {', '.join(names)})")
         return x, heatmap_y
     others = [n for n in names if n != x]
-    return x, (others[0] if others else None)
+    thresholds = [n for n in THRESHOLDS if n in others]
+    return x, (thresholds or others or [None])[0]
 
 
 def _edges(values: np.ndarray, dim: ss.Dim, bins: int) -> np.ndarray:

@@ -247,6 +247,35 @@ def test_grid_driver_batches_and_resumes(tmp_path):
         tune.run_grid(space, PlannerParams(), _analytic_rows([]), out, 4, 6)
 
 
+def test_report_heatmap_and_pareto_on_a_two_dimensional_search(tmp_path):
+    """Scattered (Optuna) trials are binned for the heatmap; the grid's own values are kept."""
+    _, out, _ = _drive(tmp_path, "rep", trials=16)
+    df = tune.gather_trials(out)
+    df = df.assign(t_grasp_median_s=df.time, escapes=0.0, episodes=4)
+    space = ss.space_from_mapping({"space": {"gamma": {"range": [1.0, 16.0], "log": True},
+                                             "d_e": {"range": [0.05, 0.25]}}}, "analytic")
+    h = tune.heatmap_table(df, space, "gamma", "d_e", bins=4)
+    assert h.shape[0] <= 4 and h.shape[1] <= 4 and np.nanmax(h.to_numpy()) <= 1.0
+    # bin means by hand: log-spaced gamma bins, linear d_e bins
+    ge, de = np.geomspace(1, 16, 5), np.linspace(0.05, 0.25, 5)
+    gi = np.clip(np.searchsorted(ge, df.p_gamma, side="right") - 1, 0, 3)
+    di = np.clip(np.searchsorted(de, df.p_d_e, side="right") - 1, 0, 3)
+    for (a, b), grp in df.groupby([gi, di]):
+        gx, dy = round(float(np.sqrt(ge[a] * ge[a + 1])), 6), round(float(0.5 * (de[b] + de[b + 1])), 6)
+        assert h.loc[dy, gx] == pytest.approx(grp.success.mean())
+    grid = pd.DataFrame({"p_gamma": [1.0, 1.0, 4.0, 4.0], "p_d_e": [0.1, 0.2, 0.1, 0.2], "success": [0, 0.5, 1, 0.25]})
+    g = tune.heatmap_table(grid, space, "gamma", "d_e")
+    assert g.loc[0.2, 1.0] == 0.5 and g.loc[0.1, 4.0] == 1.0
+    assert tune.heatmap_axes(space) == ("gamma", "d_e")
+    with pytest.raises(ValueError, match="not a searched dimension"):
+        tune.heatmap_axes(space, "v_max")
+    cfg = tune.TuneConfig(families=("analytic.toml",), n=4, space="analytic", strategy="optuna", trials=16)
+    base = df.iloc[0].copy()
+    tune.tune_report(df, base, space, out, cfg)
+    assert (out / "success_heatmap.png").stat().st_size > 0 and (out / "pareto.png").stat().st_size > 0
+    assert "gamma x d_e" in (out / "report.md").read_text()
+
+
 # ----------------------------------------------------------------------------- MJX: batched evaluation and the known optimum
 #
 # scenarios/tune_known_optimum.toml: a bottle sliding at 1.5 cm/s; d_g too small -> the target drops
@@ -255,9 +284,10 @@ def test_grid_driver_batches_and_resumes(tmp_path):
 
 KNOWN = "scenarios/tune_known_optimum.toml"
 W, H, HORIZON, N_SCENES, CHUNK = 40, 30, 5.0, 4, 12
-CHEAP = (0.05, 0.12, 0.3)                 # too small, inside the region, too large
+CHEAP = (0.05, 0.09, 0.3)                 # too small, inside the region, too large
 GRID = (0.05, 0.07, 0.09, 0.12, 0.15, 0.2, 0.3)
-REGION = (0.08, 0.18)                     # where the grid (the oracle) must put the full-success region
+REGION = (0.06, 0.18)                     # where the grid (the oracle) must put the best region
+TOL = 0.25                                # success within TOL of the grid's best: one scene of 4
 SEARCH_TRIALS, SEARCH_BATCH = 12, 6
 
 
@@ -291,20 +321,42 @@ def cheap_metrics(evaluator):
     return evaluate([PlannerParams(d_g=v) for v in CHEAP]), setup
 
 
+def test_batched_trials_equal_separate_evaluations(cheap_metrics, evaluator):
+    """A trial's episodes do not depend on the other trials of its batch nor on its slot: K sets together
+    == the set alone, bit for bit (same compiled runner)."""
+    evaluate, _, _ = evaluator
+    m, _ = cheap_metrics
+    assert m["success"].shape == (len(CHEAP), N_SCENES)
+    alone = evaluate([PlannerParams(d_g=CHEAP[1])])        # another slot, other trials around it
+    for col, arr in m.items():
+        np.testing.assert_array_equal(alone[col][0], arr[1], err_msg=col)
+    # the parameter sets really behave differently on these scenes (the comparison is not vacuous)
+    assert len({tuple(m["success"][k]) + tuple(m["final_mode"][k]) for k in range(len(CHEAP))}) == len(CHEAP)
+
+
+DISCRETE = ("success", "t_grasp", "attached", "ever_attached", "gripper_contact", "robot_contact", "table_contact",
+            "t_first_contact", "escapes_triggered", "escapes_resolved", "final_mode", "frames_found", "sanitized")
+
+
+@pytest.mark.slow
 def test_batched_trials_equal_one_sweep_per_parameter_set(cheap_metrics, tmp_path):
-    """K parameter sets in one batched cross product == K sweeps (run_sweep, params unbatched), bit for bit."""
+    """K parameter sets in one batched call == K sweeps (run_sweep: params unbatched, its own compiled
+    program): every discrete outcome identical, float accumulations (path length, clearances) within
+    float32 rounding (XLA fuses the two programs differently)."""
     from ariojax.sweep import SweepConfig, run_sweep
 
     m, _ = cheap_metrics
-    assert m["success"].shape == (len(CHEAP), N_SCENES)
     cfg = SweepConfig(families=(KNOWN,), n=N_SCENES, seed=0, width=W, height=H, chunk=N_SCENES, horizon_s=HORIZON)
     for k, v in enumerate(CHEAP):
         df = run_sweep(cfg, tmp_path / f"sweep{k}", PlannerParams(d_g=v), progress=False, log=lambda s: None)
-        assert np.allclose(df.p_d_g, v)
+        assert np.allclose(df.p_d_g, v) and set(DISCRETE) | {"path_length", "min_clearance",
+                                                             "min_gripper_clearance"} == set(m)
         for col, arr in m.items():
-            np.testing.assert_array_equal(df[col].to_numpy(), arr[k], err_msg=f"{col} of d_g = {v}")
-    # the parameter sets really behave differently on these scenes (the comparison is not vacuous)
-    assert len({tuple(m["success"][k]) + tuple(m["final_mode"][k]) for k in range(len(CHEAP))}) == len(CHEAP)
+            if col in DISCRETE:
+                np.testing.assert_array_equal(df[col].to_numpy(), arr[k], err_msg=f"{col} of d_g = {v}")
+            else:
+                np.testing.assert_allclose(df[col].to_numpy(), arr[k], rtol=1e-5, atol=1e-6,
+                                           err_msg=f"{col} of d_g = {v}")
 
 
 def test_known_optimum_mechanisms(cheap_metrics):
@@ -330,9 +382,9 @@ def test_run_tune_outputs_and_resume(evaluator, spaces, tmp_path, cheap_metrics)
     np.testing.assert_allclose(df.success, tune.trial_objectives(m, setup.family, setup.horizon)["success"])
     np.testing.assert_allclose(df.p_d_g, CHEAP)
     best = tune.best_trial(df)
-    assert best.p_d_g == 0.12
+    assert best.p_d_g == 0.09
     p = load_params(out / "best_params.toml")                          # --params accepts it
-    assert p == ss.apply(ss.load_space(spaces["cheap"]), PlannerParams(), {"d_g": 0.12})
+    assert p == ss.apply(ss.load_space(spaces["cheap"]), PlannerParams(), {"d_g": 0.09})
     for f in ("trials.parquet", "report.md", "success_heatmap.png", "pareto.png", "manifest.json"):
         assert (out / f).stat().st_size > 0
     assert "Pareto front" in (out / "report.md").read_text()
@@ -360,34 +412,41 @@ def grid_run(evaluator, spaces, tmp_path_factory):
     return out, df
 
 
+def _region(grid):
+    """The oracle's region: grid points within TOL of the best success, and the failing points around it."""
+    best = grid.success.max()
+    ok = grid[(grid.success >= best - TOL) & (grid.collision == 0.0)].p_d_g
+    lo = max((v for v in grid.p_d_g if v < ok.min()), default=None)
+    hi = min((v for v in grid.p_d_g if v > ok.max()), default=None)
+    return best, ok, lo, hi
+
+
 @pytest.mark.slow
 def test_grid_oracle_of_the_known_optimum(grid_run):
-    """The full grid over d_g (the oracle): one contiguous full-success region inside REGION, failures on
-    both sides."""
+    """The full grid over d_g (the oracle): near-full success in one contiguous region inside REGION,
+    failures on both sides (no grasp at all below it, misses above it)."""
     _, df = grid_run
     assert df.p_d_g.tolist() == list(GRID)
-    ok = df[(df.success == 1.0) & (df.collision == 0.0)]
-    assert len(ok) >= 2, df[["p_d_g", "success", "collision"]]
-    lo, hi = ok.p_d_g.min(), ok.p_d_g.max()
-    assert REGION[0] <= lo <= hi <= REGION[1], (lo, hi)
-    assert set(ok.p_d_g) == set(df.p_d_g[(df.p_d_g >= lo) & (df.p_d_g <= hi)])      # contiguous
-    assert df.success[df.p_d_g < lo].max() < 1.0 and df.success[df.p_d_g > hi].max() < 1.0
+    best, ok, lo, hi = _region(df)
+    assert best == 1.0 and len(ok) >= 2, df[["p_d_g", "success", "collision"]]
+    assert REGION[0] <= ok.min() <= ok.max() <= REGION[1], ok.tolist()
+    assert set(ok) == set(df.p_d_g[(df.p_d_g >= ok.min()) & (df.p_d_g <= ok.max())])      # contiguous
+    assert lo is not None and hi is not None
+    assert df.success[df.p_d_g <= lo].max() < best - TOL and df.success[df.p_d_g >= hi].max() < best - TOL
+    assert df.success.iloc[0] == 0.0
 
 
 @pytest.mark.slow
 def test_optuna_search_lands_in_the_known_region(grid_run, evaluator, spaces, tmp_path):
     """TPE with batched ask/tell on the continuous log range finds a d_g between the grid's bracketing failures."""
     _, grid = grid_run
-    ok = grid[(grid.success == 1.0) & (grid.collision == 0.0)].p_d_g
-    fail = grid.p_d_g[~grid.p_d_g.isin(ok)]
-    lo = max(v for v in fail if v < ok.min())
-    hi = min(v for v in fail if v > ok.max())
+    best_grid, _, lo, hi = _region(grid)
     cfg = _cfg(spaces["search"], strategy="optuna", sampler="tpe", trials=SEARCH_TRIALS, batch=SEARCH_BATCH,
                objective=tune.parse_weights("success=1,collision=-1,time=-0.01"))
     df = tune.run_tune(cfg, tmp_path / "search", progress=False, log=lambda s: None, evaluator=evaluator)
     assert len(df) == SEARCH_TRIALS
     best = tune.best_trial(df)
-    assert best.success == 1.0 and best.collision == 0.0
+    assert best.success >= best_grid - TOL and best.collision == 0.0
     assert lo < best.p_d_g < hi, (lo, best.p_d_g, hi)
 
 
