@@ -190,17 +190,23 @@ def params_from_mapping(data: Mapping[str, Any], source: str = "<overrides>",
     return p
 
 
+def read_toml(path: str | Path, what: str) -> dict:
+    """A TOML file as a dict; ``ValueError`` "<path>: <what> file not found" / "not valid TOML"."""
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: {what} file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: not valid TOML: {e}") from None
+
+
 def load_params(path: str | Path | None, base: PlannerParams | None = None) -> PlannerParams:
     """Load PlannerParams overrides from a TOML file (``None`` gives the defaults)."""
     if path is None:
         return base or PlannerParams()
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: parameter file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, "parameter")
     return params_from_mapping(data, str(path), base)
 
 

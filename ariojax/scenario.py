@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import zlib
 from pathlib import Path as FsPath
 from typing import Any, Mapping
@@ -39,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ariojax.params import RobotParams
+from ariojax.params import RobotParams, read_toml
 from ariojax.sim.paths import Path, PathKind
 from ariojax.sim.scene import SHAPES, Body, Scene, SceneSpec, Sensor, park_position
 
@@ -372,14 +371,7 @@ def family_from_mapping(data: Mapping[str, Any], source: str = "<family>") -> Fa
 def load_family(path: str | FsPath) -> Family:
     """Parse a family TOML file; ``ValueError`` naming the file, key and value on any problem."""
     path = FsPath(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ValueError(f"{path}: family file not found") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, "family")
     return family_from_mapping(data, str(path))
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import tomllib
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -33,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ariojax.params import read_toml
 from ariojax.params import PlannerParams, replace
 
 DEFAULT_POINTS = 3
@@ -196,12 +196,7 @@ def space_from_mapping(data: Mapping[str, Any], source: str = "<space>") -> Sear
 def load_space(path: str | Path) -> SearchSpace:
     """Parse a search-space TOML file; ``ValueError`` naming the file, key and value on any problem."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: search-space file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, "search-space")
     return space_from_mapping(data, str(path))
 
 

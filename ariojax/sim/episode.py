@@ -12,11 +12,12 @@ from __future__ import annotations
 import json
 import resource
 import time
-import tomllib
 from pathlib import Path
 
 import jax
 import numpy as np
+
+from ariojax.params import read_toml
 
 CACHE_DIR = Path.home() / ".cache" / "ariojax" / "jax"
 
@@ -50,12 +51,7 @@ def load_any_scenario(path: str | Path, robot, seed: int = 0, width: int | None 
     from ariojax.sim.scene import index_scene
 
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: scenario file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, "scenario")
     if "family" in data:
         from ariojax.scenario import family_from_mapping, family_key, sample
         fam = family_from_mapping(data, str(path))

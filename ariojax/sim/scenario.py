@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from pathlib import Path as FsPath
 from typing import Any, Mapping
 
 import numpy as np
 
+from ariojax.params import read_toml
 from ariojax.params import PlannerParams, RobotParams, params_from_mapping
 from ariojax.sim.paths import PathKind, make_path
 from ariojax.sim.rollout import RolloutConfig
@@ -220,10 +220,5 @@ def parse_scenario(data: Mapping[str, Any], robot: RobotParams, source: str = "<
 def load_scenario(path: str | FsPath, robot: RobotParams, n_waypoints: int = 4) -> Scenario:
     """Read and parse a scenario TOML file; ValueError names the file."""
     path = FsPath(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: scenario file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, "scenario")
     return parse_scenario(data, robot, str(path), n_waypoints)
