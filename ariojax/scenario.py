@@ -29,6 +29,7 @@ the other fields' samples unchanged.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import zlib
 from pathlib import Path as FsPath
@@ -423,6 +424,21 @@ def draw_vec(key, path: str, ds: tuple[Dist, ...]) -> jnp.ndarray:
     return jnp.stack([draw(key, f"{path}[{i}]", d) for i, d in enumerate(ds)]) if ds else jnp.zeros(0)
 
 
+def draw_vecs(key, paths: list[str], ds: tuple[Dist, ...]) -> jnp.ndarray:
+    """``stack([draw_vec(key, p, ds) for p in paths])`` (len(paths), len(ds)), the same numbers, with
+    the uniform fields drawn by one vectorised fold_in + uniform (a smaller program to compile)."""
+    cols = []
+    for i, d in enumerate(ds):
+        if d.kind == "range":
+            crcs = np.array([zlib.crc32(f"{p}[{i}]".encode()) & 0x7FFFFFFF for p in paths], np.uint32)
+            keys = jax.vmap(lambda c: jax.random.fold_in(key, c))(jnp.asarray(crcs))
+            lo, hi = float(d.values[0]), float(d.values[1])
+            cols.append(jax.vmap(lambda k: jax.random.uniform(k, (), jnp.float32, lo, hi))(keys))
+        else:
+            cols.append(jnp.stack([draw(key, f"{p}[{i}]", d) for p in paths]))
+    return jnp.stack(cols, axis=-1) if ds else jnp.zeros((len(paths), 0))
+
+
 def _size3(shape: str, size: jnp.ndarray) -> jnp.ndarray:
     return jnp.concatenate([size, jnp.zeros(3 - size.shape[0], jnp.float32)])
 
@@ -491,7 +507,7 @@ def _clutter_bodies(key, c: ClutterSpec, target_p0, n_wp: int) -> list[Body]:
         size = draw_vec(key, f"clutter[{j}].size", c.size)
         size = _size3(shape, size[:_SIZE_LEN[shape]])
         radius = jnp.max(size) if shape != "capsule" else size[0] + size[1]
-        tries = jnp.stack([draw_vec(key, f"clutter[{j}].pos.try{t}", c.region) for t in range(_CLUTTER_TRIES)])
+        tries = draw_vecs(key, [f"clutter[{j}].pos.try{t}" for t in range(_CLUTTER_TRIES)], c.region)
         clear = jnp.linalg.norm(tries[:, :2] - target_p0[:2], axis=-1) > c.keep_out + radius
         pick = jnp.argmax(clear)
         ok = jnp.any(clear)
@@ -579,11 +595,17 @@ def scene_keys(key, n: int, start: int = 0) -> jnp.ndarray:
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(start, start + n, dtype=jnp.uint32))
 
 
+@functools.lru_cache(maxsize=64)
+def _sampler(family: Family, spec: SceneSpec | None):
+    """jit(vmap(sample_one)) of one family and spec, built once: the robot and keys are arguments, so
+    a sweep's chunks and repeated draws reuse one executable per batch size."""
+    return jax.jit(jax.vmap(lambda k, robot: sample_one(family, k, robot, spec), in_axes=(0, None)))
+
+
 def sample(family: Family, key, n: int, robot: RobotParams, start: int = 0,
            spec: SceneSpec | None = None) -> Scene:
     """``n`` scenes (a Scene batched on axis 0), deterministic per key; scene i = index start + i."""
-    keys = scene_keys(key, n, start)
-    return jax.jit(jax.vmap(lambda k: sample_one(family, k, robot, spec)))(keys)
+    return _sampler(family, spec)(scene_keys(key, n, start), robot)
 
 
 def family_key(seed: int, family: Family):

@@ -19,6 +19,7 @@ one Parquet row per episode: family, seed, scene index, scene parameters, planne
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import math
 import time
@@ -125,6 +126,16 @@ def make_batch_runner(world, camera, horizon_s: float, dt_plan: float, params_ba
     return jax.jit(jax.vmap(episode, in_axes=(0, 0 if params_batched else None, 0))), cfg
 
 
+@functools.lru_cache(maxsize=8)
+def sweep_runner(spec, camera, horizon_s: float, dt_plan: float):
+    """(world, jitted batch runner) of one scene model, camera and horizon, built once a process: a
+    resumed or repeated sweep (tests, notebooks, ``ariojax tune``) reuses the compiled executable."""
+    from ariojax.sim.scene import build_world
+
+    world = build_world(spec)
+    return world, make_batch_runner(world, camera, horizon_s, dt_plan)[0]
+
+
 def shard(tree, mesh: Mesh):
     """Put a batch pytree on the mesh, split along its leading (scene) axis."""
     sharding = NamedSharding(mesh, P("scenes"))
@@ -153,7 +164,6 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
     interrupted run).
     """
     from ariojax.robot import load_robot_params
-    from ariojax.sim.scene import build_world
 
     params = PlannerParams() if params is None else params
     families = [sc.load_family(f) for f in config.families]
@@ -177,8 +187,6 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
     results.open_run_dir(out, manifest_cfg)
 
     camera = load_camera_params(width=config.width, height=config.height)
-    world = None
-    runners: dict[float, Callable] = {}
     mesh = _mesh()
     pcols = param_columns(params)
     n_chunks = math.ceil(config.n / chunk)
@@ -197,10 +205,7 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
             break
         fam = families[fi]
         horizon = config.horizon_s or fam.horizon_s
-        if world is None:
-            world = build_world(spec)
-        if horizon not in runners:
-            runners[horizon], _ = make_batch_runner(world, camera, horizon, float(params.dt_plan))
+        world, runner = sweep_runner(spec, camera, float(horizon), float(params.dt_plan))
         start, count = k * chunk, min(chunk, config.n - k * chunk)
         key = sc.family_key(config.seed, fam)
         scenes = sc.sample(fam, key, count, robot, start=start, spec=spec)
@@ -209,7 +214,7 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
             from ariojax.sim.validate import validate_scenes
             validate_scenes(world, scenes, name=f"{fam.source}: scene")
         batch_scenes, batch_keys = pad_to(scenes, chunk), pad_to(keys, chunk)
-        metrics = runners[horizon](shard(batch_scenes, mesh), params, shard(batch_keys, mesh))
+        metrics = runner(shard(batch_scenes, mesh), params, shard(batch_keys, mesh))
         metrics = jax.tree.map(lambda x: np.asarray(jax.device_get(x))[:count], metrics)
         cols = {"family": np.array([fam.name] * count), "seed": np.full(count, config.seed),
                 "scene": np.arange(start, start + count), **scene_columns(scenes), **pcols,

@@ -2,7 +2,7 @@
 # The GPU benchmark session (issue 9), in two parts that each fit one 10-minute device command.
 #   usage (repo root, .whl from ../shared/tools/device-wheels carried): bash benchmarks/gpu_session.sh 1|2
 # Part 1: the 160x120 rows (4096, then 10000 scenes) and the CPU baseline on the same host's cores.
-# Part 2: the other resolutions and batch sizes, then the profile of the pieces.
+# Part 2: the CPU baseline on this host's cores again, then the other resolutions and batch sizes.
 # Results go to $OUT (default ./gpu_out) as JSON lines; the compile cache /tmp/ariojax_jc is shared
 # by the parts while the machine stays up.
 set -uo pipefail
@@ -25,10 +25,8 @@ if [ "$part" = 1 ]; then
   $B --grid 160x120:10000 --reps 1 --deadline "$(left)" --cpu-baseline "$OUT/cpu_baseline_gpu_host.jsonl" \
     | tee -a "$OUT/batch_gpu_1.jsonl"
 else
-  base=()
-  [ -f benchmarks/results/cpu_baseline_gpu_host.jsonl ] && base=(--cpu-baseline benchmarks/results/cpu_baseline_gpu_host.jsonl)
-  $B --grid 80x60:4096,160x120:1024/16384/256,320x240:1024/4096 --reps 1 --deadline "$(($(left) - 120))" "${base[@]}" \
-    | tee "$OUT/batch_gpu_2.jsonl"
-  $B --profile --resolutions 160x120 --batches 4096 --variants default,lean8 --rollouts '' \
-    --deadline "$(left)" | tee "$OUT/profile_gpu.jsonl"
+  python3 benchmarks/bench_cpu_baseline.py --families dynamic_obstacle,clutter --episodes 1 --horizon 20 \
+    | tee "$OUT/cpu_baseline_gpu_host.jsonl"
+  $B --grid 160x120:1024/16384,80x60:4096,320x240:1024/4096,160x120:256 --reps 1 --deadline "$(left)" \
+    --cpu-baseline "$OUT/cpu_baseline_gpu_host.jsonl" | tee "$OUT/batch_gpu_2.jsonl"
 fi

@@ -151,3 +151,26 @@ def test_merged_layout_holds_every_family(robot):
     assert slots == ["box", "box"]
     with pytest.raises(ValueError, match="no free"):
         sc.slot_layout(fams[2], sc.merged_spec(fams[:1]))
+
+
+def test_draw_vecs_equals_one_draw_per_path():
+    """The vectorised draw of many paths gives exactly the numbers of drawing each path alone."""
+    ds = (sc.Dist("range", (0.6, 0.9)), sc.Dist("fixed", (0.75,)), sc.Dist("choice", (1.0, 2.0, 5.0)),
+          sc.Dist("randint", (0.0, 4.0)), sc.Dist("range", (-0.3, 0.3)))
+    key = jax.random.PRNGKey(11)
+    paths = [f"clutter[3].pos.try{t}" for t in range(8)]
+    got = np.asarray(jax.jit(lambda k: sc.draw_vecs(k, paths, ds))(key))
+    want = np.stack([np.asarray(sc.draw_vec(key, p, ds)) for p in paths])
+    assert got.shape == (8, 5)
+    np.testing.assert_array_equal(got, want)
+    assert len(np.unique(got[:, 0])) == 8            # eight different streams
+
+
+def test_sampling_compiles_once_per_family_and_size(robot):
+    fam = sc.load_family("scenarios/dynamic_obstacle.toml")
+    sc.sample(fam, sc.family_key(0, fam), 3, robot)
+    fn = sc._sampler(fam, None)
+    before = fn._cache_size()
+    for seed, start in ((1, 0), (2, 5), (0, 7)):     # new keys and offsets: no new executable
+        sc.sample(fam, sc.family_key(seed, fam), 3, robot, start=start)
+    assert fn._cache_size() == before == 1

@@ -15,7 +15,7 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-from ariojax.sweep import SweepConfig, run_sweep
+from ariojax.sweep import SweepConfig, run_sweep, sweep_runner
 
 FAMS = ("scenarios/static_target_family.toml", "scenarios/gap.toml")
 
@@ -51,7 +51,9 @@ def test_rows_and_columns(baseline):
 
 def test_same_seed_identical_other_seed_differs(baseline, tmp_path):
     out_a, _ = baseline
+    built = sweep_runner.cache_info().misses
     run_sweep(_cfg(), tmp_path / "b", progress=False)
+    assert sweep_runner.cache_info().misses == built          # the same model: no second compile
     pd.testing.assert_frame_equal(_read(out_a), _read(tmp_path / "b"))
     run_sweep(_cfg(seed=1), tmp_path / "c", progress=False)
     assert not np.allclose(_read(out_a).s_target_x, _read(tmp_path / "c").s_target_x)
