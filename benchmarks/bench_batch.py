@@ -476,10 +476,9 @@ def plot(paths: list[str], out_dir: str) -> list[Path]:
     for (fam, b) in sorted({(r["family"], r["batch"]) for r in mem}):
         pts = sorted((parse_res(r["resolution"])[0] * parse_res(r["resolution"])[1], r["peak_mem_per_scene_mb"],
                       r["resolution"]) for r in mem if r["family"] == fam and r["batch"] == b)
-        if len(pts) > 1:
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{fam}, batch {b}")
-            for p in pts:
-                ax.annotate(p[2], (p[0], p[1]), fontsize=6)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{fam}, batch {b}")
+        for p in pts:
+            ax.annotate(p[2], (p[0], p[1]), fontsize=6)
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("depth pixels per frame")
