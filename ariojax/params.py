@@ -101,6 +101,9 @@ class PlannerParams:
     # decision / base
     d_g: float = leaf(0.20, 0.05, 0.6, "grasp distance d_g, m")
     grasp_tol: float = leaf(0.02, 0.001, 0.2, "open-loop grasp approach tolerance, m")
+    ga_clear: float = leaf(1.0, 0.0, 2.0, "grasp-approach guard: GRASP_APPROACH is entered only when the "
+                           "closest obstacle point of C is at least ga_clear |D(T, E)| from E "
+                           "(0 disables the guard)")
     workspace_radius: float = leaf(0.55, 0.1, 2.0, "arm workspace radius on the xy-plane, m")
     k_base: float = leaf(1.0, 0.0, 20.0, "base speed per metre beyond the workspace, 1/s")
     # control

@@ -11,9 +11,16 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
 - ESCAPE: the escape module reports a local minimum; ``V_p`` is its Table I vector (eqs 7, 8),
   attraction ignored. The action is stored in the state and replayed for ``escape_hold_s`` (whatever
   the target does meanwhile), then re-evaluated.
-- GRASP_APPROACH: target found and ``|D(T, E)| < d_g``: the grasp point (the target-mask pixel's 3-D
-  point closest to E, in B0) is fixed in the state and approached open-loop (perception ignored, no
-  repulsion, orientation held, base still).
+- GRASP_APPROACH: target found, ``|D(T, E)| < d_g`` and the way is clear: ``d_min >= ga_clear
+  |D(T, E)|``, d_min the distance from E to the closest obstacle point of C (eq 6's closest point,
+  ``repulsive_vector``'s ``d_min``; NO_OBSTACLE_DIST when C minus T holds none). Then the grasp point
+  (the target-mask pixel's 3-D point closest to E, in B0) is fixed in the state and approached
+  open-loop (perception ignored, no repulsion, orientation held, base still). With an obstacle point
+  of C nearer to E than that (typically one between E and the target: the plates of a gap, a wall in
+  front of the target; any point of C counts, not only those on the line E-T), the phase stays
+  APPROACH / ESCAPE, with repulsion and the escape actions, until the obstacle is passed. Reading of the paper (DESIGN.md section 3): its grasp test
+  ``|V_p| < d_g`` (Sec. III-C) is taken as ``|D(T, E)| < d_g``; the blind approach it starts assumes
+  the remaining path is collision free, which the guard checks (``ga_clear`` = 0 gives the bare test).
 - GRASPED: E within ``grasp_tol`` of the grasp point: the gripper closes (the arm holds still on that
   step) and stays closed for ever; then ``P_ext`` is executed without perception; without an external
   command the default is lift (grasp point + [0, 0, LIFT_HEIGHT], orientation held) then home.
@@ -39,7 +46,7 @@ import jax.numpy as jnp
 from ariojax.camera import backproject, point_cloud, valid_depth_mask
 from ariojax.kinematics import Kinematics, forward_kinematics, so3_exp, so3_log
 from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_dataclass
-from ariojax.planner.types import EscapeAction, Mode, PlannerState, TargetObs
+from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerState, TargetObs
 
 LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
 
@@ -163,7 +170,8 @@ def arm_share(v_p, v_base) -> jnp.ndarray:
 
 
 def next_mode(mode, found, near, local_min, holding, at_grasp) -> jnp.ndarray:
-    """The phase machine (module docstring); all () -> () int32."""
+    """The phase machine (module docstring); all () -> () int32. ``near``: the target within d_g with
+    the way clear (the GRASP_APPROACH entry test, guard included)."""
     m = jnp.where(found, Mode.APPROACH, Mode.SEARCH)
     m = jnp.where(found & local_min, Mode.ESCAPE, m)
     m = jnp.where(holding, Mode.ESCAPE, m)
@@ -174,18 +182,23 @@ def next_mode(mode, found, near, local_min, holding, at_grasp) -> jnp.ndarray:
 
 
 def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, kin: Kinematics, q, t,
-           p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams) -> Decision:
+           p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams,
+           d_min=NO_OBSTACLE_DIST) -> Decision:
     """Eqs (7)-(10), the phases and the base motion of one step (module docstring).
 
     target: sanitized TargetObs; depth (H, W); v_attf (6,), s_attf (6,) from eq (3) in B0; v_repf (3,)
     in B0; esc: the escape result (``local_minimum``, ``action``, ``v_p`` (6,)); kin: the current
-    Kinematics (E_R and R_wrist); q (6,); t (); p_ext (6,) pose; has_p_ext () bool. The home pose's
+    Kinematics (E_R and R_wrist); q (6,); t (); p_ext (6,) pose; has_p_ext () bool; d_min () the
+    closest obstacle distance in C (``repulsive_vector``; the default: no obstacle). The home pose's
     kinematics are computed only when the phase can need them (lax.cond).
     """
     found = jnp.asarray(target.found, bool)
     mode = jnp.asarray(state.mode, jnp.int32)
     p_e = kin.p_grip
-    near = target_distance2(target, robot.e_cam, camera) < params.d_g ** 2
+    dist2 = target_distance2(target, robot.e_cam, camera)
+    d_min = jnp.asarray(d_min, dist2.dtype)
+    clear = d_min * d_min >= params.ga_clear ** 2 * dist2          # the way to the target is clear
+    near = (dist2 < params.d_g ** 2) & clear
     holding = (mode == Mode.ESCAPE) & (t < state.escape_until)
     at_grasp = _sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
     new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp)

@@ -118,7 +118,7 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     v_repf, piv = pivot(r_wrist @ v_rep_cam, t, state.pivot, params)
     esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera)
     dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, q, t, obs.p_ext, obs.has_p_ext,
-                 robot, params, camera)
+                 robot, params, camera, d_min=d_min)
     qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
     wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)
 

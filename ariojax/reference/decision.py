@@ -11,7 +11,7 @@ import numpy as np
 
 from ariojax.camera import CameraParams
 from ariojax.params import PlannerParams, RobotParams
-from ariojax.planner.types import EscapeAction, Mode
+from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode
 from ariojax.reference.attractive import relative_rotvec
 
 LIFT_HEIGHT = 0.15
@@ -80,8 +80,12 @@ def grasp_point(depth, target, e_cam, p_grip, r_wrist, camera: CameraParams) -> 
 
 
 def decide(state, target, depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t, p_ext, has_p_ext, home,
-           robot: RobotParams, params: PlannerParams, camera: CameraParams) -> dict:
-    """The phase machine, V_p and the base motion of one step; returns a dict of the Decision fields."""
+           robot: RobotParams, params: PlannerParams, camera: CameraParams, d_min=NO_OBSTACLE_DIST) -> dict:
+    """The phase machine, V_p and the base motion of one step; returns a dict of the Decision fields.
+
+    d_min: distance from E to the closest obstacle point of C (the reference repulsive_vector's); the
+    grasp approach starts only when no obstacle point is nearer than ga_clear times the target's distance.
+    """
     e_r = np.asarray(e_r, np.float64)
     t = float(t)
     found = bool(target.found)
@@ -89,7 +93,9 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t
     u, v = np.asarray(target.uv, np.float64)
     d = float(target.d)
     t_cam = np.array([(u - float(camera.cx)) * d / float(camera.fx), (v - float(camera.cy)) * d / float(camera.fy), d])
-    near = np.linalg.norm(t_cam - np.asarray(robot.e_cam, np.float64)) < float(params.d_g)
+    dist_t = float(np.linalg.norm(t_cam - np.asarray(robot.e_cam, np.float64)))
+    way_clear = float(d_min) >= float(params.ga_clear) * dist_t
+    near = dist_t < float(params.d_g) and way_clear
     holding = prev == Mode.ESCAPE and t < float(state.escape_until)
     g_prev = np.asarray(state.grasp_point, np.float64)
 

@@ -161,7 +161,7 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     home_q = np.asarray(robot.q_home, np.float64).copy()
     home_q[0] = q[0]
     dec = ref_decision.decide(state, target, depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t, p_ext,
-                              has_p_ext, gripper_pose(home_q, robot), robot, params, camera)
+                              has_p_ext, gripper_pose(home_q, robot), robot, params, camera, d_min=d_min)
     qdot, w = ref_control.joint_rates(jac, dec["v_arm"], q, robot, params)
     wheels = ref_control.wheel_speeds(dec["v_fwd"], qdot[0], float(robot.wheel_radius), float(robot.track))
     v_base = dec["v_base"]

@@ -184,24 +184,31 @@ def _random_case(rng, robot, kin_fns):
     p_ext = np.concatenate([e_r[:3] + rng.normal(size=3) * 0.3, rng.normal(size=3)])
     has_p_ext = bool(rng.random() < 0.5)
     target = _target(found, uv, d, mask)
+    d_min = float(rng.choice([100.0, rng.uniform(0.0, 0.3)]))   # no obstacle, or one at a random distance
     kin = replace(kin_fns[0](jnp.asarray(q, F32)), p_grip=jnp.asarray(e_r[:3], F32))
     args = [state, target, jnp.asarray(depth), jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
             jnp.asarray(v_repf, F32), esc, kin, jnp.asarray(q, F32),
-            jnp.asarray(t, F32), jnp.asarray(p_ext, F32), jnp.asarray(has_p_ext)]
+            jnp.asarray(t, F32), jnp.asarray(p_ext, F32), jnp.asarray(has_p_ext), jnp.asarray(d_min, F32)]
     home_q = np.asarray(robot.q_home, float).copy()
     home_q[0] = q[0]
     np_args = [state, target, depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t, p_ext, has_p_ext,
                np_gripper_pose(home_q, robot)]
-    return args, np_args
+    return args, np_args, d_min
 
 
-def test_decide_equals_reference_on_random_cases(robot, decide_jit, kin_fns):
+@pytest.fixture(scope="module")
+def decide_ga_jit(robot):
+    """decide with its d_min argument: (..., params, d_min)."""
+    return jax.jit(lambda *a: decision.decide(*a[:-2], robot, a[-2], CAM, d_min=a[-1]))
+
+
+def test_decide_equals_reference_on_random_cases(robot, decide_ga_jit, kin_fns):
     rng = np.random.default_rng(5)
     seen = set()
     for i in range(150):
-        args, np_args = _random_case(rng, robot, kin_fns)
-        got = decide_jit(*args, PARAMS)
-        want = ref.decide(*np_args, robot, PARAMS, CAM)
+        args, np_args, d_min = _random_case(rng, robot, kin_fns)
+        got = decide_ga_jit(*args[:-1], PARAMS, args[-1])
+        want = ref.decide(*np_args, robot, PARAMS, CAM, d_min=d_min)
         seen.add((int(args[0].mode), int(got.mode)))
         assert int(got.mode) == want["mode"], i
         for k in ("v_p", "v_arm", "v_base", "escape_v_p", "grasp_point"):
@@ -260,3 +267,50 @@ def test_phase_rules(robot, decide_jit):
     for tg in (far, near, lost):
         d = run(g, tg, _esc(True, EscapeAction.UP, esc_v))
         assert int(d.mode) == Mode.GRASPED and bool(d.gripper)
+
+
+def test_grasp_approach_waits_for_a_clear_way(robot, decide_ga_jit):
+    """Target within d_g but an obstacle point of C nearer to E than the target -> APPROACH (no blind
+    approach), in the JAX planner and the reference; the same target with the way clear (no obstacle,
+    or one farther than the target) -> GRASP_APPROACH; ga_clear = 0 gives the bare d_g test."""
+    q = np.asarray(robot.q_home, float)
+    e_r = np_gripper_pose(q, robot)
+    r_wrist = np_fk(q, robot).r_cam
+    kin = forward_kinematics(jnp.asarray(q, F32), robot)
+    z6, z3 = np.zeros(6), np.zeros(3)
+    mask = np.zeros((CAM.height, CAM.width), bool)
+    mask[26:34, 36:44] = True
+    # an obstacle (a plate) between E and the target, nearer to E than the target
+    depth = np.where(mask, 0.25, 0.0).astype(np.float32)
+    depth[10:20, 36:44] = 0.17
+    target = _target(True, [40.0, 30.0], 0.25, mask)           # |D(T, E)| = 0.15 < d_g
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
+    dist_t = 0.15
+
+    def both(d_min, params=PARAMS):
+        got = decide_ga_jit(state, target, jnp.asarray(depth), jnp.asarray(z6, F32), jnp.asarray(z6, F32),
+                            jnp.asarray(z3, F32), _esc(), kin, jnp.asarray(q, F32), jnp.asarray(1.0, F32),
+                            jnp.asarray(z6, F32), jnp.asarray(False), params, jnp.asarray(d_min, F32))
+        want = ref.decide(state, target, depth, z6, z6, z3, _esc(), e_r, r_wrist, q, 1.0, z6, False, e_r,
+                          robot, params, CAM, d_min=d_min)
+        assert int(got.mode) == want["mode"], d_min
+        return int(got.mode)
+
+    assert both(0.08) == Mode.APPROACH                     # obstacle 8 cm from E, target 15 cm
+    assert both(dist_t * 0.95) == Mode.APPROACH
+    assert both(dist_t * 1.05) == Mode.GRASP_APPROACH      # the obstacle is beyond the target
+    assert both(100.0) == Mode.GRASP_APPROACH              # no obstacle point in C
+    assert both(0.08, replace(PARAMS, ga_clear=0.0)) == Mode.GRASP_APPROACH
+    # with a local minimum reported, the escape runs instead of the blind approach
+    got = decide_ga_jit(state, target, jnp.asarray(depth), jnp.asarray(z6, F32), jnp.asarray(z6, F32),
+                        jnp.asarray(z3, F32), _esc(True, EscapeAction.UP, np.array([0, 0, 0.1, 0, 0, 0.0])), kin,
+                        jnp.asarray(q, F32), jnp.asarray(1.0, F32), jnp.asarray(z6, F32), jnp.asarray(False),
+                        PARAMS, jnp.asarray(0.08, F32))
+    assert int(got.mode) == Mode.ESCAPE
+    # once in GRASP_APPROACH the guard no longer applies (transitions only go forward)
+    ga = replace(state, mode=jnp.asarray(Mode.GRASP_APPROACH, jnp.int32),
+                 grasp_point=jnp.asarray(e_r[:3] + [0.1, 0, 0], F32))
+    got = decide_ga_jit(ga, target, jnp.asarray(depth), jnp.asarray(z6, F32), jnp.asarray(z6, F32),
+                        jnp.asarray(z3, F32), _esc(), kin, jnp.asarray(q, F32), jnp.asarray(1.0, F32),
+                        jnp.asarray(z6, F32), jnp.asarray(False), PARAMS, jnp.asarray(0.08, F32))
+    assert int(got.mode) == Mode.GRASP_APPROACH
