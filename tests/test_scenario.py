@@ -173,4 +173,5 @@ def test_sampling_compiles_once_per_family_and_size(robot):
     before = fn._cache_size()
     for seed, start in ((1, 0), (2, 5), (0, 7)):     # new keys and offsets: no new executable
         sc.sample(fam, sc.family_key(seed, fam), 3, robot, start=start)
-    assert fn._cache_size() == before == 1
+    assert sc._sampler(fam, None) is fn and before >= 1       # the executable the draws used
+    assert fn._cache_size() == before             # (other tests may have drawn other sizes)
