@@ -129,9 +129,14 @@ def sweep_report(df: pd.DataFrame, out: Path, title: str = "Robustness sweep",
     lines = [f"# {title}", "", f"{len(df)} episodes.", ""]
     lines += list(notes) + [""] if notes else []
     lines += ["## Summary", "", summary.to_markdown() if _has_tabulate() else "```\n" + summary.to_string() + "\n```", ""]
+    return write_markdown(out, lines, figs)
+
+
+def write_markdown(out: Path, lines: list[str], figs: Sequence[tuple[str, str]]) -> Path:
+    """``out/report.md``: the lines, then one section per (caption, PNG name) figure."""
     for caption, name in figs:
-        lines += [f"## {caption}", "", f"![{caption}]({name})", ""]
-    path = out / "report.md"
+        lines = lines + [f"## {caption}", "", f"![{caption}]({name})", ""]
+    path = Path(out) / "report.md"
     path.write_text("\n".join(lines))
     return path
 

@@ -376,6 +376,15 @@ def load_family(path: str | FsPath) -> Family:
     return family_from_mapping(data, str(path))
 
 
+def load_families(paths, what: str = "sweep") -> list[Family]:
+    """``load_family`` of each path; one run (``what``) needs unique family names."""
+    families = [load_family(p) for p in paths]
+    names = [f.name for f in families]
+    if len(set(names)) != len(names):
+        raise ValueError(f"family names must be unique in one {what}, got {names}")
+    return families
+
+
 def scenario_dir() -> FsPath:
     """Where the shipped family files live: the installed ``ariojax.scenarios`` package (built from
     the repository's ``scenarios/``), else the repository's ``scenarios/`` folder."""

@@ -127,13 +127,19 @@ def make_batch_runner(world, camera, horizon_s: float, dt_plan: float, params_ba
 
 
 @functools.lru_cache(maxsize=8)
-def sweep_runner(spec, camera, horizon_s: float, dt_plan: float):
-    """(world, jitted batch runner) of one scene model, camera and horizon, built once a process: a
-    resumed or repeated sweep (tests, notebooks, ``ariojax tune``) reuses the compiled executable."""
+def scene_world(spec):
+    """``build_world(spec)``, once a process per scene model (host object shared by the runners)."""
     from ariojax.sim.scene import build_world
 
-    world = build_world(spec)
-    return world, make_batch_runner(world, camera, horizon_s, dt_plan)[0]
+    return build_world(spec)
+
+
+@functools.lru_cache(maxsize=8)
+def sweep_runner(spec, camera, horizon_s: float, dt_plan: float, params_batched: bool = False):
+    """(world, jitted batch runner, RolloutConfig) of one scene model, camera and horizon, built once a
+    process: a resumed or repeated sweep or search (tests, notebooks) reuses the compiled executable."""
+    world = scene_world(spec)
+    return (world, *make_batch_runner(world, camera, horizon_s, dt_plan, params_batched))
 
 
 def shard(tree, mesh: Mesh):
@@ -166,10 +172,7 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
     from ariojax.robot import load_robot_params
 
     params = PlannerParams() if params is None else params
-    families = [sc.load_family(f) for f in config.families]
-    names = [f.name for f in families]
-    if len(set(names)) != len(names):
-        raise ValueError(f"family names must be unique in one sweep, got {names}")
+    families = sc.load_families(config.families, "sweep")
     robot = load_robot_params()
     spec = sc.merged_spec(families)
     n_dev = len(jax.devices())
@@ -205,7 +208,7 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
             break
         fam = families[fi]
         horizon = config.horizon_s or fam.horizon_s
-        world, runner = sweep_runner(spec, camera, float(horizon), float(params.dt_plan))
+        world, runner, _ = sweep_runner(spec, camera, float(horizon), float(params.dt_plan))
         start, count = k * chunk, min(chunk, config.n - k * chunk)
         key = sc.family_key(config.seed, fam)
         scenes = sc.sample(fam, key, count, robot, start=start, spec=spec)

@@ -219,16 +219,12 @@ def make_evaluator(config: TuneConfig, base: PlannerParams, validate: bool = Tru
     """
     from ariojax.robot import load_camera_params, load_robot_params
     from ariojax.sim.rollout import check_rollout_inputs
-    from ariojax.sim.scene import build_world
-    from ariojax.sweep import _mesh, auto_chunk, episode_keys, make_batch_runner
+    from ariojax.sweep import _mesh, auto_chunk, episode_keys, scene_world, sweep_runner
 
-    families = [sc.load_family(f) for f in config.families]
-    names = [f.name for f in families]
-    if len(set(names)) != len(names):
-        raise ValueError(f"family names must be unique in one search, got {names}")
+    families = sc.load_families(config.families, "search")
     robot = load_robot_params()
     spec = sc.merged_spec(families)
-    world = build_world(spec)
+    world = scene_world(spec)
     camera = load_camera_params(width=config.width, height=config.height)
     by_h: dict[float, list] = {}
     for fam in families:
@@ -259,7 +255,7 @@ def make_evaluator(config: TuneConfig, base: PlannerParams, validate: bool = Tru
         parts = []
         for h, scenes, keys, _ in setup.groups:
             if h not in runners:
-                runners[h] = make_batch_runner(world, camera, h, dt_plan, params_batched=True)
+                runners[h] = sweep_runner(spec, camera, h, dt_plan, params_batched=True)[1:]
                 log(f"compiling the batched rollout ({config.width}x{config.height}, {h:g} s, "
                     f"{chunk} episodes a call); the first batch takes minutes on CPU")
             runner, cfg = runners[h]
@@ -578,7 +574,7 @@ def tune_report(df: pd.DataFrame, baseline: pd.Series, space: ss.SearchSpace, ou
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ariojax.report import _has_tabulate, _savefig, print_table
+    from ariojax.report import _has_tabulate, _savefig, print_table, write_markdown
 
     out = Path(out)
     x, y = heatmap_axes(space, heatmap_y)
@@ -644,11 +640,7 @@ def tune_report(df: pd.DataFrame, baseline: pd.Series, space: ss.SearchSpace, ou
              "## Best against the base parameters", "",
              md(pd.DataFrame(changed, index=["base", f"best (trial {int(best.trial)})"]).T), "",
              "## Trials (base and the top 10 by score)", "", md(table), ""]
-    for caption, name in figs:
-        lines += [f"## {caption}", "", f"![{caption}]({name})", ""]
-    path = out / "report.md"
-    path.write_text("\n".join(lines))
-    return path
+    return write_markdown(out, lines, figs)
 
 
 def default_space_path() -> Path:

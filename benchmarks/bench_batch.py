@@ -461,16 +461,8 @@ def plot(paths: list[str], out_dir: str) -> list[Path]:
         pts = sorted((r["batch"], r["episodes_per_s"]) for r in rows if r["family"] == fam and r["resolution"] == res)
         ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{fam} {res}")
     ax.set_xscale("log", base=2)
-    ax.set_yscale("log")
-    ax.set_xlabel("batch (scenes at once)")
-    ax.set_ylabel("episodes / s (20 s closed-loop episodes)")
-    ax.set_title(f"Throughput vs batch, {device}", fontsize=9)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    files.append(out / "benchmarks_throughput.png")
-    fig.savefig(files[-1], dpi=120)
-    plt.close(fig)
+    files.append(_finish_log_plot(fig, ax, "batch (scenes at once)", "episodes / s (20 s closed-loop episodes)",
+                                  f"Throughput vs batch, {device}", out / "benchmarks_throughput.png"))
     fig, ax = plt.subplots(figsize=(6, 4))
     mem = [r for r in rows if "peak_mem_per_scene_mb" in r]
     for (fam, b) in sorted({(r["family"], r["batch"]) for r in mem}):
@@ -480,17 +472,25 @@ def plot(paths: list[str], out_dir: str) -> list[Path]:
         for p in pts:
             ax.annotate(p[2], (p[0], p[1]), fontsize=6)
     ax.set_xscale("log")
+    files.append(_finish_log_plot(fig, ax, "depth pixels per frame", "peak device memory per scene, MB",
+                                  f"Memory vs resolution, {device}", out / "benchmarks_memory.png"))
+    return files
+
+
+def _finish_log_plot(fig, ax, xlabel: str, ylabel: str, title: str, path: Path) -> Path:
+    """Log y axis, labels, grid and legend; save the PNG at ``path`` and close the figure."""
+    import matplotlib.pyplot as plt
+
     ax.set_yscale("log")
-    ax.set_xlabel("depth pixels per frame")
-    ax.set_ylabel("peak device memory per scene, MB")
-    ax.set_title(f"Memory vs resolution, {device}", fontsize=9)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    files.append(out / "benchmarks_memory.png")
-    fig.savefig(files[-1], dpi=120)
+    fig.savefig(path, dpi=120)
     plt.close(fig)
-    return files
+    return path
 
 
 def tables(paths: list[str]) -> str:
