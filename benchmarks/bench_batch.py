@@ -108,6 +108,8 @@ def families_world(names, variant: dict | None = None):
         m.opt.ls_iterations = int(variant["ls_iterations"])
     if variant.get("no_contact"):
         m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    if variant.get("timestep") is not None:
+        m.opt.timestep = float(variant["timestep"])
     model = mjx.put_model(m)
     return fams, dataclasses.replace(world, mj_model=m, model=model, data0=mjx.make_data(model))
 
@@ -350,9 +352,9 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
              rgb_equal=float(jnp.mean(a.rgb == b.rgb)), depth_exact=float(jnp.mean(a.depth == b.depth)),
              depth_max_rel_ppm=1e6 * float(jnp.max(jnp.abs(a.depth - b.depth) / jnp.maximum(b.depth, 1e-6))))
     frames = None
-    n_sub = int(round(float(params.dt_plan) / float(world.mj_model.opt.timestep)))
-
     def physics(world_v):
+        n_sub = int(round(float(params.dt_plan) / float(world_v.mj_model.opt.timestep)))
+
         def tick(s, d):
             m = scene_model(world_v, s)
 
@@ -367,9 +369,10 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
         datas_v = jax.jit(jax.vmap(lambda s: start_data(world_v, s)))(scenes)
         t = time_fn(physics(world_v), scenes, datas_v, reps=3)
         d1 = t.pop("out")
+        n_sub = int(round(float(params.dt_plan) / float(world_v.mj_model.opt.timestep)))
         niter = np.asarray(d1._impl.solver_niter)
         emit(**base, part="physics_tick", variant=v, median_ms=t["median_s"] * 1e3, compile_s=t["compile_s"],
-             world_steps_per_s=batch * n_sub / t["median_s"], ncon=int(d1._impl.contact.dist.shape[-1]),
+             n_sub=n_sub, world_steps_per_s=batch * n_sub / t["median_s"], ncon=int(d1._impl.contact.dist.shape[-1]),
              nefc=int(d1._impl.efc_J.shape[-2]), solver_niter_mean=float(niter.mean()),
              solver_niter_max=int(niter.max()))
 
@@ -422,7 +425,7 @@ def guarded(base: dict, part: str, fn, *args, **kw):
 
 def variant_opts(v: str) -> dict:
     """Named model variants for --profile: default, lean<k> (max_geom_pairs k), it<n> (iterations n,
-    ls_iterations 2n), nocontact; joined by '+'."""
+    ls_iterations 2n), nocontact, dt<ms> (physics timestep ms: fewer substeps a tick); joined by '+'."""
     opts: dict = {}
     for part in v.split("+"):
         if part == "default":
@@ -434,6 +437,8 @@ def variant_opts(v: str) -> dict:
             opts["ls_iterations"] = 2 * int(part[2:])
         elif part == "nocontact":
             opts["no_contact"] = True
+        elif part.startswith("dt"):
+            opts["timestep"] = float(part[2:]) / 1000.0
         else:
             raise ValueError(f"unknown variant {part!r}")
     return opts
