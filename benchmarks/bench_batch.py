@@ -149,11 +149,16 @@ def time_runner(runner, args, reps: int) -> dict:
     return {"compile_s": compile_s, "times_s": times, "exec_bytes": exec_bytes(compiled)}
 
 
+OUTCOMES = ("success", "gripper_contact", "robot_contact", "table_contact")
+
+
 def bench_config(fams, world, camera, data: dict, batch: int, horizon: float, reps: int, params,
-                 render_method: str = "fused", label: dict | None = None, baseline: dict | None = None) -> list[dict]:
+                 render_method: str = "fused", label: dict | None = None, baseline: dict | None = None,
+                 keep: dict | None = None) -> list[dict]:
     """Compile one (resolution, batch) and time it on each family's scenes: one JSON row per family.
 
-    ``data``: {family name: (scenes, keys)} with at least ``batch`` scenes each (same model layout)."""
+    ``data``: {family name: (scenes, keys)} with at least ``batch`` scenes each (same model layout).
+    ``keep``: if given, {family name: {metric: per-episode numpy array}} of the last run is stored in it."""
     import jax
     import numpy as np
 
@@ -177,8 +182,10 @@ def bench_config(fams, world, camera, data: dict, batch: int, horizon: float, re
                 t0 = time.perf_counter()
                 out = jax.block_until_ready(compiled(scenes, params, keys))
                 times.append(time.perf_counter() - t0)
-                success = float(np.mean(np.asarray(out.success)))
+                host = {k: np.asarray(getattr(out, k)) for k in OUTCOMES + ("min_gripper_clearance",)}
                 del out
+            if keep is not None:
+                keep[fam.name] = host
             med = float(np.median(times))
             eps = batch / med
             peak1 = mem_stats().get("peak_bytes_in_use", 0)
@@ -186,7 +193,10 @@ def bench_config(fams, world, camera, data: dict, batch: int, horizon: float, re
                        times_s=[round(x, 4) for x in times], compile_s=compile_s,
                        world_steps_per_s=eps * cfg.n_ticks * n_sub,
                        rays_per_s=eps * cfg.n_ticks * camera.width * camera.height,
-                       n_ticks=cfg.n_ticks, n_sub=n_sub, success_rate=success)
+                       n_ticks=cfg.n_ticks, n_sub=n_sub, success_rate=float(host["success"].mean()),
+                       gripper_contact_rate=float(host["gripper_contact"].mean()),
+                       robot_contact_rate=float(host["robot_contact"].mean()),
+                       table_contact_rate=float(host["table_contact"].mean()))
             if ex is not None:
                 row["exec_mem_per_scene_mb"] = ex / batch / 2**20
             if peak1 > peak0:
@@ -213,6 +223,41 @@ def bench_row(fam, world, camera, scenes, keys, batch: int, horizon: float, reps
     """One family's row (:func:`bench_config` with one family)."""
     return bench_config([fam], world, camera, {fam.name: (scenes, keys)}, batch, horizon, reps, params,
                         render_method, label, baseline)[0]
+
+
+def compare_variants(names, res: str, batch: int, horizon: float, variants: list[str], params,
+                     baseline: dict | None = None) -> None:
+    """Paired comparison of physics variants (``variant_opts``) on the same scenes and keys: one
+    bench="batch" row per (variant, family) with ``variant``, then bench="batch_compare" rows with,
+    against the first variant, the fraction of episodes whose outcome differs (``flip_<metric>``)
+    and the median |difference| of min_gripper_clearance."""
+    import numpy as np
+
+    from ariojax.robot import load_camera_params
+
+    w, h = parse_res(res)
+    camera = load_camera_params(width=w, height=h)
+    fam_objs, world = families_world(names)
+    data = {f.name: sample_scenes(f, world, batch) for f in fam_objs}
+    outs = {}
+    for v in variants:
+        _, world_v = families_world(names, variant_opts(v))
+        outs[v] = {}
+        bench_config(fam_objs, world_v, camera, data, batch, horizon, 1, params, label={"variant": v},
+                     baseline=baseline, keep=outs[v])
+        gc.collect()
+    ref = variants[0]
+    for v in variants[1:]:
+        for f in fam_objs:
+            a, b = outs[ref].get(f.name), outs[v].get(f.name)
+            if a is None or b is None:
+                continue
+            row = {f"flip_{k}": float(np.mean(a[k] != b[k])) for k in OUTCOMES}
+            both = (a["min_gripper_clearance"] < 10) & (b["min_gripper_clearance"] < 10)
+            row["min_gripper_clearance_median_abs_diff_m"] = float(np.median(np.abs(
+                a["min_gripper_clearance"][both] - b["min_gripper_clearance"][both]))) if both.any() else None
+            emit(bench="batch_compare", **device_info(), family=f.name, resolution=res, batch=batch,
+                 horizon_s=horizon, reference_variant=ref, variant=v, **row)
 
 
 def make_runner(world, camera, horizon: float, dt_plan: float, render_method: str = "fused"):
@@ -566,6 +611,10 @@ def main(argv=None) -> None:
                     help="one model for all families (merged_spec, as one sweep over them): one compile per row")
     ap.add_argument("--deadline", type=float, default=None,
                     help="skip rows (and profile pieces) predicted to end later than this many s after the start")
+    ap.add_argument("--compare", default=None,
+                    help="VARIANTS (comma-separated, first = reference): paired rollouts at --resolutions[0] x "
+                         "--batches[0] (compare_variants)")
+    ap.add_argument("--variant", default="default", help="physics variant of the grid's model (variant_opts)")
     ap.add_argument("--profile-after", default=None, help="RES:BATCH: after the grid, the --profile pieces")
     ap.add_argument("--plot", nargs="*", default=None, help="JSONL files: write the docs PNGs (no benchmark run)")
     ap.add_argument("--plot-dir", default=str(Path(__file__).resolve().parents[1] / "docs"))
@@ -597,6 +646,10 @@ def main(argv=None) -> None:
                     tuple(v for v in args.rollouts.split(",") if v), tuple(args.rollout_renders.split(",")),
                     names=fams if args.merged else None, deadline=deadline)
         return
+    if args.compare:
+        compare_variants(fams, args.resolutions.split(",")[0], int(args.batches.split(",")[0]), args.horizon,
+                         args.compare.split(","), params, read_baseline(args.cpu_baseline))
+        return
     if args.grid:   # explicit: run in the order given (priority)
         grid = []
         for item in args.grid.split(","):
@@ -612,6 +665,8 @@ def main(argv=None) -> None:
     for names in groups:
         fam_objs, world = families_world(names)
         data = {f.name: sample_scenes(f, world, n_max) for f in fam_objs}
+        if args.variant != "default":
+            world = families_world(names, variant_opts(args.variant))[1]
         skipped_from: dict[str, int] = {}
         compile_est, per_scene_px = 90.0, None   # s; s per scene-episode per pixel (from the rows so far)
         for r, b in grid:
@@ -630,7 +685,8 @@ def main(argv=None) -> None:
                          horizon_s=args.horizon, skipped=why)
                 continue
             rows = bench_config(fam_objs, world, load_camera_params(width=w, height=h), data, b, args.horizon, reps,
-                                params, args.render, baseline=baseline)
+                                params, args.render, baseline=baseline,
+                                label=None if args.variant == "default" else {"variant": args.variant})
             ok = [x for x in rows if "skipped" not in x]
             if len(ok) < len(rows):
                 skipped_from[r] = b

@@ -18,7 +18,7 @@ the same time. episodes_per_s = sum over workers of episodes / wall time.
 JSON lines: bench="cpu_baseline_planner" (jitted vs reference plan_step ms on a real frame), then per
 family bench="cpu_baseline": device (CPU model), family, resolution, procs, episodes, horizon_s,
 planner, episodes_per_s, seconds_per_episode (median), part_s (mean seconds per episode in physics /
-frame / perception / plan_step), compile_s, mj_step_us (bare ``mj_step``) and driver_substep_us (the
+frame / perception / plan_step), compile_s, timestep_s, mj_step_us (bare ``mj_step``) and driver_substep_us (the
 driver's substep: mocap paths, controls and grasp test, jitted JAX helpers, around ``mj_step``), and
 episodes_per_s_if_bare_mj_step: the same episodes with the physics part replaced by bare ``mj_step``
 calls (a bound for a leaner C loop than the driver's; the stronger baseline to compare against).
@@ -45,6 +45,7 @@ if str(ROOT) not in sys.path:
 ONE_THREAD = ("--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 "
               "--xla_cpu_enable_concurrency_optimized_scheduler=false")
 FAMILIES = ("dynamic_obstacle", "clutter")
+TIMESTEP_ENV = "ARIOJAX_BASELINE_TIMESTEP"
 
 
 def cpu_name() -> str:
@@ -155,6 +156,8 @@ def load(family: str, width: int, height: int):
 
     fam = sc.load_family(sc.resolve_family_path(family))
     world = build_world(sc.merged_spec([fam]))
+    if os.environ.get(TIMESTEP_ENV):   # --timestep: the physics step of the driver (workers inherit it)
+        world.mj_model.opt.timestep = float(os.environ[TIMESTEP_ENV])
     # colour at the depth resolution (color_scale 1): the driver casts one ray per depth pixel, as the
     # batched renderer does (the DS325's 2x colour image would cast 4x the rays)
     return fam, world, load_camera_params(width=width, height=height, color_scale=1.0)
@@ -297,7 +300,7 @@ def run_family(family: str, res: str, procs: int, episodes: int, horizon: float,
     row = dict(bench="cpu_baseline", device=cpu_name(), family=family, resolution=res, procs=procs, episodes=n_ep,
                horizon_s=horizon, planner=planner, episodes_per_s=eps, seconds_per_episode=float(np.median(times)),
                part_s={k: round(v, 4) for k, v in parts.items()},
-               compile_s=float(np.median([r[3] for r in results])))
+               compile_s=float(np.median([r[3] for r in results])), timestep_s=float(world.mj_model.opt.timestep))
     row.update(info)
     if info:
         # the same loop with each substep costing a bare mj_step (no mocap / grasp / control glue around
@@ -318,7 +321,11 @@ def main(argv=None) -> None:
     ap.add_argument("--horizon", type=float, default=20.0)
     ap.add_argument("--planner", default="auto", choices=("auto", "jit", "reference"))
     ap.add_argument("--no-pin", action="store_true", help="do not pin each worker to a core")
+    ap.add_argument("--timestep", type=float, default=None,
+                    help="physics timestep, s (default: the model's; bench_batch's dt<ms> variants)")
     args = ap.parse_args(argv)
+    if args.timestep:
+        os.environ[TIMESTEP_ENV] = str(args.timestep)
     procs = args.procs or (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count())
     planner = args.planner
     with tempfile.TemporaryDirectory(prefix="ariojax_cpu_cache_") as cache:
