@@ -64,12 +64,25 @@ def file_digest(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
-def per_scene_bytes(width: int, height: int, n_geoms: int) -> int:
-    """Rough peak memory of one scene in flight (mjx.ray materialises geoms x pixels, plus physics)."""
-    return int(width * height * n_geoms * 4 * 6 + 4e6)
+FUSED_BYTES_PER_PIXEL = 64   # fused caster: device bytes per depth pixel of one scene in flight
+SCENE_BYTES = 1_000_000      # per scene besides the frame (physics data, planner state, metrics)
 
 
-def auto_chunk(n: int, n_devices: int, width: int, height: int, n_geoms: int) -> int:
+def per_scene_bytes(width: int, height: int, n_geoms: int, render_method: str = "fused") -> int:
+    """Peak device memory of one scene in flight, about 2x what was measured (margin).
+
+    Measured on an H100 (benchmarks/results/gpu_h100_*.jsonl), full 20 s rollouts at 160x120 with 28
+    geoms: 0.87 MB a scene (XLA memory analysis, batch 4096) and 1.1 MB (peak bytes in use, batch
+    10000) with the fused caster; the vmapped ``mjx.ray`` frame alone took 8.1 MB a scene, because it
+    materialises geoms x pixels. Fused: FUSED_BYTES_PER_PIXEL x pixels + SCENE_BYTES (2.2 MB at
+    160x120); "mjx": 24 bytes x geoms x pixels + 4 MB (16.9 MB at 160x120 with 28 geoms)."""
+    px = width * height
+    if render_method == "mjx":
+        return int(px * n_geoms * 4 * 6 + 4e6)
+    return int(px * FUSED_BYTES_PER_PIXEL + SCENE_BYTES)
+
+
+def auto_chunk(n: int, n_devices: int, width: int, height: int, n_geoms: int, render_method: str = "fused") -> int:
     """Scenes per chunk: sized to the accelerator's free memory, CPU_CHUNK on CPU; a device multiple."""
     dev = jax.devices()[0]
     if dev.platform == "cpu":
@@ -77,7 +90,7 @@ def auto_chunk(n: int, n_devices: int, width: int, height: int, n_geoms: int) ->
     else:
         stats = dev.memory_stats() or {}
         free = stats.get("bytes_limit", 16e9) - stats.get("bytes_in_use", 0)
-        c = int(GPU_MEM_FRACTION * free * n_devices // per_scene_bytes(width, height, n_geoms))
+        c = int(GPU_MEM_FRACTION * free * n_devices // per_scene_bytes(width, height, n_geoms, render_method))
         c = max(1, min(c, 16384 * n_devices))
     c = min(c, max(n, 1))
     return int(math.ceil(c / n_devices) * n_devices)

@@ -393,9 +393,14 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
             emit(**base, part=f"render_{method}", skipped="out of memory")
     if len(frames) == 2:
         a, b = frames["fused"], frames["mjx"]
+        hit_a, hit_b = a.depth > 0, b.depth > 0
+        both = hit_a & hit_b
+        rel = jnp.where(both, jnp.abs(a.depth - b.depth) / jnp.where(both, b.depth, 1.0), 0.0)
         emit(**base, part="render_agreement", seg_equal=float(jnp.mean(a.seg == b.seg)),
              rgb_equal=float(jnp.mean(a.rgb == b.rgb)), depth_exact=float(jnp.mean(a.depth == b.depth)),
-             depth_max_rel_ppm=1e6 * float(jnp.max(jnp.abs(a.depth - b.depth) / jnp.maximum(b.depth, 1e-6))))
+             hit_miss_differ=float(jnp.mean(hit_a != hit_b)),
+             depth_rel_over_1e-4=float(jnp.sum(rel > 1e-4) / jnp.maximum(jnp.sum(both), 1)),
+             depth_max_rel_ppm_where_both_hit=1e6 * float(jnp.max(rel)))
     frames = None
     def physics(world_v):
         n_sub = int(round(float(params.dt_plan) / float(world_v.mj_model.opt.timestep)))
@@ -507,14 +512,17 @@ def plot(paths: list[str], out_dir: str) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     files = []
     fig, ax = plt.subplots(figsize=(6, 4))
-    for (fam, res) in sorted({(r["family"], r["resolution"]) for r in rows}):
-        pts = sorted((r["batch"], r["episodes_per_s"]) for r in rows if r["family"] == fam and r["resolution"] == res)
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{fam} {res}")
+    var = lambda r: r.get("variant", "default")  # noqa: E731
+    for (fam, res, v) in sorted({(r["family"], r["resolution"], var(r)) for r in rows}):
+        pts = sorted({(r["batch"], r["episodes_per_s"]) for r in rows
+                      if r["family"] == fam and r["resolution"] == res and var(r) == v})
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if v == "default" else "s--",
+                label=f"{fam} {res}" + ("" if v == "default" else f" ({v})"))
     ax.set_xscale("log", base=2)
     files.append(_finish_log_plot(fig, ax, "batch (scenes at once)", "episodes / s (20 s closed-loop episodes)",
                                   f"Throughput vs batch, {device}", out / "benchmarks_throughput.png"))
     fig, ax = plt.subplots(figsize=(6, 4))
-    mem = [r for r in rows if "peak_mem_per_scene_mb" in r]
+    mem = [r for r in rows if "peak_mem_per_scene_mb" in r and var(r) == "default"]
     for (fam, b) in sorted({(r["family"], r["batch"]) for r in mem}):
         pts = sorted((parse_res(r["resolution"])[0] * parse_res(r["resolution"])[1], r["peak_mem_per_scene_mb"],
                       r["resolution"]) for r in mem if r["family"] == fam and r["batch"] == b)
@@ -559,7 +567,8 @@ def tables(paths: list[str]) -> str:
         for r in batch:
             if "episodes_per_s" in r:
                 sp = f"{r['speedup_vs_cpu_baseline']:.0f}x" if "speedup_vs_cpu_baseline" in r else ""
-                out.append(f"| {r['family']} | {r['resolution']} | {r['batch']} | {r['episodes_per_s']:.1f} | "
+                fam = r["family"] + (f" ({r['variant']})" if r.get("variant", "default") != "default" else "")
+                out.append(f"| {fam} | {r['resolution']} | {r['batch']} | {r['episodes_per_s']:.1f} | "
                            f"{r['seconds_for_10k_episodes']:.1f} | {r.get('peak_mem_per_scene_mb', float('nan')):.2f} | "
                            f"{r['compile_s']:.0f} | {sp} | reps {len(r['times_s'])} |")
             else:
@@ -578,7 +587,8 @@ def tables(paths: list[str]) -> str:
     if prof:
         out += ["", "| piece | batch | median ms | compile s | other |", "|---|---|---|---|---|"]
         keys = ("rays_per_s", "world_steps_per_s", "exec_mem_per_scene_mb", "ncon", "nefc", "seg_equal",
-                "rgb_equal", "depth_exact", "depth_max_rel_ppm", "skipped", "error")
+                "rgb_equal", "depth_exact", "depth_max_rel_ppm", "hit_miss_differ", "depth_rel_over_1e-4",
+                "depth_max_rel_ppm_where_both_hit", "skipped", "error")
         for r in prof:
             part = r["part"] + (f" ({r['variant']})" if "variant" in r else "")
             other = ", ".join(f"{k}={r[k]:.4g}" if isinstance(r[k], float) else f"{k}={r[k]}" for k in keys if k in r)

@@ -101,3 +101,40 @@ def test_two_host_devices_give_the_same_rows(baseline, tmp_path):
     env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=900)
     pd.testing.assert_frame_equal(_read(out_a), _read(out))
+
+
+RESULTS = os.path.join(os.path.dirname(__file__), os.pardir, "benchmarks", "results")
+
+
+def _measured(bench, key):
+    rows = []
+    for name in sorted(os.listdir(RESULTS)):
+        if name.startswith("gpu_") and name.endswith(".jsonl"):
+            with open(os.path.join(RESULTS, name)) as f:
+                rows += [json.loads(x) for x in f if x.startswith("{")]
+    return [r for r in rows if r.get("bench") == bench and key in r]
+
+
+def test_per_scene_bytes_covers_the_measured_gpu_memory():
+    """The auto chunk's memory model is at least the measured peak of every committed GPU row (so a
+    chunk fits) and at most 4x it (so chunks are not needlessly small)."""
+    from ariojax.sweep import per_scene_bytes
+
+    rows = [r for r in _measured("batch", "peak_mem_per_scene_mb") if r.get("render_method", "fused") == "fused"]
+    assert rows, "no committed GPU batch rows"
+    for r in rows:
+        w, h = (int(x) for x in r["resolution"].split("x"))
+        model = per_scene_bytes(w, h, 28) / 2**20
+        assert r["peak_mem_per_scene_mb"] <= model <= 4 * r["peak_mem_per_scene_mb"], (r, model)
+    mjx_rows = [r for r in _measured("batch_profile", "exec_mem_per_scene_mb") if r.get("part") == "render_mjx"]
+    for r in mjx_rows:
+        w, h = (int(x) for x in r["resolution"].split("x"))
+        assert per_scene_bytes(w, h, 28, "mjx") / 2**20 >= r["exec_mem_per_scene_mb"], r
+
+
+def test_auto_chunk_on_cpu_is_a_device_multiple():
+    from ariojax.sweep import CPU_CHUNK, auto_chunk
+
+    assert auto_chunk(1000, 1, 160, 120, 28) == CPU_CHUNK
+    assert auto_chunk(3, 1, 160, 120, 28) == 3
+    assert auto_chunk(1000, 3, 160, 120, 28) % 3 == 0
