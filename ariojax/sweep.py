@@ -50,6 +50,7 @@ class SweepConfig:
     height: int = 60
     chunk: int | None = None
     horizon_s: float | None = None      # override every family's horizon (e.g. a quick demo)
+    max_geom_pairs: int = 0             # SceneSpec.max_geom_pairs: > 0 trades contact fidelity for speed
 
     def __post_init__(self):
         if self.n < 1:
@@ -58,6 +59,8 @@ class SweepConfig:
             raise ValueError(f"resolution {self.width}x{self.height} is too small (at least 4x3)")
         if self.chunk is not None and self.chunk < 1:
             raise ValueError(f"--chunk must be >= 1, got {self.chunk}")
+        if self.max_geom_pairs < 0:
+            raise ValueError(f"--max-geom-pairs must be >= 0 (0 = every contact pair), got {self.max_geom_pairs}")
 
 
 def file_digest(path: str | Path) -> str:
@@ -174,6 +177,12 @@ def pad_to(tree, n: int):
     return jax.tree.map(f, tree)
 
 
+def sweep_spec(config: SweepConfig, families) -> "sc.SceneSpec":
+    """The scene model layout of a sweep: every family's obstacles (``merged_spec``) and the config's
+    ``max_geom_pairs``."""
+    return dataclasses.replace(sc.merged_spec(families), max_geom_pairs=int(config.max_geom_pairs))
+
+
 def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None = None,
               progress: bool = True, stop_after_chunks: int | None = None,
               log: Callable[[str], None] = print, validate: bool = True):
@@ -187,12 +196,14 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
     params = PlannerParams() if params is None else params
     families = sc.load_families(config.families, "sweep")
     robot = load_robot_params()
-    spec = sc.merged_spec(families)
+    spec = sweep_spec(config, families)
     n_dev = len(jax.devices())
     out = Path(out)
     manifest_cfg = {"families": {f.name: file_digest(p) for f, p in zip(families, config.families)},
                     "n": config.n, "seed": config.seed, "resolution": f"{config.width}x{config.height}",
                     "horizon_s": config.horizon_s, "params": params_to_toml(params)}
+    if config.max_geom_pairs:   # (absent when off: run dirs of earlier versions still resume)
+        manifest_cfg["max_geom_pairs"] = config.max_geom_pairs
     prev = results.read_manifest(out)
     chunk = config.chunk or (prev or {}).get("config", {}).get("chunk")
     if chunk is None:

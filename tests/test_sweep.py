@@ -84,6 +84,24 @@ def test_other_configuration_in_same_dir_is_refused(baseline):
         run_sweep(_cfg(seed=7), out_a, progress=False)
     manifest = json.loads((out_a / "manifest.json").read_text())
     assert manifest["config"]["seed"] == 0
+    # the contact-pair limit changes the physics, so it is part of the configuration too
+    lean = SweepConfig(families=FAMS, n=4, seed=0, width=8, height=6, chunk=2, horizon_s=1.0, max_geom_pairs=8)
+    with pytest.raises(ValueError, match="another configuration"):
+        run_sweep(lean, out_a, progress=False)
+    assert "max_geom_pairs" not in manifest["config"]
+
+
+def test_max_geom_pairs_reaches_the_scene_model_and_is_checked():
+    from ariojax import scenario as sc
+    from ariojax.sweep import sweep_spec
+
+    fams = sc.load_families(FAMS, "sweep")
+    lean = sweep_spec(SweepConfig(families=FAMS, n=1, max_geom_pairs=8), fams)
+    assert lean.max_geom_pairs == 8
+    assert lean.obstacle_shapes == sc.merged_spec(fams).obstacle_shapes
+    assert sweep_spec(SweepConfig(families=FAMS, n=1), fams).max_geom_pairs == 0
+    with pytest.raises(ValueError, match="--max-geom-pairs"):
+        SweepConfig(families=FAMS, n=1, max_geom_pairs=-1)
 
 
 @pytest.mark.slow  # a fresh process compiles the sharded program (minutes on 2 cores)
