@@ -325,6 +325,21 @@ def start_data(world, scene):
     return mjx.camlight(model, mjx.kinematics(model, d))
 
 
+def render_agreement(a, b) -> dict:
+    """How two frames (fused vs ``mjx.ray``) agree: fractions of equal seg / RGB / depth pixels, of
+    pixels that hit in one and miss (depth 0) in the other, of pixels hit in both whose depths differ
+    by more than 100 ppm, and the largest relative depth difference where both hit (ppm)."""
+    import jax.numpy as jnp
+
+    hit_a, hit_b = a.depth > 0, b.depth > 0
+    both = hit_a & hit_b
+    rel = jnp.where(both, jnp.abs(a.depth - b.depth) / jnp.where(both, b.depth, 1.0), 0.0)
+    return dict(seg_equal=float(jnp.mean(a.seg == b.seg)), rgb_equal=float(jnp.mean(a.rgb == b.rgb)),
+                depth_exact=float(jnp.mean(a.depth == b.depth)), hit_miss_differ=float(jnp.mean(hit_a != hit_b)),
+                depth_rel_gt_100ppm=float(jnp.sum(rel > 1e-4) / jnp.maximum(jnp.sum(both), 1)),
+                depth_max_rel_ppm_where_both_hit=1e6 * float(jnp.max(rel)))
+
+
 def time_fn(fn, *args, reps: int = 5) -> dict:
     import jax
     import numpy as np
@@ -393,14 +408,7 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
             emit(**base, part=f"render_{method}", skipped="out of memory")
     if len(frames) == 2:
         a, b = frames["fused"], frames["mjx"]
-        hit_a, hit_b = a.depth > 0, b.depth > 0
-        both = hit_a & hit_b
-        rel = jnp.where(both, jnp.abs(a.depth - b.depth) / jnp.where(both, b.depth, 1.0), 0.0)
-        emit(**base, part="render_agreement", seg_equal=float(jnp.mean(a.seg == b.seg)),
-             rgb_equal=float(jnp.mean(a.rgb == b.rgb)), depth_exact=float(jnp.mean(a.depth == b.depth)),
-             hit_miss_differ=float(jnp.mean(hit_a != hit_b)),
-             depth_rel_over_1e-4=float(jnp.sum(rel > 1e-4) / jnp.maximum(jnp.sum(both), 1)),
-             depth_max_rel_ppm_where_both_hit=1e6 * float(jnp.max(rel)))
+        emit(**base, part="render_agreement", **render_agreement(a, b))
     frames = None
     def physics(world_v):
         n_sub = int(round(float(params.dt_plan) / float(world_v.mj_model.opt.timestep)))
@@ -587,7 +595,7 @@ def tables(paths: list[str]) -> str:
     if prof:
         out += ["", "| piece | batch | median ms | compile s | other |", "|---|---|---|---|---|"]
         keys = ("rays_per_s", "world_steps_per_s", "exec_mem_per_scene_mb", "ncon", "nefc", "seg_equal",
-                "rgb_equal", "depth_exact", "depth_max_rel_ppm", "hit_miss_differ", "depth_rel_over_1e-4",
+                "rgb_equal", "depth_exact", "depth_max_rel_ppm", "hit_miss_differ", "depth_rel_gt_100ppm",
                 "depth_max_rel_ppm_where_both_hit", "skipped", "error")
         for r in prof:
             part = r["part"] + (f" ({r['variant']})" if "variant" in r else "")

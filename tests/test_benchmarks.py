@@ -67,3 +67,37 @@ def test_bench_batch_json_and_speedup(baseline_rows):
     assert row["speedup_vs_cpu_baseline"] == pytest.approx(row["episodes_per_s"] / row["cpu_baseline_episodes_per_s"],
                                                            rel=1e-3)
     assert row["peak_mem_per_scene_mb"] > 0 and row["compile_s"] > 0
+
+
+def _bench_batch():
+    sys.path.insert(0, str(BENCH))
+    import bench_batch
+    return bench_batch
+
+
+def test_variant_names_parse_to_model_options():
+    bb = _bench_batch()
+    assert bb.variant_opts("default") == {}
+    assert bb.variant_opts("dt25+lean8") == {"timestep": 0.025, "max_geom_pairs": 8}
+    assert bb.variant_opts("it4+nocontact") == {"iterations": 4, "ls_iterations": 8, "no_contact": True}
+    with pytest.raises(ValueError, match="unknown variant"):
+        bb.variant_opts("fast")
+
+
+def test_render_agreement_separates_hit_miss_from_depth_rounding():
+    """Hand-built frames: one pixel hits in a only, one differs by 500 ppm, one by 50 ppm."""
+    import types
+
+    import numpy as np
+
+    def frame(depth, seg):
+        depth = np.asarray(depth, np.float32)
+        return types.SimpleNamespace(depth=depth, seg=np.asarray(seg), rgb=np.zeros(depth.shape + (3,), np.uint8))
+
+    a = frame([[1.0, 0.0], [2.0, 3.0]], [[1, -1], [2, 3]])
+    b = frame([[1.0, 0.5], [2.001, 3.00015]], [[1, 4], [2, 3]])
+    r = _bench_batch().render_agreement(a, b)
+    assert r["seg_equal"] == 0.75 and r["rgb_equal"] == 1.0 and r["depth_exact"] == 0.25
+    assert r["hit_miss_differ"] == 0.25
+    assert r["depth_rel_gt_100ppm"] == pytest.approx(1 / 3)       # 2 vs 2.001; 3 vs 3.00015 is 50 ppm
+    assert r["depth_max_rel_ppm_where_both_hit"] == pytest.approx(1e6 * 0.001 / 2.001, rel=1e-3)
