@@ -165,8 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ariojax`` console script."""
+    _setup_jax()   # first: the parsers of tune and robot import JAX and MJX
     args = build_parser().parse_args(argv)
-    _setup_jax()
     try:
         return int(args.func(args) or 0)
     except ValueError as e:
