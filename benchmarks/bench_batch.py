@@ -239,17 +239,17 @@ def compare_variants(names, res: str, batch: int, horizon: float, variants: list
     camera = load_camera_params(width=w, height=h)
     fam_objs, world = families_world(names)
     data = {f.name: sample_scenes(f, world, batch) for f in fam_objs}
-    outs = {}
+    outs = []   # by position: a variant may be listed twice (a determinism check)
     for v in variants:
         _, world_v = families_world(names, variant_opts(v))
-        outs[v] = {}
+        outs.append({})
         bench_config(fam_objs, world_v, camera, data, batch, horizon, 1, params, label={"variant": v},
-                     baseline=baseline, keep=outs[v])
+                     baseline=baseline, keep=outs[-1])
         gc.collect()
     ref = variants[0]
-    for v in variants[1:]:
+    for j, v in enumerate(variants[1:], start=1):
         for f in fam_objs:
-            a, b = outs[ref].get(f.name), outs[v].get(f.name)
+            a, b = outs[0].get(f.name), outs[j].get(f.name)
             if a is None or b is None:
                 continue
             row = {f"flip_{k}": float(np.mean(a[k] != b[k])) for k in OUTCOMES}

@@ -69,6 +69,24 @@ def test_bench_batch_json_and_speedup(baseline_rows):
     assert row["peak_mem_per_scene_mb"] > 0 and row["compile_s"] > 0
 
 
+@pytest.mark.slow
+def test_bench_batch_compare_pairs_the_same_scenes():
+    """A variant compared with itself flips nothing; the dt variant runs fewer substeps a tick."""
+    rows = _run("bench_batch.py", "--merged", "--families", "dynamic_obstacle,clutter", "--compare",
+                "default,default,dt25", "--resolutions", "16x12", "--batches", "2", "--horizon", "0.5", timeout=2400)
+    batch = [r for r in rows if r["bench"] == "batch"]
+    assert {(r["variant"], r["family"]) for r in batch} == {(v, f) for v in ("default", "dt25")
+                                                           for f in ("dynamic_obstacle", "clutter")}
+    assert {r["n_sub"] for r in batch if r["variant"] == "dt25"} == {10}
+    assert all(0.0 <= r["success_rate"] <= 1.0 and "robot_contact_rate" in r for r in batch)
+    cmp = [r for r in rows if r["bench"] == "batch_compare"]
+    same = [r for r in cmp if r["variant"] == "default"]
+    assert len(same) == 2 and all(r[f"flip_{k}"] == 0.0 for r in same
+                                  for k in ("success", "gripper_contact", "robot_contact", "table_contact"))
+    assert all(r["min_gripper_clearance_median_abs_diff_m"] in (None, 0.0) for r in same)
+    assert len([r for r in cmp if r["variant"] == "dt25"]) == 2
+
+
 def _bench_batch():
     sys.path.insert(0, str(BENCH))
     import bench_batch
