@@ -164,6 +164,35 @@ def shard(tree, mesh: Mesh):
     return jax.device_put(tree, sharding)
 
 
+def is_out_of_memory(err: BaseException) -> bool:
+    """An XLA allocation failure (the device could not hold the chunk)."""
+    msg = str(err)
+    return "RESOURCE_EXHAUSTED" in msg or "out of memory" in msg.lower()
+
+
+def run_chunk(runner, scenes, keys, params, size: int, n_dev: int, put: Callable, log: Callable[[str], None] = print):
+    """Metrics of ``count`` = len(keys) episodes through ``runner`` padded to ``size`` scenes.
+
+    If the device runs out of memory, the scenes are split in two halves, each padded to half the size
+    (rounded to a device multiple, one more compile), recursively down to ``n_dev`` scenes. An episode does
+    not depend on its batch (tests/test_sweep.py), so the rows are the same either way.
+    """
+    count = int(jax.tree.leaves(keys)[0].shape[0])
+    try:
+        metrics = runner(put(pad_to(scenes, size)), params, put(pad_to(keys, size)))
+        return jax.tree.map(lambda x: np.asarray(jax.device_get(x))[:count], metrics)
+    except Exception as err:  # noqa: BLE001 - only an allocation failure is handled; the rest re-raised
+        if not is_out_of_memory(err) or size <= n_dev:
+            raise
+    half = int(math.ceil(size / 2 / n_dev) * n_dev)
+    log(f"sweep: a chunk of {size} scenes did not fit in device memory; running it as chunks of {half} "
+        "(pass a smaller --chunk to skip this retry)")
+    parts = [run_chunk(runner, jax.tree.map(lambda x: x[a:a + half], scenes),
+                       jax.tree.map(lambda x: x[a:a + half], keys), params, half, n_dev, put, log)
+             for a in range(0, count, half)]
+    return jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *parts)
+
+
 def episode_keys(fam_key, start: int, n: int):
     """The physics/sensor key of each episode (a stream apart from the sampling keys)."""
     return sc.scene_keys(jax.random.fold_in(fam_key, 0x5EED), n, start)
@@ -240,9 +269,7 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
         if validate:
             from ariojax.sim.validate import validate_scenes
             validate_scenes(world, scenes, name=f"{fam.source}: scene")
-        batch_scenes, batch_keys = pad_to(scenes, chunk), pad_to(keys, chunk)
-        metrics = runner(shard(batch_scenes, mesh), params, shard(batch_keys, mesh))
-        metrics = jax.tree.map(lambda x: np.asarray(jax.device_get(x))[:count], metrics)
+        metrics = run_chunk(runner, scenes, keys, params, chunk, n_dev, lambda t: shard(t, mesh), log)
         cols = {"family": np.array([fam.name] * count), "seed": np.full(count, config.seed),
                 "scene": np.arange(start, start + count), **scene_columns(scenes), **pcols,
                 **metric_columns(metrics)}

@@ -156,3 +156,33 @@ def test_auto_chunk_on_cpu_is_a_device_multiple():
     assert auto_chunk(1000, 1, 160, 120, 28) == CPU_CHUNK
     assert auto_chunk(3, 1, 160, 120, 28) == 3
     assert auto_chunk(1000, 3, 160, 120, 28) % 3 == 0
+
+
+def test_a_chunk_that_does_not_fit_is_split_and_gives_the_same_rows():
+    """run_chunk with a stand-in runner that runs out of memory above 2 scenes: the chunk is halved
+    until it fits, every episode is run once, in order; other errors are not swallowed."""
+    import jax.numpy as jnp
+
+    from ariojax.sweep import run_chunk
+
+    calls, logs = [], []
+
+    def runner(scenes, params, keys):
+        calls.append(int(keys.shape[0]))
+        if keys.shape[0] > 2:
+            raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 123 bytes")
+        return {"v": scenes["x"] * 2.0 + params, "k": keys}
+
+    scenes, keys = {"x": jnp.arange(5.0)}, jnp.arange(10, 15)
+    out = run_chunk(runner, scenes, keys, 1.0, 8, 1, lambda t: t, logs.append)
+    np.testing.assert_array_equal(out["v"], np.arange(5.0) * 2.0 + 1.0)
+    np.testing.assert_array_equal(out["k"], np.arange(10, 15))
+    assert calls == [8, 4, 2, 2, 4, 2]
+    assert logs and "did not fit" in logs[0] and "--chunk" in logs[0]
+    with pytest.raises(RuntimeError, match="RESOURCE_EXHAUSTED"):    # cannot split below the device count
+        run_chunk(runner, scenes, keys, 1.0, 8, 4, lambda t: t, logs.append)
+
+    def broken(scenes, params, keys):
+        raise ValueError("not memory")
+    with pytest.raises(ValueError, match="not memory"):
+        run_chunk(broken, scenes, keys, 1.0, 8, 1, lambda t: t, logs.append)
