@@ -170,25 +170,26 @@ def is_out_of_memory(err: BaseException) -> bool:
     return "RESOURCE_EXHAUSTED" in msg or "out of memory" in msg.lower()
 
 
-def run_chunk(runner, scenes, keys, params, size: int, n_dev: int, put: Callable, log: Callable[[str], None] = print):
-    """Metrics of ``count`` = len(keys) episodes through ``runner`` padded to ``size`` scenes.
+def run_chunk(fn: Callable, batch: tuple, size: int, n_dev: int, put: Callable,
+              log: Callable[[str], None] = print):
+    """``fn(*batch)`` (a jitted batch runner) on the pytrees ``batch``, each padded to ``size`` along axis 0
+    and placed by ``put``; the output as NumPy, cut back to the batch's own length.
 
-    If the device runs out of memory, the scenes are split in two halves, each padded to half the size
-    (rounded to a device multiple, one more compile), recursively down to ``n_dev`` scenes. An episode does
-    not depend on its batch (tests/test_sweep.py), so the rows are the same either way.
+    If the device runs out of memory, the batch is split in two halves, each padded to half the size
+    (rounded to a device multiple, one more compile), recursively down to ``n_dev`` scenes. An episode
+    does not depend on its batch (tests/test_sweep.py), so the rows are the same either way.
     """
-    count = int(jax.tree.leaves(keys)[0].shape[0])
+    count = int(jax.tree.leaves(batch[0])[0].shape[0])
     try:
-        metrics = runner(put(pad_to(scenes, size)), params, put(pad_to(keys, size)))
-        return jax.tree.map(lambda x: np.asarray(jax.device_get(x))[:count], metrics)
+        out = fn(*(put(pad_to(b, size)) for b in batch))
+        return jax.tree.map(lambda x: np.asarray(jax.device_get(x))[:count], out)
     except Exception as err:  # noqa: BLE001 - only an allocation failure is handled; the rest re-raised
         if not is_out_of_memory(err) or size <= n_dev:
             raise
     half = int(math.ceil(size / 2 / n_dev) * n_dev)
     log(f"sweep: a chunk of {size} scenes did not fit in device memory; running it as chunks of {half} "
         "(pass a smaller --chunk to skip this retry)")
-    parts = [run_chunk(runner, jax.tree.map(lambda x: x[a:a + half], scenes),
-                       jax.tree.map(lambda x: x[a:a + half], keys), params, half, n_dev, put, log)
+    parts = [run_chunk(fn, tuple(jax.tree.map(lambda x: x[a:a + half], b) for b in batch), half, n_dev, put, log)
              for a in range(0, count, half)]
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *parts)
 
@@ -269,7 +270,8 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
         if validate:
             from ariojax.sim.validate import validate_scenes
             validate_scenes(world, scenes, name=f"{fam.source}: scene")
-        metrics = run_chunk(runner, scenes, keys, params, chunk, n_dev, lambda t: shard(t, mesh), log)
+        metrics = run_chunk(lambda s, k: runner(s, params, k), (scenes, keys), chunk, n_dev,
+                            lambda t: shard(t, mesh), log)
         cols = {"family": np.array([fam.name] * count), "seed": np.full(count, config.seed),
                 "scene": np.arange(start, start + count), **scene_columns(scenes), **pcols,
                 **metric_columns(metrics)}

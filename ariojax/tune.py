@@ -184,20 +184,19 @@ def cross_product_metrics(runner: Callable, scenes, keys, params_k: PlannerParam
     ``params_k``: PlannerParams with leaves (K,); ``scenes``/``keys``: batched on axis 0 (S,);
     ``runner``: ``sweep.make_batch_runner(..., params_batched=True)``.
     """
-    from ariojax.sweep import shard
+    from ariojax.sweep import run_chunk, shard
 
     n_scenes = int(jax.tree.leaves(keys)[0].shape[0])
     total = n_trials * n_scenes
+    n_dev = int(np.prod(mesh.devices.shape))
     outs = []
     for start in range(0, total, chunk):
         count = min(chunk, total - start)
-        idx = np.arange(start, start + chunk).clip(max=start + count - 1)   # pad with the last episode
+        idx = np.arange(start, start + count)    # run_chunk pads with the last episode
         s_idx, k_idx = idx % n_scenes, idx // n_scenes
-        batch_scenes = jax.tree.map(lambda x: x[s_idx], scenes)
-        batch_keys = keys[s_idx]
-        batch_params = jax.tree.map(lambda x: x[k_idx], params_k)
-        met = runner(shard(batch_scenes, mesh), shard(batch_params, mesh), shard(batch_keys, mesh))
-        outs.append({k: np.asarray(jax.device_get(v))[:count] for k, v in vars(met).items()})
+        batch = (jax.tree.map(lambda x: x[s_idx], scenes), jax.tree.map(lambda x: x[k_idx], params_k), keys[s_idx])
+        met = run_chunk(runner, batch, chunk, n_dev, lambda t: shard(t, mesh))
+        outs.append(dict(vars(met)))
     return {k: np.concatenate([o[k] for o in outs]).reshape(n_trials, n_scenes) for k in outs[0]}
 
 

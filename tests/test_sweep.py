@@ -167,22 +167,22 @@ def test_a_chunk_that_does_not_fit_is_split_and_gives_the_same_rows():
 
     calls, logs = [], []
 
-    def runner(scenes, params, keys):
+    def runner(scenes, keys):
         calls.append(int(keys.shape[0]))
         if keys.shape[0] > 2:
             raise RuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to allocate 123 bytes")
-        return {"v": scenes["x"] * 2.0 + params, "k": keys}
+        return {"v": scenes["x"] * 2.0 + 1.0, "k": keys}
 
     scenes, keys = {"x": jnp.arange(5.0)}, jnp.arange(10, 15)
-    out = run_chunk(runner, scenes, keys, 1.0, 8, 1, lambda t: t, logs.append)
+    out = run_chunk(runner, (scenes, keys), 8, 1, lambda t: t, logs.append)
     np.testing.assert_array_equal(out["v"], np.arange(5.0) * 2.0 + 1.0)
     np.testing.assert_array_equal(out["k"], np.arange(10, 15))
     assert calls == [8, 4, 2, 2, 4, 2]
     assert logs and "did not fit" in logs[0] and "--chunk" in logs[0]
     with pytest.raises(RuntimeError, match="RESOURCE_EXHAUSTED"):    # cannot split below the device count
-        run_chunk(runner, scenes, keys, 1.0, 8, 4, lambda t: t, logs.append)
+        run_chunk(runner, (scenes, keys), 8, 4, lambda t: t, logs.append)
 
-    def broken(scenes, params, keys):
+    def broken(scenes, keys):
         raise ValueError("not memory")
     with pytest.raises(ValueError, match="not memory"):
-        run_chunk(broken, scenes, keys, 1.0, 8, 1, lambda t: t, logs.append)
+        run_chunk(broken, (scenes, keys), 8, 1, lambda t: t, logs.append)
