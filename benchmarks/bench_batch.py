@@ -48,8 +48,8 @@ def parse_res(s: str) -> tuple[int, int]:
 
 
 def is_oom(err: BaseException) -> bool:
-    msg = str(err)
-    return "RESOURCE_EXHAUSTED" in msg or "Out of memory" in msg or "out of memory" in msg.lower()
+    from ariojax.sweep import is_out_of_memory
+    return is_out_of_memory(err)
 
 
 def device_info() -> dict:
