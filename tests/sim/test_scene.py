@@ -15,14 +15,22 @@ def test_max_geom_pairs_must_be_a_non_negative_integer(bad):
         SceneSpec(max_geom_pairs=bad)
 
 
-def _touching(world):
-    """MJX data with obstacle 0 (a 5 cm box) centred on the gripper site: it penetrates the gripper."""
+def _touching_c(world):
+    """MuJoCo C data with obstacle 0 (a 5 cm box) centred on the gripper site: it penetrates the gripper."""
     m = world.mj_model
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
-    pos = np.array(d.mocap_pos)
-    pos[world.obstacle_mocap[0]] = d.site_xpos[world.index.grip_site]
-    return mjx.make_data(world.model).replace(mocap_pos=jax.numpy.asarray(pos, jax.numpy.float32))
+    d.mocap_pos[world.obstacle_mocap[0]] = d.site_xpos[world.index.grip_site]
+    return d
+
+
+def _mjx_contacts(world):
+    """(penetrating (geom1, geom2) pairs, qacc) of MJX's mj_forward on the touching scene."""
+    pos = jax.numpy.asarray(_touching_c(world).mocap_pos, jax.numpy.float32)
+    d = jax.jit(mjx.forward)(world.model, mjx.make_data(world.model).replace(mocap_pos=pos))
+    c = d._impl.contact
+    pen = np.asarray(c.dist) < 0
+    return {(int(a), int(b)) for a, b in zip(np.asarray(c.geom1)[pen], np.asarray(c.geom2)[pen])}, np.asarray(d.qacc)
 
 
 def test_max_geom_pairs_limits_the_contacts_and_keeps_a_penetrating_one():
@@ -31,27 +39,18 @@ def test_max_geom_pairs_limits_the_contacts_and_keeps_a_penetrating_one():
     i = mujoco.mj_name2id(lean.mj_model, mujoco.mjtObj.mjOBJ_NUMERIC, "max_geom_pairs")
     assert i >= 0 and lean.mj_model.numeric_data[lean.mj_model.numeric_adr[i]] == 2.0
     assert mujoco.mj_name2id(full.mj_model, mujoco.mjtObj.mjOBJ_NUMERIC, "max_geom_pairs") == -1
-    n_full = full.data0._impl.contact.dist.shape[0]
-    n_lean = lean.data0._impl.contact.dist.shape[0]
-    assert 0 < n_lean < n_full
-    # the box pressed into the gripper is among the nearest pairs: both models see the same
-    # penetrating gripper-obstacle contacts and the same constraint response
-    fwd = jax.jit(mjx.forward)
-    out = {}
-    for name, w in (("full", full), ("lean", lean)):
-        d = fwd(w.model, _touching(w))
-        c = d._impl.contact
-        pen = np.asarray(c.dist) < 0
-        obstacle = np.asarray(c.geom2)[pen] == w.obstacle_geoms[0]
-        pairs = {(int(a), int(b)) for a, b in zip(np.asarray(c.geom1)[pen], np.asarray(c.geom2)[pen])}
-        out[name] = (pairs, int(obstacle.sum()), np.asarray(d.qacc))
-    assert out["full"][1] > 0, "the test scene must press the obstacle into the robot"
-    assert out["full"][0] == out["lean"][0]
-    np.testing.assert_allclose(out["lean"][2], out["full"][2], rtol=1e-4, atol=1e-4)
-    # the limit is not exact by construction: with k = 1 the box touches both fingers (two box-box
-    # pairs) and one of them is dropped
-    one = build_world(SceneSpec(max_geom_pairs=1))
-    c = fwd(one.model, _touching(one))._impl.contact
-    pen = np.asarray(c.dist) < 0
-    pairs = {(int(a), int(b)) for a, b in zip(np.asarray(c.geom1)[pen], np.asarray(c.geom2)[pen])}
-    assert len(pairs) == len(out["full"][0]) - 1
+    assert 0 < lean.data0._impl.contact.dist.shape[0] < full.data0._impl.contact.dist.shape[0]
+    # every pair, by MuJoCo C (the oracle): the box touches both fingers
+    d = _touching_c(full)
+    mujoco.mj_forward(full.mj_model, d)
+    c = d.contact
+    every = {(int(c.geom1[k]), int(c.geom2[k])) for k in range(d.ncon) if c.dist[k] < 0}
+    assert len(every) == 2 and all(full.obstacle_geoms[0] in p for p in every)
+    # k = 2 keeps both penetrating pairs and gives MuJoCo's response
+    pairs, qacc = _mjx_contacts(lean)
+    assert pairs == every
+    np.testing.assert_allclose(qacc, d.qacc, rtol=1e-4, atol=1e-3)
+    # the limit is not exact by construction: with k = 1 one finger's contact is dropped
+    pairs1, qacc1 = _mjx_contacts(build_world(SceneSpec(max_geom_pairs=1)))
+    assert len(pairs1) == 1 and pairs1 < every
+    assert not np.allclose(qacc1, d.qacc, rtol=1e-4, atol=1e-3)
