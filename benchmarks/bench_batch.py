@@ -85,22 +85,25 @@ def family_world(name: str, variant: dict | None = None):
 
 def families_world(names, variant: dict | None = None):
     """(families, world): one model holding every family's obstacles (``scenario.merged_spec``, what
-    ``ariojax sweep`` compiles for them). ``variant`` edits the model (profiling): max_geom_pairs /
-    max_contact_points (MJX's broad-phase custom numerics), iterations, ls_iterations, no_contact."""
+    ``ariojax sweep`` compiles for them; built once a process by ``sweep.scene_world``). ``variant``
+    edits the model (profiling): max_geom_pairs (``SceneSpec.max_geom_pairs``), max_contact_points
+    (MJX's custom numeric), iterations, ls_iterations, no_contact, timestep."""
     import mujoco
     from mujoco import mjx
 
-    from ariojax import scenario as sc
-    from ariojax.sim.scene import build_world, compose_spec
+    from ariojax import scenario as sc, sweep
+    from ariojax.sim.scene import compose_spec
 
+    variant = variant or {}
     fams = [sc.load_family(sc.resolve_family_path(n)) for n in names]
-    world = build_world(sc.merged_spec(fams))
-    if not variant:
+    spec = dataclasses.replace(sc.merged_spec(fams), max_geom_pairs=int(variant.get("max_geom_pairs") or 0))
+    world = sweep.scene_world(spec)
+    if all(variant.get(k) is None for k in ("max_contact_points", "iterations", "ls_iterations", "no_contact",
+                                             "timestep")):
         return fams, world
     mspec = compose_spec(world.spec, world.source)
-    for key in ("max_geom_pairs", "max_contact_points"):
-        if variant.get(key) is not None:
-            mspec.add_numeric(name=key, data=[float(variant[key])])
+    if variant.get("max_contact_points") is not None:
+        mspec.add_numeric(name="max_contact_points", data=[float(variant["max_contact_points"])])
     m = mspec.compile()
     if variant.get("iterations") is not None:
         m.opt.iterations = int(variant["iterations"])
@@ -410,8 +413,11 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
         a, b = frames["fused"], frames["mjx"]
         emit(**base, part="render_agreement", **render_agreement(a, b))
     frames = None
+    def substeps(world_v) -> int:
+        return int(round(float(params.dt_plan) / float(world_v.mj_model.opt.timestep)))
+
     def physics(world_v):
-        n_sub = int(round(float(params.dt_plan) / float(world_v.mj_model.opt.timestep)))
+        n_sub = substeps(world_v)
 
         def tick(s, d):
             m = scene_model(world_v, s)
@@ -427,7 +433,7 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
         datas_v = jax.jit(jax.vmap(lambda s: start_data(world_v, s)))(scenes)
         t = time_fn(physics(world_v), scenes, datas_v, reps=3)
         d1 = t.pop("out")
-        n_sub = int(round(float(params.dt_plan) / float(world_v.mj_model.opt.timestep)))
+        n_sub = substeps(world_v)
         niter = np.asarray(d1._impl.solver_niter)
         emit(**base, part="physics_tick", variant=v, median_ms=t["median_s"] * 1e3, compile_s=t["compile_s"],
              n_sub=n_sub, world_steps_per_s=batch * n_sub / t["median_s"], ncon=int(d1._impl.contact.dist.shape[-1]),

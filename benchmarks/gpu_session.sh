@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The GPU benchmark session (issue 9), in two parts that each fit one 10-minute device command.
+# The GPU benchmark session (issue 9), in parts that each fit one 10-minute device command.
 #   usage (repo root, .whl carried): bash benchmarks/gpu_session.sh 1|2|3|4
 #   .whl: ../shared/tools/device-wheels 3.17.0 mcap==1.6.0   (the baseline imports hw, which needs mcap)
 # Part 1: the 160x120 rows (4096, then 10000 scenes) and the CPU baseline on the same host's cores.
@@ -23,28 +23,29 @@ export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.92
 B="python3 benchmarks/bench_batch.py --merged --families dynamic_obstacle,clutter --cache /tmp/ariojax_jc"
 T=${T:-560}; start=$SECONDS
 left() { echo $((T - (SECONDS - start))); }
+baseline() {  # the CPU baseline on this host's cores: baseline OUTFILE [extra options]
+  local f=$1; shift
+  python3 benchmarks/bench_cpu_baseline.py --families dynamic_obstacle,clutter --episodes 1 --horizon 20 "$@" \
+    | tee "$OUT/$f"
+}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/device_$part.txt"
 nproc >> "$OUT/device_$part.txt"
 if [ "$part" = 4 ]; then
-  python3 benchmarks/bench_cpu_baseline.py --families dynamic_obstacle,clutter --episodes 1 --horizon 20 \
-    --timestep "${BASELINE_DT:-0.025}" | tee "$OUT/cpu_baseline_gpu_host_dt.jsonl"
+  baseline cpu_baseline_gpu_host_dt.jsonl --timestep "${BASELINE_DT:-0.025}"
   $B --compare "${COMPARE:-default,dt25,dt25+lean8,dt25+it4}" --resolutions 160x120 --batches 4096 \
     | tee "$OUT/compare_gpu.jsonl"
 elif [ "$part" = 3 ]; then
-  python3 benchmarks/bench_cpu_baseline.py --families dynamic_obstacle,clutter --episodes 1 --horizon 20 \
-    | tee "$OUT/cpu_baseline_gpu_host.jsonl"
+  baseline cpu_baseline_gpu_host.jsonl
   $B --profile --resolutions 160x120 --batches 4096 --deadline "$(left)" \
     --variants "${PROFILE_VARIANTS:-default,lean8,nocontact,dt25,dt25+lean8}" \
     --rollouts "${PROFILE_ROLLOUTS:-default,dt25}" | tee "$OUT/profile_gpu.jsonl"
 elif [ "$part" = 1 ]; then
   $B --grid 160x120:4096 --reps 1 | tee "$OUT/batch_gpu_1.jsonl"
-  python3 benchmarks/bench_cpu_baseline.py --families dynamic_obstacle,clutter --episodes 1 --horizon 20 \
-    | tee "$OUT/cpu_baseline_gpu_host.jsonl"
+  baseline cpu_baseline_gpu_host.jsonl
   $B --grid 160x120:10000 --reps 1 --deadline "$(left)" --cpu-baseline "$OUT/cpu_baseline_gpu_host.jsonl" \
     | tee -a "$OUT/batch_gpu_1.jsonl"
 else
-  python3 benchmarks/bench_cpu_baseline.py --families dynamic_obstacle,clutter --episodes 1 --horizon 20 \
-    | tee "$OUT/cpu_baseline_gpu_host.jsonl"
+  baseline cpu_baseline_gpu_host.jsonl
   $B --grid 160x120:1024/16384,80x60:4096,320x240:1024/4096,160x120:256 --reps 1 --deadline "$(left)" \
     --cpu-baseline "$OUT/cpu_baseline_gpu_host.jsonl" | tee "$OUT/batch_gpu_2.jsonl"
 fi
