@@ -20,6 +20,16 @@ w = mag / (V_m |r|); the sums of eq (6) are matrix-vector products with the back
 coefficients (sum w r_x = sum_v (w d)[v, :] . k_u - e_x sum w); the closest point comes from a
 column-wise minimum taken by elementwise ``minimum`` of row slices. Float32 throughout.
 
+Culling (one call, the robot loop's case). Every point of C lies nearer than e_z + c_az (after the
+occlusion rule, depth - e_z = r_z < c_az), and in a typical frame few pixels do. ``repulsive_vector``
+first takes the minimum obstacle depth of each tile of a ``tile_grid`` (6 x 4 tiles: 40 x 80 pixels
+at 320x240) and runs the pass above on the near tiles only, in a ``while_loop`` (sums added, the
+closest point kept across tiles in column-major order); with more than MAX_TILE_FRACTION of the
+tiles near it runs one dense pass instead. Under ``vmap`` (the batched simulator) a loop per image
+would run every image's trip count with gathers, so a ``custom_vmap`` rule runs
+``repulsive_vector_dense`` vmapped instead; gradients are those of the dense pass (``custom_vjp``).
+Both give the same numbers up to float summation order (tested against each other and the reference).
+
 Pivot: V_rep_r's rate dV/dt from consecutive planner steps; when the angle beta between dV/dt and
 V exceeds pi/2 (the obstacle is leaving), V turns in the plane of V and dV/dt by
 ``pivot_blend * (beta - pi/2)`` toward the plane orthogonal to dV/dt, keeping |V|. Unchanged
@@ -30,10 +40,12 @@ or when V is (anti-)parallel to dV/dt (sin beta < 1e-6: no plane).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
+from jax import custom_batching, lax
 
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import NO_OBSTACLE_DIST, PivotState
@@ -44,6 +56,8 @@ _EPS_PLANE = 1e-6      # pivot: sin(beta) below this means V (anti-)parallel to 
 _STALE_FACTOR = 4.0    # pivot: memory older than this many planner periods is not differenced
 _MAX_EXP = 80.0        # eq (5) exponent cap: exp stays finite for any gamma (mag ~ V_m e^-80 there)
 _TINY = 1e-30          # floor under square roots: finite gradients at 0
+TILES = (6, 4)         # culled pass: tiles down, across (320x240: 40 x 80 pixels)
+MAX_TILE_FRACTION = 0.5  # culled pass: more near tiles than this fraction -> one dense pass
 
 
 def _safe_norm(x, axis=-1, eps=1e-12):
@@ -84,7 +98,7 @@ def _mag_of_q(q, params: PlannerParams):
     return params.v_max / (1.0 + jnp.exp(jnp.minimum((2.0 * s - 1.0) * params.gamma, _MAX_EXP)))
 
 
-def _pixel_coefficients(camera: CameraParams):
+def _pixel_coefficients(camera: CameraParams, height: int, width: int):
     """(k_u (W,), k_v (H,)): x = d k_u[u], y = d k_v[v], from tables of pixel offsets to the image centre.
 
     (A constant offset table, unlike ``arange``, stays a table in memory: XLA would otherwise rebuild
@@ -95,7 +109,7 @@ def _pixel_coefficients(camera: CameraParams):
         offsets = jnp.asarray(np.arange(n, dtype=np.float32) - np.float32(mid))
         f = jnp.asarray(f, jnp.float32)
         return offsets / f + (mid - c) / f
-    return coeff(camera.width, camera.cx, camera.fx), coeff(camera.height, camera.cy, camera.fy)
+    return coeff(width, camera.cx, camera.fx), coeff(height, camera.cy, camera.fy)
 
 
 def _valid(depth, camera: CameraParams):
@@ -109,9 +123,9 @@ def _offsets(d, e, k_u, k_v):
     return d * k_u[None, :] - e[0], d * k_v[:, None] - e[1], d - e[2]
 
 
-def _weights(depth, target_mask, params, camera, e, k_u, k_v):
-    """w = mag / (V_m |r|) (H, W) on C minus T, 0 elsewhere; w > 0 exactly on C minus T."""
-    obstacle = _valid(depth, camera) & ~jnp.asarray(target_mask, bool)
+def _weights(depth, obstacle, params, e, k_u, k_v):
+    """w = mag / (V_m |r|) (H, W) on C minus T (``obstacle``: valid, not target), 0 elsewhere; w > 0
+    exactly on C minus T."""
     d = jnp.where(obstacle & (depth > e[2]), depth, e[2])         # Flacco's occlusion rule (finite d)
     rx, ry, rz = _offsets(d, e, k_u, k_v)
     q = (rx * (1.0 / params.c_ax)) ** 2 + (ry * (1.0 / params.c_ay)) ** 2 + (rz * (1.0 / params.c_az)) ** 2
@@ -145,38 +159,51 @@ def _dist2(d, inside, e, k_u, k_v):
     return jnp.where(inside, rx * rx + ry * ry + rz * rz, jnp.inf)
 
 
-def _closest(d, inside, e, k_u, k_v):
-    """(|o - e|^2 (), o - e (3,)) of the closest point: the first column holding the minimum, its first row."""
+def _closest_pixel(d, inside, e, k_u, k_v):
+    """(|o - e|^2 (), column (), row ()) of the closest point: the first column holding the minimum, its
+    first row (column-major order)."""
     col = jnp.argmin(_min_rows(_dist2(d, inside, e, k_u, k_v)))
     d_col, in_col = (lax.dynamic_index_in_dim(x, col, axis=1, keepdims=True) for x in (d, inside))
     k_col = lax.dynamic_index_in_dim(k_u, col, keepdims=True)
     dist2_col = _dist2(d_col, in_col, e, k_col, k_v)[:, 0]               # (H,), recomputed
     row = jnp.argmin(dist2_col)
-    d_o = d_col[row, 0]
-    return dist2_col[row], jnp.stack([d_o * k_col[0] - e[0], d_o * k_v[row] - e[1], d_o - e[2]])
+    return dist2_col[row], col.astype(jnp.int32), row.astype(jnp.int32)
 
 
-def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam):
-    """Eqs (4)-(6) over C minus T -> (v_rep_cam (3,), d_min (), n_px () int32); depth (H, W) m, mask (H, W)."""
-    depth = jnp.asarray(depth, jnp.float32)
-    e = jnp.asarray(e_cam, jnp.float32)
-    k_u, k_v = _pixel_coefficients(camera)
-    w = _weights(depth, target_mask, params, camera, e, k_u, k_v)
+def _partials(depth, obstacle, params, e, k_u, k_v):
+    """Eq (6)'s sums over C minus T of one image block (H', W') -> (sums (2, 4), closest |o - e|^2 (),
+    its column (), its row ()).
+
+    sums[0] = (sum w d k_u, sum w d, sum w, n_px), sums[1, 1] = sum w d k_v (w of ``_weights``); the
+    closest point is the first of the block in column-major order; +inf (and pixel 0) when none.
+    """
+    w = _weights(depth, obstacle, params, e, k_u, k_v)
     inside = w > 0
     # The occluded depth again, written differently for each of the two cheap passes below (same
     # values, finite everywhere): XLA then recomputes it in each pass instead of storing an image.
     wd = jnp.where(inside, w * jnp.where(inside & (depth > e[2]), depth, e[2]), 0.0)
-    ones = jnp.ones(camera.width, jnp.float32)
-    per_row = jnp.concatenate([wd @ jnp.stack([k_u, ones], axis=1),                # (H, 4): per row
+    ones = jnp.ones(depth.shape[1], jnp.float32)
+    per_row = jnp.concatenate([wd @ jnp.stack([k_u, ones], axis=1),                # (H', 4): per row
                                (w @ ones)[:, None], (inside.astype(jnp.float32) @ ones)[:, None]], axis=1)
     sums = jnp.stack([jnp.ones_like(k_v), k_v]) @ per_row                       # (2, 4)
+    d2_min, col, row = _closest_pixel(jnp.maximum(jnp.where(inside, depth, e[2]), e[2]), inside, e, k_u, k_v)
+    return sums, d2_min, col, row
+
+
+def _obstacle_mask(depth, target_mask, camera: CameraParams):
+    """(H, W) bool: valid depth outside the target mask."""
+    return _valid(depth, camera) & ~jnp.asarray(target_mask, bool)
+
+
+def _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v):
+    """Eq (6) from the sums and the closest pixel -> (v_rep_cam (3,), d_min (), n_px () int32)."""
     sum_wd_ku, sum_wd, sum_w, n_px = sums[0, 0], sums[0, 1], sums[0, 2], sums[0, 3]
     total = -jnp.stack([sum_wd_ku - e[0] * sum_w,                    # eq (6) numerator / V_m:
                         sums[1, 1] - e[1] * sum_w,                   # sum of mag (e - o) / |e - o|
                         sum_wd - e[2] * sum_w])
     found = n_px > 0
-    d2_min, r_min = _closest(jnp.maximum(jnp.where(inside, depth, e[2]), e[2]), inside, e, k_u, k_v)
-    r_min = jnp.where(found, r_min, 0.0)
+    d_o = jnp.maximum(depth[row, col], e[2])                          # the closest point's (occluded) depth
+    r_min = jnp.where(found, jnp.stack([d_o * k_u[col] - e[0], d_o * k_v[row] - e[1], d_o - e[2]]), 0.0)
     q_min = jnp.sum((r_min / _axes(params)) ** 2)
     norm, norm_safe = _safe_norm(total)
     defined = found & (norm > _EPS_SUM * n_px)                          # per point |w r| <= 1
@@ -184,6 +211,136 @@ def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraPa
     positive = found & (d2_min > 0)
     d_min = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2_min, 1.0)), jnp.where(found, 0.0, NO_OBSTACLE_DIST))
     return v_rep, d_min.astype(jnp.float32), n_px.astype(jnp.int32)
+
+
+def repulsive_vector_dense(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam):
+    """Eqs (4)-(6) over every pixel in one pass -> (v_rep_cam (3,), d_min (), n_px () int32)."""
+    depth = jnp.asarray(depth, jnp.float32)
+    e = jnp.asarray(e_cam, jnp.float32)
+    k_u, k_v = _pixel_coefficients(camera, *depth.shape)
+    sums, d2_min, col, row = _partials(depth, _obstacle_mask(depth, target_mask, camera), params, e, k_u, k_v)
+    return _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v)
+
+
+def tile_grid(height: int, width: int) -> tuple[int, int, int, int]:
+    """(tile rows th, tile columns tw, tiles down nh, tiles across nw) of the culled pass (static)."""
+    nh, nw = min(TILES[0], height), min(TILES[1], width)
+    th, tw = -(-height // nh), -(-width // nw)
+    return th, tw, -(-height // th), -(-width // tw)
+
+
+def near_tiles(depth, target_mask, params: PlannerParams, camera: CameraParams, e, grid) -> jnp.ndarray:
+    """(nh * nw,) bool, tiles in column-major order: the tile holds an obstacle pixel nearer than
+    e_z + c_az, which every point of C is (after the occlusion rule, depth - e_z = r_z < c_az)."""
+    th, tw, nh, nw = grid
+    h, w = depth.shape
+    near = jnp.where(_obstacle_mask(depth, target_mask, camera), depth, jnp.inf)
+    if (nh * th, nw * tw) != (h, w):
+        near = jnp.pad(near, ((0, nh * th - h), (0, nw * tw - w)), constant_values=jnp.inf)
+    tile_min = jnp.min(near.reshape(nh, th, nw, tw), axis=(1, 3))
+    return (tile_min < e[2] + params.c_az).T.reshape(-1)
+
+
+def _culled(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam):
+    """``repulsive_vector_dense``'s result from the near tiles alone (see ``repulsive_vector``)."""
+    depth = jnp.asarray(depth, jnp.float32)
+    e = jnp.asarray(e_cam, jnp.float32)
+    h, w = depth.shape
+    k_u, k_v = _pixel_coefficients(camera, h, w)
+    grid = th, tw, nh, nw = tile_grid(h, w)
+    target_mask = jnp.asarray(target_mask, bool)
+    active = near_tiles(depth, target_mask, params, camera, e, grid)
+    ids = jnp.arange(nh * nw, dtype=jnp.int32)
+    end = jnp.int32(nh * nw)
+
+    def next_tile(after):
+        later = active & (ids > after)
+        return jnp.where(jnp.any(later), jnp.argmax(later).astype(jnp.int32), end)
+
+    def body(carry):
+        t, sums, best, bc, br = carry
+        ti, tj = t % nh, t // nh
+        r0, c0 = ti * th, tj * tw
+        r1, c1 = jnp.minimum(r0, h - th), jnp.minimum(c0, w - tw)    # a last tile that would overhang ends at
+        rows, cols = r1 + jnp.arange(th), c1 + jnp.arange(tw)        # the border; pixels of the tile before
+        own = (rows >= r0)[:, None] & (cols >= c0)[None, :]           # it are left to that tile
+        block = lambda x: lax.dynamic_slice(x, (r1, c1), (th, tw))   # noqa: E731
+        d_tile = block(depth)
+        s, d2, col, row = _partials(d_tile, _obstacle_mask(d_tile, block(target_mask), camera) & own, params, e,
+                                    lax.dynamic_slice(k_u, (c1,), (tw,)), lax.dynamic_slice(k_v, (r1,), (th,)))
+        col, row = c1 + col, r1 + row
+        better = (d2 < best) | ((d2 == best) & ((col < bc) | ((col == bc) & (row < br))))
+        return (next_tile(t), sums + s, jnp.where(better, d2, best), jnp.where(better, col, bc),
+                jnp.where(better, row, br))
+
+    def tiles(_):
+        init = (next_tile(jnp.int32(-1)), jnp.zeros((2, 4), jnp.float32), jnp.float32(jnp.inf),
+                jnp.int32(w), jnp.int32(h))
+        _, sums, best, bc, br = lax.while_loop(lambda c: c[0] < end, body, init)
+        return sums, best, jnp.minimum(bc, w - 1), jnp.minimum(br, h - 1)
+
+    def dense(_):
+        return _partials(depth, _obstacle_mask(depth, target_mask, camera), params, e, k_u, k_v)
+
+    many = jnp.sum(active) > int(MAX_TILE_FRACTION * nh * nw)
+    sums, d2_min, col, row = lax.cond(many, dense, tiles, None)
+    return _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v)
+
+
+class _Ellipsoid(NamedTuple):
+    """The PlannerParams leaves the repulsive pass reads (fewer inputs to the custom_vmap call)."""
+    v_max: jnp.ndarray
+    gamma: jnp.ndarray
+    c_ax: jnp.ndarray
+    c_ay: jnp.ndarray
+    c_az: jnp.ndarray
+
+
+class _Pinhole(NamedTuple):
+    """The CameraParams leaves the repulsive pass reads (the image size is the depth's shape)."""
+    fx: jnp.ndarray
+    fy: jnp.ndarray
+    cx: jnp.ndarray
+    cy: jnp.ndarray
+    d_min: jnp.ndarray
+    d_max: jnp.ndarray
+
+
+_culled_vmappable = custom_batching.custom_vmap(_culled)
+
+
+@_culled_vmappable.def_vmap
+def _batched(axis_size, in_batched, depth, target_mask, params, camera, e_cam):
+    """Under vmap: the dense pass, vmapped (no per-image loop trip counts, no gathers)."""
+    del axis_size
+    in_axes = jax.tree.map(lambda b: 0 if b else None, in_batched)
+    out = jax.vmap(repulsive_vector_dense, in_axes=tuple(in_axes))(depth, target_mask, params, camera, e_cam)
+    return out, (True, True, True)
+
+
+def _dense_fwd(depth, target_mask, params, camera, e_cam):
+    """Differentiated: the dense pass's value and VJP (a while_loop has no reverse mode)."""
+    return jax.vjp(repulsive_vector_dense, depth, target_mask, params, camera, e_cam)
+
+
+def _dense_bwd(vjp_fn, cotangent):
+    return vjp_fn(cotangent)
+
+
+_repulsive = jax.custom_vjp(_culled_vmappable)
+_repulsive.defvjp(_dense_fwd, _dense_bwd)
+
+
+def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam):
+    """Eqs (4)-(6) over C minus T -> (v_rep_cam (3,), d_min (), n_px () int32); depth (H, W) m, mask (H, W).
+
+    One call: the tiles of a ``tile_grid`` that hold a pixel nearer than e_z + c_az, only (all of them
+    in one pass when more than MAX_TILE_FRACTION do); under ``vmap``: ``repulsive_vector_dense``;
+    gradients: those of ``repulsive_vector_dense``. The same numbers up to float summation order.
+    """
+    pick = lambda kind, tree: kind(*(jnp.asarray(getattr(tree, f), jnp.float32) for f in kind._fields))  # noqa: E731
+    return _repulsive(jnp.asarray(depth, jnp.float32), jnp.asarray(target_mask, bool), pick(_Ellipsoid, params),
+                      pick(_Pinhole, camera), jnp.asarray(e_cam, jnp.float32))
 
 
 def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):

@@ -158,6 +158,104 @@ def test_vmap_over_images_and_over_gamma():
         assert int(by_gamma[2][i]) == single[2]
 
 
+# ------------------------------------------------------------------- the culled pass (one call)
+
+CAM_VGA_Q = camera_params(320, 240)
+dense_jit = jax.jit(rep.repulsive_vector_dense)
+
+
+def _sparse_scene(rng, camera, n_blobs):
+    """Far background (0.6-1.2 m, out of C), n_blobs near blobs, invalid pixels, a target mask."""
+    h, w = camera.height, camera.width
+    depth = rng.uniform(0.6, 1.2, (h, w))
+    for _ in range(n_blobs):
+        bh, bw = rng.integers(1, max(2, h // 5)), rng.integers(1, max(2, w // 5))
+        v0, u0 = rng.integers(0, h - bh + 1), rng.integers(0, w - bw + 1)
+        depth[v0:v0 + bh, u0:u0 + bw] = rng.uniform(0.1, 0.32, (bh, bw))
+    bad = rng.random((h, w))
+    depth[bad < 0.03] = np.nan
+    depth[(bad >= 0.03) & (bad < 0.05)] = 0.0
+    depth[(bad >= 0.05) & (bad < 0.06)] = -np.inf
+    mask = np.zeros((h, w), bool)
+    mask[rng.integers(0, h // 2):, rng.integers(0, w // 2):rng.integers(w // 2, w)] = rng.random() < 0.5
+    e = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.0, 0.15)], np.float32)
+    return depth.astype(np.float32), mask, e
+
+
+@pytest.mark.parametrize("camera", [CAM_ODD, CAM_RAND, CAM_VGA_Q], ids=["41x31", "80x60", "320x240"])
+def test_culled_pass_equals_the_dense_pass_and_the_reference(camera):
+    """One call skips the tiles with no pixel nearer than e_z + c_az; nothing in C may be lost: the
+    pixel count must equal the dense pass's and the reference's exactly, for few near tiles (the tile
+    loop, overhanging last tiles on 41x31) and for many (the single dense pass it falls back to)."""
+    rng = np.random.default_rng(11)
+    params = PlannerParams()
+    grid = rep.tile_grid(camera.height, camera.width)
+    fractions = []
+    for n_blobs in (0, 1, 2, 3, 6, 40):
+        depth, mask, e = _sparse_scene(rng, camera, n_blobs)
+        active = rep.near_tiles(jnp.asarray(depth), jnp.asarray(mask), params, camera, jnp.asarray(e), grid)
+        fractions.append(float(np.mean(np.asarray(active))))
+        v, d_min, n = _run(depth, mask, params, camera, e)
+        v_d, d_d, n_d = (np.asarray(x) for x in dense_jit(jnp.asarray(depth), jnp.asarray(mask), params, camera,
+                                                           jnp.asarray(e)))
+        v_ref, d_ref, n_ref = ref.repulsive_vector(depth, mask, params, camera, e)
+        assert n == int(n_d) == n_ref
+        np.testing.assert_allclose(v, v_d, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(v, v_ref, rtol=1e-4, atol=1e-6 * max(np.linalg.norm(v_ref), 1e-3))
+        assert d_min == pytest.approx(float(d_d), rel=1e-6) and d_min == pytest.approx(d_ref, rel=1e-5)
+    if camera is CAM_ODD:   # a blob over the bottom-right corner, where the last tiles overhang
+        depth = np.full((camera.height, camera.width), 0.9, np.float32)
+        depth[18:, 24:] = 0.16
+        e = np.array([0.04, 0.04, 0.15], np.float32)      # E toward that corner: the overlap is in C
+        none = np.zeros_like(depth, bool)
+        v, d_min, n = _run(depth, none, params, camera, e)
+        v_ref, d_ref, n_ref = ref.repulsive_vector(depth, none, params, camera, e)
+        assert n == n_ref > 0
+        np.testing.assert_allclose(v, v_ref, rtol=1e-4, atol=1e-7)
+    assert min(fractions) == 0.0                       # no near tile at all
+    assert any(0 < f <= rep.MAX_TILE_FRACTION for f in fractions)   # the tile loop ran
+    assert max(fractions) > rep.MAX_TILE_FRACTION     # and the dense fallback
+
+
+@pytest.mark.parametrize("later_nearer_by", [0.004, -0.004])
+def test_culled_pass_takes_the_closest_point_of_all_tiles(later_nearer_by):
+    """Two obstacle points in different tile columns at nearly the same distance, one beside E and one
+    straight ahead: eq (5)'s magnitude comes from the closest point, and differs between the two, so
+    the tile loop must keep the nearer one whichever tile it visits first."""
+    cam = CAM_RAND
+    grid = rep.tile_grid(cam.height, cam.width)
+    depth = np.full((cam.height, cam.width), 0.9, np.float32)
+    e = np.array([0.0, 0.0, 0.2], np.float32)
+    u_side, u_ahead, v_mid = 24, 40, 30
+    d_side = np.float32(0.22)
+    depth[v_mid, u_side] = d_side
+    r_side = np.array([d_side * (u_side - cam.cx) / cam.fx, d_side * (v_mid - cam.cy) / cam.fy, d_side - e[2]])
+    depth[v_mid, u_ahead] = np.float32(e[2] + np.linalg.norm(r_side) - later_nearer_by)
+    assert u_side // grid[1] != u_ahead // grid[1]
+    none = np.zeros_like(depth, bool)
+    v, d_min, n = _run(depth, none, PlannerParams(), cam, e)
+    v_ref, d_ref, n_ref = ref.repulsive_vector(depth, none, PlannerParams(), cam, e)
+    assert n == n_ref == 2
+    np.testing.assert_allclose(v, v_ref, rtol=1e-4)
+    assert d_min == pytest.approx(d_ref, rel=1e-5)
+    by_side = ref.magnitude(np.linalg.norm(r_side), ref.ellipsoid_radius(r_side / np.linalg.norm(r_side),
+                                                                          PlannerParams()), PlannerParams())
+    assert (abs(np.linalg.norm(v) - by_side) < 1e-6) == (later_nearer_by < 0)   # magnitudes really differ
+
+
+def test_vmap_takes_the_dense_pass_and_one_call_the_culled_one():
+    """A batched call (the simulator) must not run the per-image tile loop; a single call (the robot
+    loop) must."""
+    depth = jnp.full((CAM_RAND.height, CAM_RAND.width), 0.5, jnp.float32)
+    mask = jnp.zeros(depth.shape, bool)
+    e = jnp.asarray(E_AXIS)
+    one = str(jax.make_jaxpr(rep.repulsive_vector)(depth, mask, PlannerParams(), CAM_RAND, e))
+    many = str(jax.make_jaxpr(jax.vmap(rep.repulsive_vector, in_axes=(0, 0, None, None, None)))(
+        depth[None], mask[None], PlannerParams(), CAM_RAND, e))
+    assert "while" in one
+    assert "while" not in many and "custom_vmap" not in many
+
+
 # ------------------------------------------------------------------------------------------ pivot
 
 def _state(v_prev, t_prev=0.0, valid=True):
