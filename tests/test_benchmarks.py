@@ -119,3 +119,19 @@ def test_render_agreement_separates_hit_miss_from_depth_rounding():
     assert r["hit_miss_differ"] == 0.25
     assert r["depth_rel_gt_100ppm"] == pytest.approx(1 / 3)       # 2 vs 2.001; 3 vs 3.00015 is 50 ppm
     assert r["depth_max_rel_ppm_where_both_hit"] == pytest.approx(1e6 * 0.001 / 2.001, rel=1e-3)
+
+
+def test_bench_repulsive_rows_per_frame():
+    """bench_repulsive.py at 40x30: one row per frame with the section 6 keys; the standard frame is
+    culled (some tiles far), the all_near frame has every tile near (the dense fallback), and the
+    culled and dense passes agree with the reference there (the script asserts it)."""
+    rows = _run("bench_repulsive.py", "--resolutions", "40x30", "--n", "200", "--n-ref", "3", timeout=600)
+    by_frame = {r["frame"]: r for r in rows}
+    assert set(by_frame) == {"standard", "all_near"}
+    for r in rows:
+        assert r["bench"] == "repulsive_vector" and r["resolution"] == "40x30" and r["batch"] == 1
+        assert r["median_ms"] > 0 and r["dense_median_ms"] > 0 and r["reference_median_ms"] > 0
+        assert r["speedup_vs_reference"] == pytest.approx(r["reference_median_ms"] / r["median_ms"], rel=1e-2)
+        assert r["n_obstacle_px"] > 0
+    assert 0 < by_frame["standard"]["near_tile_fraction"] < 1
+    assert by_frame["all_near"]["near_tile_fraction"] == 1.0
