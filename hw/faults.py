@@ -14,7 +14,10 @@ real failure the watchdog must turn into a safe stop:
   (a frozen sensor re-stamped by the host);
 - ``delay_at``: the driver blocks for ``delay_s`` inside ``read_frame`` (``wait_until`` on the inner
   clock: a simulator advances its time, hardware sleeps): a missed deadline;
-- ``sigint_at``: the process receives SIGINT (Ctrl-C) inside ``read_frame``;
+- ``sigint_at``: the process receives SIGINT (Ctrl-C) inside ``read_frame`` (``signal.raise_signal``:
+  the KeyboardInterrupt comes out of ``read_frame`` itself);
+- ``sigint_swallowed_at``: the same, but the driver catches and drops the KeyboardInterrupt (as a
+  broad ``except`` in a library, or a finaliser where CPython drops exceptions, can);
 - ``nan_joints_at``: ``read_joints`` returns a NaN joint position (a failed encoder read);
 - ``mm_depth_at``: the depth comes in millimetres (a unit bug at the boundary).
 
@@ -26,7 +29,6 @@ fault ended in ``stop()`` with zero velocity as the last command.
 from __future__ import annotations
 
 import dataclasses
-import os
 import signal
 
 import numpy as np
@@ -49,6 +51,7 @@ class Faults:
     delay_at: int | None = None
     delay_s: float = 2.0
     sigint_at: int | None = None
+    sigint_swallowed_at: int | None = None
     nan_joints_at: int | None = None
     mm_depth_at: int | None = None
 
@@ -78,8 +81,13 @@ class FaultyDriver:
         self.tick += 1
         k, f = self.tick, self.faults
         self.calls.append(f"read_frame[{k}]")
-        if f.sigint_at == k:
-            os.kill(os.getpid(), signal.SIGINT)
+        if f.sigint_at == k:   # raise_signal: the handler runs in this thread before it returns
+            signal.raise_signal(signal.SIGINT)   # (os.kill may leave it to whenever the main thread looks)
+        if f.sigint_swallowed_at == k:
+            try:
+                signal.raise_signal(signal.SIGINT)   # the handler runs (and raises) before this returns
+            except KeyboardInterrupt:
+                pass
         if f.raise_at == k:
             raise RuntimeError(f"injected driver fault at tick {k}")
         if f.delay_at == k:

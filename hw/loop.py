@@ -157,17 +157,24 @@ def target_dict(t: TargetObs) -> dict:
 
 @contextlib.contextmanager
 def _interrupts_as_keyboard():
-    """SIGTERM -> KeyboardInterrupt while the loop runs (main thread only; SIGINT already is)."""
+    """SIGINT and SIGTERM -> KeyboardInterrupt while the loop runs, and remembered: yields the list of
+    signal names received, which the loop checks every iteration, so a KeyboardInterrupt that some
+    code swallows (a broad ``except``, or a finaliser, where CPython drops exceptions) still stops the
+    robot at the next tick. Main thread only (elsewhere: an empty list, Python's own handling)."""
+    received: list[str] = []
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield received
         return
+
     def handler(signum, frame):
-        raise KeyboardInterrupt(f"signal {signum}")
-    old = signal.signal(signal.SIGTERM, handler)
+        received.append("SIGINT (Ctrl-C)" if signum == signal.SIGINT else f"signal {signum}")
+        raise KeyboardInterrupt(received[-1])
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield
+        yield received
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -332,7 +339,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
         return _Tick(rec, frame.depth, color, target.mask, None, True)
 
     try:
-        with _interrupts_as_keyboard():
+        with _interrupts_as_keyboard() as received:
             try:
                 driver.stop()
                 t0 = float(driver.now())
@@ -343,6 +350,8 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
                 if writer is not None:
                     writer.flush()
                 while True:
+                    if received:   # an interrupt that was caught and dropped on its way up
+                        raise KeyboardInterrupt(received[0])
                     t_plan, t_exec = t0 + k * dt_plan, t0 + m * dt_exec
                     t_next = min(t_plan, t_exec)
                     if t_next > t0 + cfg.duration + 1e-9:

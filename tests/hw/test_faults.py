@@ -1,6 +1,8 @@
 """Fault injection: every fault ends in driver.stop() with zero velocity last, its reason in the log,
 and every cycle recorded before it still in the (readable) log."""
 
+import signal
+
 import numpy as np
 
 from ariojax.params import PlannerParams
@@ -112,6 +114,24 @@ def test_ctrl_c(static_world, static_scenario, robot, camera, tmp_path):
     assert [m.payload["cycle"] for m in log.topic(hwlog.TOPIC_CYCLE)] == [0, 1, 2]
     stops = [m.payload for m in log.topic(hwlog.TOPIC_EVENT) if m.payload["kind"] == "stop"]
     assert stops[0]["detail"] == res.reason and stops[0]["data"]["status"] == "interrupted"
+
+
+def test_ctrl_c_that_is_swallowed_still_stops_the_robot(static_world, static_scenario, robot, camera, tmp_path):
+    """Code that catches and drops the KeyboardInterrupt (here the driver) must not lose the Ctrl-C: the
+    loop remembers the signal and stops at the next iteration."""
+    res, drv, inner, log = _run(Faults(sigint_swallowed_at=3), static_world, static_scenario, robot, camera,
+                                tmp_path)
+    assert res.status == "interrupted" and res.reason == "interrupt: SIGINT (Ctrl-C)"
+    acts = [c for c in drv.calls if c in ACTUATOR_CALLS]
+    assert acts[-1] == "stop" and not drv.last_qdot.any()
+    assert "read_frame[4]" not in drv.calls                # no further tick
+    assert log.complete
+
+
+def test_signal_handlers_are_restored(static_world, static_scenario, robot, camera, tmp_path):
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    _run(Faults(), static_world, static_scenario, robot, camera, tmp_path, duration=0.5)
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
 
 def test_log_survives_a_crash_mid_session(static_world, static_scenario, robot, camera, tmp_path):
