@@ -202,7 +202,8 @@ def _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v):
                         sums[1, 1] - e[1] * sum_w,                   # sum of mag (e - o) / |e - o|
                         sum_wd - e[2] * sum_w])
     found = n_px > 0
-    d_o = jnp.maximum(depth[row, col], e[2])                          # the closest point's (occluded) depth
+    d_o = jnp.maximum(jnp.where(found, depth[row, col], e[2]), e[2])  # its (occluded) depth; finite even
+    #                                   when nothing is found and pixel (row, col) holds NaN (gradients)
     r_min = jnp.where(found, jnp.stack([d_o * k_u[col] - e[0], d_o * k_v[row] - e[1], d_o - e[2]]), 0.0)
     q_min = jnp.sum((r_min / _axes(params)) ** 2)
     norm, norm_safe = _safe_norm(total)

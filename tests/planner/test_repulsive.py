@@ -387,6 +387,20 @@ def test_gradients_stay_finite(fill):
     assert all(bool(jnp.all(jnp.isfinite(g))) for g in grads)
 
 
+@pytest.mark.parametrize("fill", [np.nan, 0.25])
+def test_gradients_wrt_the_camera_stay_finite(fill):
+    """No obstacle found and NaN at the pixel the empty argmin points to: the camera's gradient too."""
+    depth = jnp.full((CAM_ODD.height, CAM_ODD.width), fill, jnp.float32)
+
+    def loss(fx, cx):
+        cam = replace(CAM_ODD, fx=fx, cx=cx)
+        v, d_min, _ = rep.repulsive_vector(depth, jnp.zeros(depth.shape, bool), PlannerParams(), cam,
+                                           jnp.asarray(E_AXIS))
+        return jnp.sum(v) + d_min
+    grads = jax.jit(jax.grad(loss, argnums=(0, 1)))(jnp.float32(CAM_ODD.fx), jnp.float32(CAM_ODD.cx))
+    assert all(bool(jnp.isfinite(g)) for g in grads)
+
+
 def _pivot_loss(v, v_prev, t):
     return jnp.sum(rep.pivot(v, t, _state(v_prev), PlannerParams())[0])
 
