@@ -65,7 +65,7 @@ def bench(width: int, height: int, n: int, n_ref: int, threads: int, frame: str 
     fn = jax.jit(repulsive_vector)
     jit = time_jitted(fn, *args, n=n)
     dense = time_jitted(jax.jit(repulsive_vector_dense), *args, n=n)
-    near = near_tiles(*args[:4], args[4], tile_grid(height, width))
+    near = near_tiles(*args, tile_grid(height, width))
     ref = time_host(reference, depth, mask, params, cam, e, n=n_ref)
     v, d_min, n_px = fn(*args)
     v_ref, _, n_ref_px = reference(depth, mask, params, cam, e)
