@@ -23,10 +23,10 @@ from hw.session import load_robot_scenario
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _grasp_session(world, scenario, robot, camera, log_dir, duration=12.0):
+def _grasp_session(world, scenario, robot, camera, log_dir, duration=12.0, perception=None):
     drv = FaultyDriver(MujocoDriver(world, scenario.scene, camera), Faults())   # no faults: records calls
     variants = []
-    res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(),
+    res = run_loop(drv, PlannerParams(), robot, camera, perception or ground_truth_perception(),
                    LoopConfig(duration=duration, stop_after_grasp_s=3.0), log_dir=log_dir, driver_name="sim",
                    on_cycle=lambda k, rec: variants.append(compiled_variants()))
     return res, drv, load_session(log_dir), variants
@@ -47,6 +47,22 @@ def test_grasps_the_static_target(static_run):
     # the target was lifted with the gripper (simulator truth logged with every cycle)
     z = [c.record["sim"]["target"][2] for c in session.cycles]
     assert max(z) - z[0] >= float(static_run[1].inner.scene.lift_height)
+
+
+def test_grasps_the_static_target_with_camshift(tmp_path, static_world, static_scenario, robot, camera):
+    """CamShift on the rendered colour image (what the robot runs) reports phi in the same convention as
+    the simulator's ground truth (the major axis), so the wrist rolls the jaws across the upright
+    target and it is grasped too."""
+    from hw.perceive import camshift_perception
+    from hw.session import color_model_for_rgba
+    perception = camshift_perception(color_model_for_rgba(np.asarray(static_scenario.scene.target.rgba)))
+    res, drv, session, _ = _grasp_session(static_world, static_scenario, robot, camera, tmp_path,
+                                          perception=perception)
+    assert res.status == "done" and res.reason == "grasped", res.reason
+    assert res.grasped and drv.inner.grasped
+    found = [c.record["target"] for c in session.cycles if c.record["target"] and c.record["target"]["found"]]
+    assert len(found) >= 3
+    assert all(abs(abs(t["phi"]) - np.pi / 2) < 0.35 for t in found[:3])   # upright: major axis along v
 
 
 def test_grasps_the_moving_target_with_the_base_driving(tmp_path, robot, camera):
