@@ -48,6 +48,7 @@ def parse_res(s: str) -> tuple[int, int]:
 
 
 def is_oom(err: BaseException) -> bool:
+    """``sweep.is_out_of_memory``, imported on call: this script sets up JAX before importing ariojax."""
     from ariojax.sweep import is_out_of_memory
     return is_out_of_memory(err)
 

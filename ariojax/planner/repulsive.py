@@ -266,7 +266,7 @@ def _culled(depth, target_mask, params: PlannerParams, camera: CameraParams, e_c
         rows, cols = r1 + jnp.arange(th), c1 + jnp.arange(tw)        # the border; pixels of the tile before
         own = (rows >= r0)[:, None] & (cols >= c0)[None, :]           # it are left to that tile
         block = lambda x: lax.dynamic_slice(x, (r1, c1), (th, tw))   # noqa: E731
-        d_tile = block(depth)
+        d_tile = block(depth)   # the obstacle mask is recomputed per tile: no (H, W) bool image is stored
         s, d2, col, row = _partials(d_tile, _obstacle_mask(d_tile, block(target_mask), camera) & own, params, e,
                                     lax.dynamic_slice(k_u, (c1,), (tw,)), lax.dynamic_slice(k_v, (r1,), (th,)))
         col, row = c1 + col, r1 + row
@@ -274,18 +274,14 @@ def _culled(depth, target_mask, params: PlannerParams, camera: CameraParams, e_c
         return (next_tile(t), sums + s, jnp.where(better, d2, best), jnp.where(better, col, bc),
                 jnp.where(better, row, br))
 
-    def tiles(_):
+    def tiles():
         init = (next_tile(jnp.int32(-1)), jnp.zeros((2, 4), jnp.float32), jnp.float32(jnp.inf),
                 jnp.int32(w), jnp.int32(h))
         _, sums, best, bc, br = lax.while_loop(lambda c: c[0] < end, body, init)
-        return sums, best, jnp.minimum(bc, w - 1), jnp.minimum(br, h - 1)
-
-    def dense(_):
-        return _partials(depth, _obstacle_mask(depth, target_mask, camera), params, e, k_u, k_v)
+        return _assemble(sums, best, jnp.minimum(bc, w - 1), jnp.minimum(br, h - 1), depth, params, e, k_u, k_v)
 
     many = jnp.sum(active) > int(MAX_TILE_FRACTION * nh * nw)
-    sums, d2_min, col, row = lax.cond(many, dense, tiles, None)
-    return _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v)
+    return lax.cond(many, lambda: repulsive_vector_dense(depth, target_mask, params, camera, e), tiles)
 
 
 class _Ellipsoid(NamedTuple):
