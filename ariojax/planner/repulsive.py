@@ -190,9 +190,9 @@ def _partials(depth, obstacle, params, e, k_u, k_v):
     return sums, d2_min, col, row
 
 
-def _obstacle_mask(depth, target_mask, camera: CameraParams):
-    """(H, W) bool: valid depth outside the target mask."""
-    return _valid(depth, camera) & ~jnp.asarray(target_mask, bool)
+def _obstacle_mask(depth, target_mask, camera: CameraParams, found=True):
+    """(H, W) bool: valid depth outside the target mask (the mask of a found target: ``found`` () bool)."""
+    return _valid(depth, camera) & ~(jnp.asarray(target_mask, bool) & found)
 
 
 def _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v):
@@ -214,12 +214,13 @@ def _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v):
     return v_rep, d_min.astype(jnp.float32), n_px.astype(jnp.int32)
 
 
-def repulsive_vector_dense(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam):
+def repulsive_vector_dense(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam, found=True):
     """Eqs (4)-(6) over every pixel in one pass -> (v_rep_cam (3,), d_min (), n_px () int32)."""
     depth = jnp.asarray(depth, jnp.float32)
     e = jnp.asarray(e_cam, jnp.float32)
     k_u, k_v = _pixel_coefficients(camera, *depth.shape)
-    sums, d2_min, col, row = _partials(depth, _obstacle_mask(depth, target_mask, camera), params, e, k_u, k_v)
+    obstacle = _obstacle_mask(depth, target_mask, camera, found)
+    sums, d2_min, col, row = _partials(depth, obstacle, params, e, k_u, k_v)
     return _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v)
 
 
@@ -230,19 +231,19 @@ def tile_grid(height: int, width: int) -> tuple[int, int, int, int]:
     return th, tw, -(-height // th), -(-width // tw)
 
 
-def near_tiles(depth, target_mask, params: PlannerParams, camera: CameraParams, e, grid) -> jnp.ndarray:
+def near_tiles(depth, target_mask, params: PlannerParams, camera: CameraParams, e, grid, found=True) -> jnp.ndarray:
     """(nh * nw,) bool, tiles in column-major order: the tile holds an obstacle pixel nearer than
     e_z + c_az, which every point of C is (after the occlusion rule, depth - e_z = r_z < c_az)."""
     th, tw, nh, nw = grid
     h, w = depth.shape
-    near = jnp.where(_obstacle_mask(depth, target_mask, camera), depth, jnp.inf)
+    near = jnp.where(_obstacle_mask(depth, target_mask, camera, found), depth, jnp.inf)
     if (nh * th, nw * tw) != (h, w):
         near = jnp.pad(near, ((0, nh * th - h), (0, nw * tw - w)), constant_values=jnp.inf)
     tile_min = jnp.min(near.reshape(nh, th, nw, tw), axis=(1, 3))
     return (tile_min < e[2] + params.c_az).T.reshape(-1)
 
 
-def _culled(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam):
+def _culled(depth, target_mask, found, params: PlannerParams, camera: CameraParams, e_cam):
     """``repulsive_vector_dense``'s result from the near tiles alone (see ``repulsive_vector``)."""
     depth = jnp.asarray(depth, jnp.float32)
     e = jnp.asarray(e_cam, jnp.float32)
@@ -250,7 +251,7 @@ def _culled(depth, target_mask, params: PlannerParams, camera: CameraParams, e_c
     k_u, k_v = _pixel_coefficients(camera, h, w)
     grid = th, tw, nh, nw = tile_grid(h, w)
     target_mask = jnp.asarray(target_mask, bool)
-    active = near_tiles(depth, target_mask, params, camera, e, grid)
+    active = near_tiles(depth, target_mask, params, camera, e, grid, found)
     ids = jnp.arange(nh * nw, dtype=jnp.int32)
     end = jnp.int32(nh * nw)
 
@@ -267,7 +268,7 @@ def _culled(depth, target_mask, params: PlannerParams, camera: CameraParams, e_c
         own = (rows >= r0)[:, None] & (cols >= c0)[None, :]           # it are left to that tile
         block = lambda x: lax.dynamic_slice(x, (r1, c1), (th, tw))   # noqa: E731
         d_tile = block(depth)   # the obstacle mask is recomputed per tile: no (H, W) bool image is stored
-        s, d2, col, row = _partials(d_tile, _obstacle_mask(d_tile, block(target_mask), camera) & own, params, e,
+        s, d2, col, row = _partials(d_tile, _obstacle_mask(d_tile, block(target_mask), camera, found) & own, params, e,
                                     lax.dynamic_slice(k_u, (c1,), (tw,)), lax.dynamic_slice(k_v, (r1,), (th,)))
         col, row = c1 + col, r1 + row
         better = (d2 < best) | ((d2 == best) & ((col < bc) | ((col == bc) & (row < br))))
@@ -281,7 +282,7 @@ def _culled(depth, target_mask, params: PlannerParams, camera: CameraParams, e_c
         return _assemble(sums, best, jnp.minimum(bc, w - 1), jnp.minimum(br, h - 1), depth, params, e, k_u, k_v)
 
     many = jnp.sum(active) > int(MAX_TILE_FRACTION * nh * nw)
-    return lax.cond(many, lambda: repulsive_vector_dense(depth, target_mask, params, camera, e), tiles)
+    return lax.cond(many, lambda: repulsive_vector_dense(depth, target_mask, params, camera, e, found), tiles)
 
 
 class _Ellipsoid(NamedTuple):
@@ -307,17 +308,22 @@ _culled_vmappable = custom_batching.custom_vmap(_culled)
 
 
 @_culled_vmappable.def_vmap
-def _batched(axis_size, in_batched, depth, target_mask, params, camera, e_cam):
+def _batched(axis_size, in_batched, depth, target_mask, found, params, camera, e_cam):
     """Under vmap: the dense pass, vmapped (no per-image loop trip counts, no gathers)."""
     del axis_size
     in_axes = jax.tree.map(lambda b: 0 if b else None, in_batched)
-    out = jax.vmap(repulsive_vector_dense, in_axes=tuple(in_axes))(depth, target_mask, params, camera, e_cam)
+    out = jax.vmap(_dense, in_axes=tuple(in_axes))(depth, target_mask, found, params, camera, e_cam)
     return out, (True, True, True)
 
 
-def _dense_fwd(depth, target_mask, params, camera, e_cam):
+def _dense(depth, target_mask, found, params, camera, e_cam):
+    """``repulsive_vector_dense`` in ``_culled``'s argument order."""
+    return repulsive_vector_dense(depth, target_mask, params, camera, e_cam, found)
+
+
+def _dense_fwd(depth, target_mask, found, params, camera, e_cam):
     """Differentiated: the dense pass's value and VJP (a while_loop has no reverse mode)."""
-    return jax.vjp(repulsive_vector_dense, depth, target_mask, params, camera, e_cam)
+    return jax.vjp(_dense, depth, target_mask, found, params, camera, e_cam)
 
 
 def _dense_bwd(vjp_fn, cotangent):
@@ -328,16 +334,17 @@ _repulsive = jax.custom_vjp(_culled_vmappable)
 _repulsive.defvjp(_dense_fwd, _dense_bwd)
 
 
-def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam):
-    """Eqs (4)-(6) over C minus T -> (v_rep_cam (3,), d_min (), n_px () int32); depth (H, W) m, mask (H, W).
+def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam, found=True):
+    """Eqs (4)-(6) over C minus T -> (v_rep_cam (3,), d_min (), n_px () int32); depth (H, W) m, mask (H, W),
+    T the mask of a found target (``found`` () bool; by default the mask is excluded as given).
 
     One call: the tiles of a ``tile_grid`` that hold a pixel nearer than e_z + c_az, only (all of them
     in one pass when more than MAX_TILE_FRACTION do); under ``vmap``: ``repulsive_vector_dense``;
     gradients: those of ``repulsive_vector_dense``. The same numbers up to float summation order.
     """
     pick = lambda kind, tree: kind(*(jnp.asarray(getattr(tree, f), jnp.float32) for f in kind._fields))  # noqa: E731
-    return _repulsive(jnp.asarray(depth, jnp.float32), jnp.asarray(target_mask, bool), pick(_Ellipsoid, params),
-                      pick(_Pinhole, camera), jnp.asarray(e_cam, jnp.float32))
+    return _repulsive(jnp.asarray(depth, jnp.float32), jnp.asarray(target_mask, bool), jnp.asarray(found, bool),
+                      pick(_Ellipsoid, params), pick(_Pinhole, camera), jnp.asarray(e_cam, jnp.float32))
 
 
 def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):

@@ -70,7 +70,10 @@ def sanitize_observation(obs: Observation, state: PlannerState, robot: RobotPara
                          camera: CameraParams) -> tuple[Observation, jnp.ndarray]:
     """Observation with every non-finite input replaced by a safe value, and the flag () bool."""
     depth = jnp.asarray(obs.depth, jnp.float32)
-    bad_depth = ~jnp.all(jnp.isfinite(depth))     # flagged; the pixels stay (see the module docstring)
+    # flagged, the pixels stay (see the module docstring). One plain sum over the image, the cheapest
+    # pass XLA's CPU backend has: any NaN or inf makes it non-finite (so does a sum past float32's range,
+    # depths of ~1e33 m, which is garbage too)
+    bad_depth = ~jnp.isfinite(jnp.sum(depth))
     q = jnp.asarray(obs.q, jnp.float32)
     q = jnp.where(jnp.isfinite(q), q, robot.q_home)
     t_prev = jnp.where(jnp.isfinite(state.pivot.t), state.pivot.t, 0.0)
@@ -113,8 +116,8 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
 
     v_attf, s_attf, att = attractive_vector(target, robot.e_cam, r_wrist, e_r, t, state.att, params, camera)
     # repulsion excludes the mask of a found target only; the escape and the grasp point use the mask
-    # only for a found target (the raw mask there: no gated image materialised for their lax.conds)
-    v_rep_cam, d_min, n_px = repulsive_vector(obs.depth, target.mask & target.found, params, camera, robot.e_cam)
+    # only for a found target (the raw mask and ``found`` passed: no gated mask image is materialised)
+    v_rep_cam, d_min, n_px = repulsive_vector(obs.depth, target.mask, params, camera, robot.e_cam, target.found)
     v_repf, piv = pivot(r_wrist @ v_rep_cam, t, state.pivot, params)
     esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera)
     dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, q, t, obs.p_ext, obs.has_p_ext,

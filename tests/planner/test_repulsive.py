@@ -256,6 +256,32 @@ def test_vmap_takes_the_dense_pass_and_one_call_the_culled_one():
     assert "while" not in many and "custom_vmap" not in many
 
 
+@pytest.mark.parametrize("camera", [CAM_RAND, CAM_VGA_Q], ids=["80x60", "320x240"])
+def test_found_gates_the_target_mask(camera):
+    """``found`` False: the mask is not excluded (a lost target's stale mask must not hide obstacles);
+    True: it is. The one call (culled) and the vmapped call (dense) both, against the reference."""
+    rng = np.random.default_rng(5)
+    params = PlannerParams()
+    h, w = camera.height, camera.width
+    depth = rng.uniform(0.6, 1.2, (h, w)).astype(np.float32)
+    depth[h // 4:3 * h // 4, w // 4:3 * w // 4] = 0.2                # a near block in front of E
+    depth[rng.random((h, w)) < 0.03] = np.nan
+    e = np.array([0.0, 0.0, 0.15], np.float32)
+    mask = np.zeros(depth.shape, bool)
+    mask[h // 4:h // 2, w // 4:3 * w // 4] = True                    # the block's upper half under the mask
+    for found, ref_mask in ((True, mask), (False, np.zeros_like(mask))):
+        v_ref, d_ref, n_ref = ref.repulsive_vector(depth, ref_mask, params, camera, e)
+        one = jax.jit(rep.repulsive_vector)(jnp.asarray(depth), jnp.asarray(mask), params, camera, jnp.asarray(e),
+                                            jnp.asarray(found))
+        many = jax.jit(jax.vmap(rep.repulsive_vector, in_axes=(0, 0, None, None, None, 0)))(
+            jnp.asarray(depth)[None], jnp.asarray(mask)[None], params, camera, jnp.asarray(e), jnp.asarray([found]))
+        for v, d_min, n in (one, tuple(x[0] for x in many)):
+            assert int(n) == n_ref
+            np.testing.assert_allclose(np.asarray(v), v_ref, rtol=1e-4, atol=1e-6 * max(np.linalg.norm(v_ref), 1e-3))
+            assert float(d_min) == pytest.approx(d_ref, rel=1e-5)
+    assert ref.repulsive_vector(depth, mask, params, camera, e)[2] < n_ref      # the mask did hide points
+
+
 # ------------------------------------------------------------------------------------------ pivot
 
 def _state(v_prev, t_prev=0.0, valid=True):

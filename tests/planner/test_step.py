@@ -167,6 +167,26 @@ def test_state_out_has_the_types_of_state_in(robot):
         assert (a.shape, a.dtype, a.weak_type) == (b.shape, b.dtype, b.weak_type)
 
 
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, None, 1e30], ids=["nan", "inf", "-inf", "clean", "huge"])
+def test_one_non_finite_depth_pixel_is_flagged_and_changes_nothing_else(robot, step, bad):
+    """A single NaN or +-inf pixel sets ``info.sanitized`` (and is an invalid pixel like 0: the command
+    equals that of the frame with 0 there); a clean frame, or one with huge finite (invalid) depths, does
+    not set it."""
+    obs = frame(robot, obstacle=(5, 20, 20, 40, 0.25))
+    s0 = init_state(robot)
+    depth = np.asarray(obs.depth).copy()
+    depth[25, 10] = 0.0
+    _, cmd0, info0 = step(s0, replace(obs, depth=jnp.asarray(depth)), PARAMS)
+    if bad is not None:
+        depth[25, 10] = bad
+        if bad == 1e30:
+            depth[0, :] = bad
+    _, cmd, info = step(s0, replace(obs, depth=jnp.asarray(depth)), PARAMS)
+    assert bool(info.sanitized) == (bad is not None and not np.isfinite(bad))
+    assert not bool(info0.sanitized)
+    np.testing.assert_allclose(np.asarray(cmd.qdot), np.asarray(cmd0.qdot), rtol=1e-5, atol=1e-7)
+
+
 # ----------------------------------------------------------------------------- fuzzing
 
 @st.composite
