@@ -8,7 +8,8 @@ sends the newest stored command to the actuators, which hold it until the next e
 both fall on the same instant the planner goes first. Ticks missed because the loop ran late are
 skipped (and counted), never bunched up.
 
-Before the robot moves, ``plan_step`` is jitted and compiled by a warm-up call on an observation of
+Before the robot moves, ``plan_step`` is jitted (``ariojax.planner.packed.single_step``: the session's
+configuration bound, inputs and outputs packed) and compiled by a warm-up call on an observation of
 the session's exact shapes and dtypes (:func:`compile_step`), and the robot is stopped.
 
 Watchdog (:mod:`hw.watchdog`): a stale frame, a frozen camera, a non-finite value in the inputs or
@@ -26,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import signal
 import threading
 import time
@@ -38,7 +38,8 @@ import jax
 import numpy as np
 
 from ariojax.params import CameraParams, PlannerParams, RobotParams
-from ariojax.planner.step import init_state, plan_step
+from ariojax.planner.packed import single_step
+from ariojax.planner.step import init_state
 from ariojax.planner.types import Command, Mode, Observation, StepInfo, TargetObs
 from hw import log as hwlog
 from hw import watchdog as wd
@@ -101,33 +102,46 @@ def make_observation_np(depth: np.ndarray, target: TargetObs, q, t: float, p_ext
                        has_p_ext=np.bool_(has))
 
 
-@functools.lru_cache(maxsize=None)
-def jitted_plan_step() -> Callable:
-    """``jax.jit(plan_step)`` over (state, obs, params, robot, camera), one per process: sessions of the
-    same shapes share its compilation (and JAX's persistent cache, when enabled, across processes)."""
-    return jax.jit(plan_step)
+def _config_key(params: PlannerParams, robot: RobotParams, camera: CameraParams) -> tuple:
+    """A hashable digest of a session's configuration: the tree structures and every leaf's bytes."""
+    key = []
+    for tree in (params, robot, camera):
+        leaves, treedef = jax.tree.flatten(tree)
+        key.append(str(treedef))
+        key.extend((np.asarray(x).dtype.str, np.shape(x), np.asarray(x).tobytes()) for x in leaves)
+    return tuple(key)
+
+
+_SESSION_STEPS: dict[tuple, Callable] = {}   # per process: sessions of one configuration share a compiled step
+
+
+def session_step(params: PlannerParams, robot: RobotParams, camera: CameraParams) -> Callable:
+    """``ariojax.planner.packed.single_step`` for this configuration (the robot's call of plan_step: the
+    configuration bound, the I/O packed); one per configuration and process, so that sessions of the same
+    configuration share its compilation (and JAX's persistent cache, when enabled, across processes)."""
+    key = _config_key(params, robot, camera)
+    if key not in _SESSION_STEPS:
+        _SESSION_STEPS[key] = single_step(params, robot, camera)
+    return _SESSION_STEPS[key]
 
 
 def compile_step(params: PlannerParams, robot: RobotParams, camera: CameraParams
                  ) -> tuple[Callable, float]:
-    """The session's step ``(state, obs) -> (state, Command, StepInfo)``, compiled by warm-up calls on an
-    observation of the session's exact shapes and dtypes -> (step, seconds the warm-up took)."""
-    jitted = jitted_plan_step()
-
-    def step(state, obs):
-        return jitted(state, obs, params, robot, camera)
+    """The session's step ``(state, obs) -> (state, Command, StepInfo)`` (NumPy leaves), compiled by warm-up
+    calls on an observation of the session's exact shapes and dtypes -> (step, seconds the warm-up took)."""
+    step = session_step(params, robot, camera)
     obs = make_observation_np(np.zeros((camera.height, camera.width), np.float32), not_found(camera),
                               np.asarray(robot.q_home, np.float64), 0.0, None)
     t = time.perf_counter()
-    jax.block_until_ready(step(init_state(robot), obs))
+    step(init_state(robot), obs)
     obs = dataclasses.replace(obs, has_p_ext=np.bool_(True))
-    jax.block_until_ready(step(init_state(robot), obs))
+    step(init_state(robot), obs)
     return step, time.perf_counter() - t
 
 
 def compiled_variants() -> int:
-    """How many compiled variants the shared jitted plan_step holds (tests: a session adds none)."""
-    return jitted_plan_step()._cache_size()
+    """How many compiled variants the process's session steps hold (tests: a session adds none)."""
+    return sum(step.jitted._cache_size() for step in _SESSION_STEPS.values())
 
 
 def command_np(cmd: Command) -> dict:
