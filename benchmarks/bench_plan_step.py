@@ -1,7 +1,15 @@
 """Benchmark: jitted plan_step vs the NumPy reference plan_step, single calls on the CPU.
 
-Prints one JSON object a line (DESIGN.md section 6 keys): bench, device, resolution, case, median_ms
-(>= 200 jitted single calls, each ``block_until_ready``), reference_median_ms (the NumPy reference
+Prints one JSON object a line (DESIGN.md section 6 keys) per resolution, case and ``call``:
+
+- ``call: jit``: ``jax.jit(plan_step)`` with its pytrees in and out and PlannerParams as arguments
+  (what a user who jits plan_step gets, e.g. to change parameters between calls);
+- ``call: single_step``: the robot loop's call (``hw.loop.compile_step``, i.e.
+  ``ariojax.planner.packed.single_step``): configuration bound, NumPy observation in, NumPy trees out,
+  the state threaded from call to call.
+
+Keys: bench, device, resolution, case, call, median_ms
+(>= 200 single calls, each complete: ``block_until_ready`` or NumPy out), reference_median_ms (the NumPy reference
 plan_step on the same inputs, same run, its calls interleaved with the jitted ones so that both see
 the same machine load), speedup_vs_reference, compile_s, threads, load_avg_1m. PlannerParams are
 passed with array leaves (Python-float leaves would be converted on every call).
@@ -107,15 +115,50 @@ def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, 
         ref_t.append(time.perf_counter() - t0)
     jit, ref = _summary(jit_t), _summary(ref_t)
     _, cmd, info = step(state, obs, params)
-    rows = [emit(bench="plan_step", device=device_name(), resolution=f"{width}x{height}", case=case, batch=1,
-                 median_ms=jit["median_ms"], p10_ms=jit["p10_ms"], p90_ms=jit["p90_ms"],
+    common = dict(bench="plan_step", device=device_name(), resolution=f"{width}x{height}", case=case, batch=1)
+    rows = [emit(**common, call="jit", median_ms=jit["median_ms"], p10_ms=jit["p10_ms"], p90_ms=jit["p90_ms"],
                  reference_median_ms=ref["median_ms"], speedup_vs_reference=ref["median_ms"] / jit["median_ms"],
                  compile_s=compiled["compile_s"], threads=threads, n_calls=jit["n_calls"], n_ref_calls=ref["n_calls"],
                  load_avg_1m=os.getloadavg()[0], mode=int(cmd.mode),
                  local_minimum=bool(info.local_minimum), n_obstacle_px=int(info.n_obstacle_px))]
+    rows.append(_bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, n_ref, threads, cmd))
     if parts:
         rows += _bench_parts(width, height, case, robot, params, cam, state, obs, n)
     return rows
+
+
+def _bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, n_ref, threads, cmd_jit) -> dict:
+    """The robot loop's call (``hw.loop.compile_step``: ``ariojax.planner.packed.single_step``), NumPy
+    observation in, NumPy trees out, its state threaded from call to call as the loop does (the same
+    frame each time), interleaved with the reference as above."""
+    import numpy as np
+
+    from ariojax.planner.packed import single_step
+    from ariojax.reference.step import plan_step as ref_plan_step
+
+    step = single_step(np_params, robot, cam)
+    t0 = time.perf_counter()
+    state, cmd, _ = step(np_state, np_obs)
+    compile_s = time.perf_counter() - t0
+    assert int(cmd.mode) == int(cmd_jit.mode) and np.allclose(cmd.qdot, np.asarray(cmd_jit.qdot), atol=1e-5)
+    for _ in range(20):
+        state, _, _ = step(state, np_obs)
+    per_round = max(1, n // max(1, n_ref))
+    one_t, ref_t = [], []
+    for _ in range(max(1, n_ref)):
+        for _ in range(per_round):
+            t0 = time.perf_counter()
+            state, cmd, info = step(state, np_obs)
+            one_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
+        ref_t.append(time.perf_counter() - t0)
+    one, ref = _summary(one_t), _summary(ref_t)
+    return emit(**common, call="single_step", median_ms=one["median_ms"], p10_ms=one["p10_ms"],
+                p90_ms=one["p90_ms"], reference_median_ms=ref["median_ms"],
+                speedup_vs_reference=ref["median_ms"] / one["median_ms"], compile_s=compile_s, threads=threads,
+                n_calls=one["n_calls"], n_ref_calls=ref["n_calls"], load_avg_1m=os.getloadavg()[0],
+                mode=int(cmd.mode), local_minimum=bool(info.local_minimum), n_obstacle_px=int(info.n_obstacle_px))
 
 
 def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list[dict]:
