@@ -135,3 +135,16 @@ def test_bench_repulsive_rows_per_frame():
         assert r["n_obstacle_px"] > 0
     assert 0 < by_frame["standard"]["near_tile_fraction"] < 1
     assert by_frame["all_near"]["near_tile_fraction"] == 1.0
+
+
+def test_bench_plan_step_rows_per_call():
+    """bench_plan_step.py at 40x30: a ``jit`` row and the robot loop's ``single_step`` row, with the
+    section 6 keys; the script asserts that both calls give the same command."""
+    rows = _run("bench_plan_step.py", "--resolutions", "40x30", "--cases", "approach", "--n", "200",
+                "--n-ref", "3", timeout=600)
+    assert [r["call"] for r in rows] == ["jit", "single_step"]
+    for r in rows:
+        assert r["bench"] == "plan_step" and r["resolution"] == "40x30" and r["case"] == "approach"
+        assert r["median_ms"] > 0 and r["reference_median_ms"] > 0 and r["threads"] == 1
+        assert r["speedup_vs_reference"] == pytest.approx(r["reference_median_ms"] / r["median_ms"], rel=1e-2)
+    assert rows[0]["mode"] == rows[1]["mode"]
