@@ -17,7 +17,7 @@ from ariojax.planner.types import Mode
 from ariojax.reference import step as ref
 from ariojax.robot import load_robot_params
 
-from tests.planner.test_step import frame
+from test_step import frame  # tests/planner is on sys.path (pytest rootdir-relative import)
 
 CAM = camera_params(80, 60)
 PARAMS = PlannerParams()
