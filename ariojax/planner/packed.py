@@ -51,8 +51,8 @@ class Layout:
     slots: tuple[tuple[int, int, int, tuple[int, ...]], ...]
     sizes: tuple[int, ...]
     skip: tuple[int, ...] = ()
-    shapes: list = dataclasses.field(default_factory=list)     # per leaf, None for a skipped one
-    groups: tuple[tuple[int, ...], ...] = ()                     # per group, its leaves' indices in order
+    shapes: tuple[tuple[int, ...], ...] = ()
+    groups: tuple[tuple[int, ...], ...] = ()
 
 
 def _path_name(path) -> str:
@@ -81,7 +81,7 @@ def layout_of(tree, skip: tuple[str, ...] = ()) -> Layout:
         size = int(np.prod(shape, dtype=np.int64))
         slots.append((g, sizes[g], sizes[g] + size, shape))
         sizes[g] += size
-    shapes = [_shape(leaf) if slot is None else slot[3] for (_, leaf), slot in zip(flat, slots)]
+    shapes = tuple(_shape(leaf) if slot is None else slot[3] for (_, leaf), slot in zip(flat, slots))
     groups = tuple(tuple(i for i, slot in enumerate(slots) if slot is not None and slot[0] == g)
                    for g in range(len(dtypes)))
     return Layout(treedef, tuple(names), tuple(dtypes), tuple(slots), tuple(sizes), tuple(skipped), shapes, groups)
@@ -95,8 +95,11 @@ def _shape(x) -> tuple[int, ...]:
 def pack_np(tree, layout: Layout, what: str = "tree") -> tuple[np.ndarray, ...]:
     """Host side: the tree's leaves (but ``skip``) cast into one array per dtype group; a leaf of the
     wrong shape is a ValueError naming it (``what.name``)."""
-    leaves = layout.treedef.flatten_up_to(tree)
-    shapes = [_shape(x) for x in leaves]
+    try:
+        leaves = layout.treedef.flatten_up_to(tree)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{what}: not of the structure {layout.treedef} ({e})") from None
+    shapes = tuple([_shape(x) for x in leaves])
     if shapes != layout.shapes:
         for name, got, want in zip(layout.names, shapes, layout.shapes):
             if got != want:

@@ -153,6 +153,12 @@ def test_a_wrong_shape_is_a_value_error_naming_the_field(robot, single, field, b
         single(init_state(robot), obs)
 
 
+def test_a_missing_field_is_a_value_error(robot, single):
+    obs = replace(_np(frame(robot)), p_ext=None)
+    with pytest.raises(ValueError, match=r"^obs: not of the structure"):
+        single(init_state(robot), obs)
+
+
 def test_a_wrong_state_shape_is_named(robot, single):
     s = init_state(robot)
     s = replace(s, att=replace(s.att, s_att=np.zeros(5, np.float32)))
