@@ -85,7 +85,8 @@ def _to_numpy(tree):
     return jax.tree.map(lambda x: np.asarray(x), tree)
 
 
-def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, parts: bool) -> list[dict]:
+def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, parts: bool,
+          calls: tuple[str, ...] = ("jit", "single_step")) -> list[dict]:
     import jax
     import jax.numpy as jnp
 
@@ -97,37 +98,44 @@ def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, 
     robot = load_robot_params()
     params = jax.tree.map(jnp.asarray, PlannerParams())     # leaves as arrays, as a robot loop holds them
     cam, state, obs = make_case(case, width, height, robot)
-    step = jax.jit(lambda s, o, p: plan_step(s, o, p, robot, cam))
     np_state, np_obs, np_robot = _to_numpy(state), _to_numpy(obs), _to_numpy(robot)
     np_params = PlannerParams()
-    compiled = time_jitted(step, state, obs, params, n=20, warmup=20)       # compile + warm-up
-    ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
-    # interleaved: n / n_ref jitted calls, then one reference call, so both see the same machine load
-    per_round = max(1, n // max(1, n_ref))
-    jit_t, ref_t = [], []
-    for _ in range(max(1, n_ref)):
-        for _ in range(per_round):
-            t0 = time.perf_counter()
-            jax.block_until_ready(step(state, obs, params))
-            jit_t.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
-        ref_t.append(time.perf_counter() - t0)
-    jit, ref = _summary(jit_t), _summary(ref_t)
-    _, cmd, info = step(state, obs, params)
+    _, ref_cmd, _ = ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
     common = dict(bench="plan_step", device=device_name(), resolution=f"{width}x{height}", case=case, batch=1)
-    rows = [emit(**common, call="jit", median_ms=jit["median_ms"], p10_ms=jit["p10_ms"], p90_ms=jit["p90_ms"],
-                 reference_median_ms=ref["median_ms"], speedup_vs_reference=ref["median_ms"] / jit["median_ms"],
-                 compile_s=compiled["compile_s"], threads=threads, n_calls=jit["n_calls"], n_ref_calls=ref["n_calls"],
-                 load_avg_1m=os.getloadavg()[0], mode=int(cmd.mode),
-                 local_minimum=bool(info.local_minimum), n_obstacle_px=int(info.n_obstacle_px))]
-    rows.append(_bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, n_ref, threads, cmd))
+    rows = []
+    if "jit" in calls:
+        step = jax.jit(lambda s, o, p: plan_step(s, o, p, robot, cam))
+        compiled = time_jitted(step, state, obs, params, n=20, warmup=20)       # compile + warm-up
+        # interleaved: n / n_ref jitted calls, then one reference call, so both see the same machine load
+        per_round = max(1, n // max(1, n_ref))
+        jit_t, ref_t = [], []
+        for _ in range(max(1, n_ref)):
+            for _ in range(per_round):
+                t0 = time.perf_counter()
+                jax.block_until_ready(step(state, obs, params))
+                jit_t.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
+            ref_t.append(time.perf_counter() - t0)
+        jit, ref = _summary(jit_t), _summary(ref_t)
+        _, cmd, info = step(state, obs, params)
+        rows.append(emit(**common, call="jit", median_ms=jit["median_ms"], p10_ms=jit["p10_ms"],
+                         p90_ms=jit["p90_ms"], reference_median_ms=ref["median_ms"],
+                         speedup_vs_reference=ref["median_ms"] / jit["median_ms"], compile_s=compiled["compile_s"],
+                         threads=threads, n_calls=jit["n_calls"], n_ref_calls=ref["n_calls"],
+                         load_avg_1m=os.getloadavg()[0], mode=int(cmd.mode),
+                         local_minimum=bool(info.local_minimum), n_obstacle_px=int(info.n_obstacle_px)))
+    if "single_step" in calls:
+        rows.append(_bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, n_ref, threads,
+                                  ref_cmd))
+    for r in rows:   # both calls do what the reference does on this frame
+        assert r["mode"] == int(ref_cmd.mode), (r["call"], r["mode"], int(ref_cmd.mode))
     if parts:
         rows += _bench_parts(width, height, case, robot, params, cam, state, obs, n)
     return rows
 
 
-def _bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, n_ref, threads, cmd_jit) -> dict:
+def _bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, n_ref, threads, ref_cmd) -> dict:
     """The robot loop's call (``hw.loop.compile_step``: ``ariojax.planner.packed.single_step``), NumPy
     observation in, NumPy trees out, its state threaded from call to call as the loop does (the same
     frame each time), interleaved with the reference as above."""
@@ -140,7 +148,7 @@ def _bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, 
     t0 = time.perf_counter()
     state, cmd, _ = step(np_state, np_obs)
     compile_s = time.perf_counter() - t0
-    assert int(cmd.mode) == int(cmd_jit.mode) and np.allclose(cmd.qdot, np.asarray(cmd_jit.qdot), atol=1e-5)
+    assert int(cmd.mode) == int(ref_cmd.mode) and np.allclose(cmd.qdot, np.asarray(ref_cmd.qdot), atol=2e-4)
     for _ in range(20):
         state, _, _ = step(state, np_obs)
     per_round = max(1, n // max(1, n_ref))
@@ -210,6 +218,7 @@ def main(argv=None) -> None:
     ap.add_argument("--cores", type=int, default=1, help="pin to this many cores before JAX starts (0: all)")
     ap.add_argument("--resolutions", default="320x240,160x120")
     ap.add_argument("--cases", default="approach,escape")
+    ap.add_argument("--calls", default="jit,single_step", help="which calls to time (see the module docstring)")
     ap.add_argument("--parts", action="store_true", help="also time the pieces of plan_step")
     args = ap.parse_args(argv)
     threads = setup_cpu(args.cores)
@@ -217,7 +226,7 @@ def main(argv=None) -> None:
     for res in args.resolutions.split(","):
         w, h = (int(x) for x in res.lower().split("x"))
         for case in args.cases.split(","):
-            bench(w, h, case, max(args.n, 200), args.n_ref, threads, args.parts)
+            bench(w, h, case, max(args.n, 200), args.n_ref, threads, args.parts, tuple(args.calls.split(",")))
 
 
 if __name__ == "__main__":

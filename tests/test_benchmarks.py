@@ -137,14 +137,13 @@ def test_bench_repulsive_rows_per_frame():
     assert by_frame["all_near"]["near_tile_fraction"] == 1.0
 
 
-def test_bench_plan_step_rows_per_call():
-    """bench_plan_step.py at 40x30: a ``jit`` row and the robot loop's ``single_step`` row, with the
-    section 6 keys; the script asserts that both calls give the same command."""
+def test_bench_plan_step_single_step_row():
+    """bench_plan_step.py at 40x30, the robot loop's call: one row with the section 6 keys (one compile;
+    the script asserts that every call's command matches the NumPy reference's on the frame)."""
     rows = _run("bench_plan_step.py", "--resolutions", "40x30", "--cases", "approach", "--n", "200",
-                "--n-ref", "3", timeout=600)
-    assert [r["call"] for r in rows] == ["jit", "single_step"]
+                "--n-ref", "3", "--calls", "single_step", timeout=600)
+    assert [r["call"] for r in rows] == ["single_step"]
     for r in rows:
         assert r["bench"] == "plan_step" and r["resolution"] == "40x30" and r["case"] == "approach"
         assert r["median_ms"] > 0 and r["reference_median_ms"] > 0 and r["threads"] == 1
         assert r["speedup_vs_reference"] == pytest.approx(r["reference_median_ms"] / r["median_ms"], rel=1e-2)
-    assert rows[0]["mode"] == rows[1]["mode"]

@@ -53,10 +53,10 @@ def _assert_trees_close(got, want, atol=1e-5):
             np.testing.assert_array_equal(g, w)
 
 
-def test_pack_unpack_round_trips_exactly(robot):
+def test_pack_unpack_round_trips_exactly(robot, jitted):
     """init_state and a plan_step result: unpack(pack(x)) == x bit for bit; the jnp packing inside jit
     gives the same arrays as the host packing; NumPy views come back, no copies."""
-    s, cmd, info = jax.jit(lambda s, o: plan_step(s, o, PARAMS, robot, CAM))(init_state(robot), frame(robot))
+    s, cmd, info = jitted(init_state(robot), frame(robot))
     for tree in (init_state(robot), (s, cmd, info)):
         lay = pk.layout_of(tree)
         host = pk.pack_np(tree, lay)
@@ -153,10 +153,12 @@ def test_a_wrong_shape_is_a_value_error_naming_the_field(robot, single, field, b
         single(init_state(robot), obs)
 
 
-def test_a_missing_field_is_a_value_error(robot, single):
+def test_a_missing_field_or_a_foreign_tree_is_a_value_error(robot, single):
     obs = replace(_np(frame(robot)), p_ext=None)
-    with pytest.raises(ValueError, match=r"^obs: not of the structure"):
+    with pytest.raises(ValueError, match=r"^obs\.p_ext: expected shape \(6,\), got \(\)"):
         single(init_state(robot), obs)
+    with pytest.raises(ValueError, match=r"^state: not of the structure"):
+        single({"mode": 0}, _np(frame(robot)))
 
 
 def test_a_wrong_state_shape_is_named(robot, single):
