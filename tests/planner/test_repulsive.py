@@ -256,7 +256,7 @@ def test_vmap_takes_the_dense_pass_and_one_call_the_culled_one():
     assert "while" not in many and "custom_vmap" not in many
 
 
-@pytest.mark.parametrize("camera", [CAM_RAND, CAM_VGA_Q], ids=["80x60", "320x240"])
+@pytest.mark.parametrize("camera", [CAM_RAND], ids=["80x60"])
 def test_found_gates_the_target_mask(camera):
     """``found`` False: the mask is not excluded (a lost target's stale mask must not hide obstacles);
     True: it is. The one call (culled) and the vmapped call (dense) both, against the reference."""

@@ -50,7 +50,16 @@ def test_max_geom_pairs_limits_the_contacts_and_keeps_a_penetrating_one():
     pairs, qacc = _mjx_contacts(lean)
     assert pairs == every
     np.testing.assert_allclose(qacc, d.qacc, rtol=1e-4, atol=1e-3)
-    # the limit is not exact by construction: with k = 1 one finger's contact is dropped
+
+
+@pytest.mark.slow  # one more MJX compile (~25 s on CI); it documents a limit, the test above the feature
+def test_max_geom_pairs_one_drops_a_finger_contact():
+    """The limit is not exact by construction: with k = 1 one finger's contact is dropped."""
+    full = build_world(SceneSpec())
+    d = _touching_c(full)
+    mujoco.mj_forward(full.mj_model, d)
+    c = d.contact
+    every = {(int(c.geom1[k]), int(c.geom2[k])) for k in range(d.ncon) if c.dist[k] < 0}
     pairs1, qacc1 = _mjx_contacts(build_world(SceneSpec(max_geom_pairs=1)))
     assert len(pairs1) == 1 and pairs1 < every
     assert not np.allclose(qacc1, d.qacc, rtol=1e-4, atol=1e-3)
