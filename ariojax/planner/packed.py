@@ -161,17 +161,17 @@ def single_step(params: PlannerParams, robot: RobotParams, camera: CameraParams)
 
     jitted = jax.jit(packed)
     cut = _state_cut(out_layout, state_layout)
-    last: dict[str, Any] = {"state": None, "arrays": None}
+    last: list = [(None, None)]   # (the state returned last, its packed arrays): one slot, swapped whole
 
     def step(state, obs: Observation):
         o_arrays = pack_np(obs, obs_layout, "obs")          # checks every shape, the images' too
-        s_arrays = last["arrays"] if state is last["state"] else pack_np(state, state_layout, "state")
+        prev_state, prev_arrays = last[0]
+        s_arrays = prev_arrays if state is prev_state else pack_np(state, state_layout, "state")
         depth, mask = np.asarray(obs.depth, np.float32), np.asarray(obs.target.mask, bool)
         host = tuple(np.asarray(a) for a in jitted(s_arrays, depth, mask, o_arrays))
         new_state, command, info = unpack(host, out_layout)
-        last["state"] = new_state
-        last["arrays"] = (tuple(host[g][:n] for g, n in cut) if cut is not None
-                          else pack_np(new_state, state_layout, "state"))
+        last[0] = (new_state, tuple(host[g][:n] for g, n in cut) if cut is not None
+                   else pack_np(new_state, state_layout, "state"))
         return new_state, command, info
 
     step.jitted = jitted
