@@ -35,7 +35,10 @@ def single(robot):
 
 @pytest.fixture(scope="module")
 def jitted(robot):
-    return jax.jit(lambda s, o: plan_step(s, o, PARAMS, robot, CAM))
+    """jax.jit(plan_step), params as arguments and the camera from the depth's shape (= CAM): the very
+    program test_step.py compiles, so JAX's persistent cache compiles it once for both modules."""
+    step = jax.jit(lambda s, o, p: plan_step(s, o, p, robot))
+    return lambda s, o: step(s, o, PARAMS)
 
 
 def _np(tree):
