@@ -103,31 +103,15 @@ def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, 
     _, ref_cmd, _ = ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
     common = dict(bench="plan_step", device=device_name(), resolution=f"{width}x{height}", case=case, batch=1)
     rows = []
+    reference = lambda: ref_plan_step(np_state, np_obs, np_params, np_robot, cam)  # noqa: E731
     if "jit" in calls:
         step = jax.jit(lambda s, o, p: plan_step(s, o, p, robot, cam))
         compiled = time_jitted(step, state, obs, params, n=20, warmup=20)       # compile + warm-up
-        # interleaved: n / n_ref jitted calls, then one reference call, so both see the same machine load
-        per_round = max(1, n // max(1, n_ref))
-        jit_t, ref_t = [], []
-        for _ in range(max(1, n_ref)):
-            for _ in range(per_round):
-                t0 = time.perf_counter()
-                jax.block_until_ready(step(state, obs, params))
-                jit_t.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
-            ref_t.append(time.perf_counter() - t0)
-        jit, ref = _summary(jit_t), _summary(ref_t)
-        _, cmd, info = step(state, obs, params)
-        rows.append(emit(**common, call="jit", median_ms=jit["median_ms"], p10_ms=jit["p10_ms"],
-                         p90_ms=jit["p90_ms"], reference_median_ms=ref["median_ms"],
-                         speedup_vs_reference=ref["median_ms"] / jit["median_ms"], compile_s=compiled["compile_s"],
-                         threads=threads, n_calls=jit["n_calls"], n_ref_calls=ref["n_calls"],
-                         load_avg_1m=os.getloadavg()[0], mode=int(cmd.mode),
-                         local_minimum=bool(info.local_minimum), n_obstacle_px=int(info.n_obstacle_px)))
+        call = lambda: jax.block_until_ready(step(state, obs, params))[1:]      # noqa: E731
+        rows.append(_timed_row(common, "jit", call, reference, n, n_ref, compiled["compile_s"], threads))
     if "single_step" in calls:
-        rows.append(_bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, n_ref, threads,
-                                  ref_cmd))
+        call, compile_s = _single_call(robot, cam, np_state, np_obs, np_params, ref_cmd)
+        rows.append(_timed_row(common, "single_step", call, reference, n, n_ref, compile_s, threads))
     for r in rows:   # both calls do what the reference does on this frame
         assert r["mode"] == int(ref_cmd.mode), (r["call"], r["mode"], int(ref_cmd.mode))
     if parts:
@@ -135,38 +119,48 @@ def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, 
     return rows
 
 
-def _bench_single(common, robot, cam, np_state, np_obs, np_params, np_robot, n, n_ref, threads, ref_cmd) -> dict:
-    """The robot loop's call (``hw.loop.compile_step``: ``ariojax.planner.packed.single_step``), NumPy
-    observation in, NumPy trees out, its state threaded from call to call as the loop does (the same
-    frame each time), interleaved with the reference as above."""
+def _single_call(robot, cam, np_state, np_obs, np_params, ref_cmd):
+    """(call, compile_s) of the robot loop's call (``hw.loop.compile_step``:
+    ``ariojax.planner.packed.single_step``): NumPy observation in, NumPy trees out, its state threaded
+    from call to call as the loop does (the same frame each time); checked against the reference."""
     import numpy as np
 
     from ariojax.planner.packed import single_step
-    from ariojax.reference.step import plan_step as ref_plan_step
 
     step = single_step(np_params, robot, cam)
     t0 = time.perf_counter()
     state, cmd, _ = step(np_state, np_obs)
     compile_s = time.perf_counter() - t0
     assert int(cmd.mode) == int(ref_cmd.mode) and np.allclose(cmd.qdot, np.asarray(ref_cmd.qdot), atol=2e-4)
+    held = [state]
+
+    def call():
+        held[0], cmd, info = step(held[0], np_obs)
+        return cmd, info
     for _ in range(20):
-        state, _, _ = step(state, np_obs)
+        call()
+    return call, compile_s
+
+
+def _timed_row(common, name, call, reference, n, n_ref, compile_s, threads) -> dict:
+    """One JSON row: ``call()`` (complete on return, -> (Command, StepInfo)) timed interleaved with the
+    NumPy ``reference()``: n / n_ref calls, then one reference call, so both see the same machine load."""
     per_round = max(1, n // max(1, n_ref))
-    one_t, ref_t = [], []
+    call_t, ref_t = [], []
     for _ in range(max(1, n_ref)):
         for _ in range(per_round):
             t0 = time.perf_counter()
-            state, cmd, info = step(state, np_obs)
-            one_t.append(time.perf_counter() - t0)
+            cmd, info = call()
+            call_t.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        ref_plan_step(np_state, np_obs, np_params, np_robot, cam)
+        reference()
         ref_t.append(time.perf_counter() - t0)
-    one, ref = _summary(one_t), _summary(ref_t)
-    return emit(**common, call="single_step", median_ms=one["median_ms"], p10_ms=one["p10_ms"],
-                p90_ms=one["p90_ms"], reference_median_ms=ref["median_ms"],
-                speedup_vs_reference=ref["median_ms"] / one["median_ms"], compile_s=compile_s, threads=threads,
-                n_calls=one["n_calls"], n_ref_calls=ref["n_calls"], load_avg_1m=os.getloadavg()[0],
-                mode=int(cmd.mode), local_minimum=bool(info.local_minimum), n_obstacle_px=int(info.n_obstacle_px))
+    one, ref = _summary(call_t), _summary(ref_t)
+    return emit(**common, call=name, median_ms=one["median_ms"], p10_ms=one["p10_ms"], p90_ms=one["p90_ms"],
+                reference_median_ms=ref["median_ms"], speedup_vs_reference=ref["median_ms"] / one["median_ms"],
+                compile_s=compile_s, threads=threads, n_calls=one["n_calls"], n_ref_calls=ref["n_calls"],
+                load_avg_1m=os.getloadavg()[0], mode=int(cmd.mode), local_minimum=bool(info.local_minimum),
+                n_obstacle_px=int(info.n_obstacle_px))
 
 
 def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list[dict]:

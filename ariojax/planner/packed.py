@@ -33,7 +33,7 @@ import numpy as np
 
 from ariojax.params import CameraParams, PlannerParams, RobotParams
 from ariojax.planner.step import init_state, plan_step
-from ariojax.planner.types import Observation, TargetObs
+from ariojax.planner.types import Observation, empty_target, make_observation
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,17 +42,15 @@ class Layout:
 
     treedef: the tree's structure; names (n,) the leaves' paths ('att.s_att'); dtypes (g,) the groups'
     NumPy dtypes in packing order; slots (n,) (group, start, stop, shape) per leaf (None: skipped);
-    sizes (g,) the length of each packed array; skip: leaf indices left out of the packing (passed on
-    their own); shapes (n,) the leaves' shapes; groups (g,) each group's leaf indices in order.
+    sizes (g,) the length of each packed array; shapes (n,) the leaves' shapes (a skipped leaf's too:
+    it is passed on its own, and checked).
     """
     treedef: Any
     names: tuple[str, ...]
     dtypes: tuple[np.dtype, ...]
     slots: tuple[tuple[int, int, int, tuple[int, ...]], ...]
     sizes: tuple[int, ...]
-    skip: tuple[int, ...] = ()
-    shapes: tuple[tuple[int, ...], ...] = ()
-    groups: tuple[tuple[int, ...], ...] = ()
+    shapes: tuple[tuple[int, ...], ...]
 
 
 def _path_name(path) -> str:
@@ -65,11 +63,10 @@ def layout_of(tree, skip: tuple[str, ...] = ()) -> Layout:
     flat, treedef = jax.tree_util.tree_flatten_with_path(tree)
     dtypes: list[np.dtype] = []
     sizes: list[int] = []
-    names, slots, skipped = [], [], []
-    for i, (path, leaf) in enumerate(flat):
+    names, slots = [], []
+    for path, leaf in flat:
         names.append(_path_name(path))
         if names[-1] in skip:
-            skipped.append(i)
             slots.append(None)
             continue
         dt = np.dtype(leaf.dtype)
@@ -82,9 +79,7 @@ def layout_of(tree, skip: tuple[str, ...] = ()) -> Layout:
         slots.append((g, sizes[g], sizes[g] + size, shape))
         sizes[g] += size
     shapes = tuple(_shape(leaf) if slot is None else slot[3] for (_, leaf), slot in zip(flat, slots))
-    groups = tuple(tuple(i for i, slot in enumerate(slots) if slot is not None and slot[0] == g)
-                   for g in range(len(dtypes)))
-    return Layout(treedef, tuple(names), tuple(dtypes), tuple(slots), tuple(sizes), tuple(skipped), shapes, groups)
+    return Layout(treedef, tuple(names), tuple(dtypes), tuple(slots), tuple(sizes), shapes)
 
 
 def _shape(x) -> tuple[int, ...]:
@@ -139,11 +134,8 @@ _IMAGES = ("depth", "target.mask")   # observation leaves passed on their own, n
 
 
 def _example_obs(camera: CameraParams) -> Observation:
-    z = lambda *s: np.zeros(s, np.float32)  # noqa: E731
-    target = TargetObs(found=np.bool_(False), uv=z(2), d=np.float32(0), wh=z(2), phi=np.float32(0),
-                       theta=np.float32(0), mask=np.zeros((camera.height, camera.width), bool))
-    return Observation(depth=z(camera.height, camera.width), target=target, q=z(6), t=np.float32(0), p_ext=z(6),
-                       has_p_ext=np.bool_(False))
+    """An observation of the camera's shapes and the contract's dtypes (its values do not matter)."""
+    return make_observation(jnp.zeros((camera.height, camera.width)), empty_target(camera), jnp.zeros(6), 0.0)
 
 
 def single_step(params: PlannerParams, robot: RobotParams, camera: CameraParams) -> Callable:
