@@ -45,8 +45,12 @@ def _add_sweep_arguments(p: argparse.ArgumentParser, default_n: int, default_res
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-validate", action="store_true", help="skip the host-side scene checks")
     p.add_argument("--max-geom-pairs", type=int, default=0,
-                   help="MJX broad phase: keep the K nearest contact pairs of each geom-type pair (faster, "
-                        "inexact when more overlap; docs/benchmarks.md); 0 = every pair (default)")
+                   help="MJX broad phase: keep the K nearest contact pairs of each geom-type pair (faster; "
+                        "episodes where a dropped pair may have touched are counted in contact_cap_substeps); "
+                        "0 = every pair (default)")
+    p.add_argument("--max-contact-points", type=int, default=0,
+                   help="MJX: keep the K contacts of least distance as solver rows (faster; checked the same "
+                        "way); 0 = every contact (default)")
     _add_common(p)
 
 
@@ -66,7 +70,8 @@ def _run_sweep(args, families, title: str) -> int:
     w, h = _resolution(args.resolution)
     paths = tuple(str(resolve_family_path(f)) for f in families)
     cfg = SweepConfig(families=paths, n=args.n, seed=args.seed, width=w, height=h, chunk=args.chunk,
-                      horizon_s=args.horizon, max_geom_pairs=args.max_geom_pairs)
+                      horizon_s=args.horizon, max_geom_pairs=args.max_geom_pairs,
+                      max_contact_points=args.max_contact_points)
     df = run_sweep(cfg, args.out, load_params(args.params), progress=not args.no_progress,
                    validate=not args.no_validate)
     if df is None:

@@ -50,7 +50,8 @@ class SweepConfig:
     height: int = 60
     chunk: int | None = None
     horizon_s: float | None = None      # override every family's horizon (e.g. a quick demo)
-    max_geom_pairs: int = 0             # SceneSpec.max_geom_pairs: > 0 trades contact fidelity for speed
+    max_geom_pairs: int = 0             # SceneSpec.max_geom_pairs: MJX broad-phase cap (0 = none)
+    max_contact_points: int = 0         # SceneSpec.max_contact_points: MJX solver-row cap (0 = none)
 
     def __post_init__(self):
         if self.n < 1:
@@ -61,6 +62,8 @@ class SweepConfig:
             raise ValueError(f"--chunk must be >= 1, got {self.chunk}")
         if self.max_geom_pairs < 0:
             raise ValueError(f"--max-geom-pairs must be >= 0 (0 = every contact pair), got {self.max_geom_pairs}")
+        if self.max_contact_points < 0:
+            raise ValueError(f"--max-contact-points must be >= 0 (0 = every contact), got {self.max_contact_points}")
 
 
 def file_digest(path: str | Path) -> str:
@@ -211,8 +214,9 @@ def pad_to(tree, n: int):
 
 def sweep_spec(config: SweepConfig, families) -> "sc.SceneSpec":
     """The scene model layout of a sweep: every family's obstacles (``merged_spec``) and the config's
-    ``max_geom_pairs``."""
-    return dataclasses.replace(sc.merged_spec(families), max_geom_pairs=int(config.max_geom_pairs))
+    contact caps."""
+    return dataclasses.replace(sc.merged_spec(families), max_geom_pairs=int(config.max_geom_pairs),
+                               max_contact_points=int(config.max_contact_points))
 
 
 def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None = None,
@@ -236,6 +240,8 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
                     "horizon_s": config.horizon_s, "params": params_to_toml(params)}
     if config.max_geom_pairs:   # (absent when off: run dirs of earlier versions still resume)
         manifest_cfg["max_geom_pairs"] = config.max_geom_pairs
+    if config.max_contact_points:
+        manifest_cfg["max_contact_points"] = config.max_contact_points
     prev = results.read_manifest(out)
     chunk = config.chunk or (prev or {}).get("config", {}).get("chunk")
     if chunk is None:
@@ -307,6 +313,10 @@ def summarize(df, out: Path, title: str = "Robustness sweep", log: Callable[[str
     from ariojax.report import family_summary, print_table, sweep_report
 
     print_table(family_summary(df), title=title)
+    flagged = int((df["contact_cap_substeps"] > 0).sum()) if "contact_cap_substeps" in df else 0
+    if flagged:
+        log(f"contact caps: {flagged} of {len(df)} episodes may differ from the uncapped physics "
+            "(contact_cap_substeps > 0); rerun those scenes without --max-geom-pairs/--max-contact-points")
     path = sweep_report(df, out, title=title)
     log(f"episodes: {out / 'episodes.parquet'}")
     log(f"report:   {path}")

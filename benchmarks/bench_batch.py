@@ -87,8 +87,8 @@ def family_world(name: str, variant: dict | None = None):
 def families_world(names, variant: dict | None = None):
     """(families, world): one model holding every family's obstacles (``scenario.merged_spec``, what
     ``ariojax sweep`` compiles for them; built once a process by ``sweep.scene_world``). ``variant``
-    edits the model (profiling): max_geom_pairs (``SceneSpec.max_geom_pairs``), max_contact_points
-    (MJX's custom numeric), iterations, ls_iterations, no_contact, timestep."""
+    edits the model (profiling): max_geom_pairs, max_contact_points (``SceneSpec``'s contact caps),
+    iterations, ls_iterations, no_contact, timestep."""
     import mujoco
     from mujoco import mjx
 
@@ -97,15 +97,12 @@ def families_world(names, variant: dict | None = None):
 
     variant = variant or {}
     fams = [sc.load_family(sc.resolve_family_path(n)) for n in names]
-    spec = dataclasses.replace(sc.merged_spec(fams), max_geom_pairs=int(variant.get("max_geom_pairs") or 0))
+    spec = dataclasses.replace(sc.merged_spec(fams), max_geom_pairs=int(variant.get("max_geom_pairs") or 0),
+                               max_contact_points=int(variant.get("max_contact_points") or 0))
     world = sweep.scene_world(spec)
-    if all(variant.get(k) is None for k in ("max_contact_points", "iterations", "ls_iterations", "no_contact",
-                                             "timestep")):
+    if all(variant.get(k) is None for k in ("iterations", "ls_iterations", "no_contact", "timestep")):
         return fams, world
-    mspec = compose_spec(world.spec, world.source)
-    if variant.get("max_contact_points") is not None:
-        mspec.add_numeric(name="max_contact_points", data=[float(variant["max_contact_points"])])
-    m = mspec.compile()
+    m = compose_spec(world.spec, world.source).compile()
     if variant.get("iterations") is not None:
         m.opt.iterations = int(variant["iterations"])
     if variant.get("ls_iterations") is not None:
@@ -186,7 +183,8 @@ def bench_config(fams, world, camera, data: dict, batch: int, horizon: float, re
                 t0 = time.perf_counter()
                 out = jax.block_until_ready(compiled(scenes, params, keys))
                 times.append(time.perf_counter() - t0)
-                host = {k: np.asarray(getattr(out, k)) for k in OUTCOMES + ("min_gripper_clearance",)}
+                host = {k: np.asarray(getattr(out, k)) for k in OUTCOMES + ("min_gripper_clearance",
+                                                                             "contact_cap_substeps")}
                 del out
             if keep is not None:
                 keep[fam.name] = host
@@ -200,7 +198,9 @@ def bench_config(fams, world, camera, data: dict, batch: int, horizon: float, re
                        n_ticks=cfg.n_ticks, n_sub=n_sub, success_rate=float(host["success"].mean()),
                        gripper_contact_rate=float(host["gripper_contact"].mean()),
                        robot_contact_rate=float(host["robot_contact"].mean()),
-                       table_contact_rate=float(host["table_contact"].mean()))
+                       table_contact_rate=float(host["table_contact"].mean()),
+                       contact_cap_episode_rate=float((host["contact_cap_substeps"] > 0).mean()),
+                       contact_cap_substeps_max=int(host["contact_cap_substeps"].max()))
             if ex is not None:
                 row["exec_mem_per_scene_mb"] = ex / batch / 2**20
             if peak1 > peak0:
@@ -489,14 +489,17 @@ def guarded(base: dict, part: str, fn, *args, **kw):
 
 
 def variant_opts(v: str) -> dict:
-    """Named model variants for --profile: default, lean<k> (max_geom_pairs k), it<n> (iterations n,
-    ls_iterations 2n), nocontact, dt<ms> (physics timestep ms: fewer substeps a tick); joined by '+'."""
+    """Named model variants for --profile: default, lean<k> (max_geom_pairs k), cp<K> (max_contact_points
+    K), it<n> (iterations n, ls_iterations 2n), nocontact, dt<ms> (physics timestep ms: fewer substeps
+    a tick); joined by '+'."""
     opts: dict = {}
     for part in v.split("+"):
         if part == "default":
             continue
         if part.startswith("lean"):
             opts["max_geom_pairs"] = int(part[4:])
+        elif part.startswith("cp"):
+            opts["max_contact_points"] = int(part[2:])
         elif part.startswith("it"):
             opts["iterations"] = int(part[2:])
             opts["ls_iterations"] = 2 * int(part[2:])

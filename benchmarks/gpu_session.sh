@@ -8,6 +8,8 @@
 #         full rollouts of the default and of the dt/contact variants: PROFILE_VARIANTS, PROFILE_ROLLOUTS).
 # Part 4: the CPU baseline at BASELINE_DT (default 0.025 s), then paired rollouts of the physics variants
 #         COMPARE (first = reference) on the same 4096 scenes at 160x120 (bench_batch.py --compare).
+# NO_BASELINE=1 skips a part's CPU baseline (when an earlier call on the same host measured it);
+# GRID and VARIANT override part 2's grid and its model variant (bench_batch.py --grid, --variant).
 # Results go to $OUT (default ./gpu_out) as JSON lines; the compile cache /tmp/ariojax_jc is shared
 # by the parts while the machine stays up.
 set -uo pipefail
@@ -25,6 +27,7 @@ T=${T:-560}; start=$SECONDS
 left() { echo $((T - (SECONDS - start))); }
 baseline() {  # the CPU baseline on this host's cores: baseline OUTFILE [extra options]
   local f=$1; shift
+  if [ "${NO_BASELINE:-0}" = 1 ]; then echo "(CPU baseline skipped: NO_BASELINE=1)"; return; fi
   python3 benchmarks/bench_cpu_baseline.py --families dynamic_obstacle,clutter --episodes 1 --horizon 20 "$@" \
     | tee "$OUT/$f"
 }
@@ -46,6 +49,8 @@ elif [ "$part" = 1 ]; then
     | tee -a "$OUT/batch_gpu_1.jsonl"
 else
   baseline cpu_baseline_gpu_host.jsonl
-  $B --grid 160x120:1024/16384,80x60:4096,320x240:1024/4096,160x120:256 --reps 1 --deadline "$(left)" \
-    --cpu-baseline "$OUT/cpu_baseline_gpu_host.jsonl" | tee "$OUT/batch_gpu_2.jsonl"
+  cb=()
+  [ -s "$OUT/cpu_baseline_gpu_host.jsonl" ] && cb=(--cpu-baseline "$OUT/cpu_baseline_gpu_host.jsonl")
+  $B --grid "${GRID:-160x120:1024/16384,80x60:4096,320x240:1024/4096,160x120:256}" --reps 1 --deadline "$(left)" \
+    --variant "${VARIANT:-default}" "${cb[@]}" | tee "$OUT/batch_gpu_2.jsonl"
 fi

@@ -89,9 +89,13 @@ def test_other_configuration_in_same_dir_is_refused(baseline):
     with pytest.raises(ValueError, match="another configuration"):
         run_sweep(lean, out_a, progress=False)
     assert "max_geom_pairs" not in manifest["config"]
+    capped = SweepConfig(families=FAMS, n=4, seed=0, width=8, height=6, chunk=2, horizon_s=1.0, max_contact_points=16)
+    with pytest.raises(ValueError, match="another configuration"):
+        run_sweep(capped, out_a, progress=False)
+    assert "max_contact_points" not in manifest["config"]
 
 
-def test_max_geom_pairs_reaches_the_scene_model_and_is_checked():
+def test_contact_caps_reach_the_scene_model_and_are_checked():
     from ariojax import scenario as sc
     from ariojax.sweep import sweep_spec
 
@@ -102,6 +106,11 @@ def test_max_geom_pairs_reaches_the_scene_model_and_is_checked():
     assert sweep_spec(SweepConfig(families=FAMS, n=1), fams).max_geom_pairs == 0
     with pytest.raises(ValueError, match="--max-geom-pairs"):
         SweepConfig(families=FAMS, n=1, max_geom_pairs=-1)
+    capped = sweep_spec(SweepConfig(families=FAMS, n=1, max_geom_pairs=8, max_contact_points=16), fams)
+    assert (capped.max_geom_pairs, capped.max_contact_points) == (8, 16)
+    assert sweep_spec(SweepConfig(families=FAMS, n=1), fams).max_contact_points == 0
+    with pytest.raises(ValueError, match="--max-contact-points"):
+        SweepConfig(families=FAMS, n=1, max_contact_points=-2)
 
 
 @pytest.mark.slow  # a fresh process compiles the sharded program (minutes on 2 cores)

@@ -335,7 +335,8 @@ def test_batched_trials_equal_separate_evaluations(cheap_metrics, evaluator):
 
 
 DISCRETE = ("success", "t_grasp", "attached", "ever_attached", "gripper_contact", "robot_contact", "table_contact",
-            "t_first_contact", "escapes_triggered", "escapes_resolved", "final_mode", "frames_found", "sanitized")
+            "t_first_contact", "escapes_triggered", "escapes_resolved", "final_mode", "frames_found", "sanitized",
+            "contact_cap_substeps")
 
 
 @pytest.mark.slow

@@ -19,6 +19,9 @@ Definitions (accumulated over every physics substep unless said otherwise):
 - path_length: length of the gripper centre's path in the world (sum of substep displacements), m.
 - final_mode: the planner's last mode; frames_found: ticks whose (delayed) observation had the target;
   sanitized: any planner step reported a sanitized input or output.
+- contact_cap_substeps: physics substeps where an MJX contact cap (``SceneSpec.max_geom_pairs``,
+  ``max_contact_points``) may have dropped an active contact (``ariojax.sim.contact_caps``); 0 means
+  the episode is the uncapped model's up to floating-point summation order. Always 0 without caps.
 """
 
 from __future__ import annotations
@@ -53,6 +56,7 @@ class Metrics:
     final_mode: Any
     frames_found: Any
     sanitized: Any
+    contact_cap_substeps: Any
 
 
 def initial_metrics() -> Metrics:
@@ -64,7 +68,8 @@ def initial_metrics() -> Metrics:
                    robot_contact=no, table_contact=no, t_first_contact=f(-1.0),
                    min_clearance=f(NO_OBSTACLE_DIST), min_gripper_clearance=f(NO_OBSTACLE_DIST),
                    escapes_triggered=zero, escapes_resolved=zero, path_length=f(0.0),
-                   final_mode=jnp.asarray(Mode.SEARCH, jnp.int32), frames_found=zero, sanitized=no)
+                   final_mode=jnp.asarray(Mode.SEARCH, jnp.int32), frames_found=zero, sanitized=no,
+                   contact_cap_substeps=zero)
 
 
 def pair_mask(geom1, geom2, group_a, group_b) -> jnp.ndarray:
@@ -105,8 +110,10 @@ def clearances(grip_point, sample_points, sample_radii, shapes, sizes, pos, rot,
     return d[0], gripper
 
 
-def update_substep(m: Metrics, t, grip_step, contacts, clear_e, clear_g, attached, success) -> Metrics:
-    """Fold one physics substep into the metrics (t: time after the step)."""
+def update_substep(m: Metrics, t, grip_step, contacts, clear_e, clear_g, attached, success,
+                   cap_hit=False) -> Metrics:
+    """Fold one physics substep into the metrics (t: time after the step; cap_hit: a contact cap may
+    have dropped an active contact in it)."""
     grip, rest, table = contacts
     hit = grip | rest
     first = (m.t_first_contact < 0) & hit
@@ -118,7 +125,8 @@ def update_substep(m: Metrics, t, grip_step, contacts, clear_e, clear_g, attache
         t_first_contact=jnp.where(first, t, m.t_first_contact),
         min_clearance=jnp.minimum(m.min_clearance, clear_e),
         min_gripper_clearance=jnp.minimum(m.min_gripper_clearance, clear_g),
-        path_length=m.path_length + safe_norm(grip_step))
+        path_length=m.path_length + safe_norm(grip_step),
+        contact_cap_substeps=m.contact_cap_substeps + jnp.asarray(cap_hit, jnp.int32))
 
 
 def update_tick(m: Metrics, prev_mode, mode, found, sanitized) -> Metrics:

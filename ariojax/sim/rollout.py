@@ -43,7 +43,7 @@ from mujoco import mjx
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.step import init_state, plan_step
 from ariojax.planner.types import Observation, empty_target
-from ariojax.sim import actuation, grasp, metrics as mt
+from ariojax.sim import actuation, contact_caps, grasp, metrics as mt
 from ariojax.sim.geometry import support_halfwidth, surface_samples
 from ariojax.sim.observe import detection_noise, segmentation_perception
 from ariojax.sim.paths import path_position, path_quat
@@ -205,6 +205,7 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
     site = idx.grip_site
     cam = idx.wrist_cam
     nu = m.nu
+    cap_hit = contact_caps.cap_check(m)
 
     def mocap_poses(scene: Scene, t, gs: GraspState, grip_pos, grip_rot, grip_quat):
         """(mocap_pos (nmocap, 3), mocap_quat (nmocap, 4), target pos, target quat) at time t."""
@@ -286,7 +287,8 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
                                          scene.obstacles.active)
             else:
                 c_e = c_g = jnp.asarray(mt.NO_OBSTACLE_DIST, jnp.float32)
-            met = mt.update_substep(met, t, e_pos - p_prev, contacts, c_e, c_g, gs.attached, success)
+            met = mt.update_substep(met, t, e_pos - p_prev, contacts, c_e, c_g, gs.attached, success,
+                                    cap_hit(model, d))
             return (d, gs, queue, met, e_pos), None
 
         def tick(carry, i):

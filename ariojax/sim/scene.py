@@ -15,11 +15,15 @@ are frictionless (SCENE_CONDIM 1, the scene geoms have priority 1 so their condi
 model's constraint solver runs at most SOLVER_ITERATIONS iterations: the contacts are there to be
 detected (metrics) and to keep the robot out of obstacles, not for manipulation (grasping is
 geometric). With implicitfast the velocity servos are integrated implicitly, outside the solver.
-(Measured on CPU, batch 64 x 300 steps: 58 s -> 37 s.) ``SceneSpec.max_geom_pairs`` k > 0 adds MJX's
-``max_geom_pairs`` numeric: the broad phase keeps the k nearest candidate pairs (by bounding sphere) of
-each geom-type pair, which is exact while no type pair has more than k overlapping spheres and drops
-contacts otherwise; 8 cut the merged model's 232 contacts to 72 and gave +30 % on an H100
-(docs/benchmarks.md). Off by default.
+(Measured on CPU, batch 64 x 300 steps: 58 s -> 37 s.)
+
+Contact caps (speed, off by default): ``SceneSpec.max_geom_pairs`` k > 0 adds MJX's ``max_geom_pairs``
+numeric (the broad phase keeps the k nearest candidate pairs, by bounding sphere, of each geom-type
+pair) and ``SceneSpec.max_contact_points`` K > 0 its ``max_contact_points`` numeric (the K contacts of
+least distance go to the solver, instead of one row per candidate contact: 232 in the merged model).
+Both are exact while they drop only inactive contacts, and ``ariojax.sim.contact_caps`` checks that
+after every step (``Metrics.contact_cap_substeps`` counts the steps where a cap may have dropped an
+active one). Measured in docs/benchmarks.md.
 
 The scene bodies are mocap bodies in geom group 0 without material (colour = geom_rgba):
 - ``table``: a box, contype 0 / conaffinity 1 (the robot touches it; reported as table contact);
@@ -68,6 +72,7 @@ class SceneSpec:
     obstacle_shapes: tuple[str, ...] = ("box", "capsule", "sphere", "box")
     n_waypoints: int = 4
     max_geom_pairs: int = 0   # > 0: MJX keeps only the k nearest candidate pairs of each geom-type pair
+    max_contact_points: int = 0   # > 0: MJX keeps only the K least-distance contacts (solver rows)
 
     def __post_init__(self):
         for name, s in [("target_shape", self.target_shape)] + [
@@ -76,9 +81,10 @@ class SceneSpec:
                 raise ValueError(f"SceneSpec.{name}: unknown shape {s!r} (known: {sorted(SHAPES)})")
         if not isinstance(self.n_waypoints, int) or self.n_waypoints < 0:
             raise ValueError(f"SceneSpec.n_waypoints must be a non-negative integer, got {self.n_waypoints!r}")
-        if not isinstance(self.max_geom_pairs, int) or isinstance(self.max_geom_pairs, bool) or self.max_geom_pairs < 0:
-            raise ValueError(f"SceneSpec.max_geom_pairs must be a non-negative integer (0 = every pair), "
-                             f"got {self.max_geom_pairs!r}")
+        for name in ("max_geom_pairs", "max_contact_points"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"SceneSpec.{name} must be a non-negative integer (0 = no cap), got {v!r}")
 
     @property
     def n_obstacles(self) -> int:
@@ -193,6 +199,8 @@ def compose_spec(spec: SceneSpec, robot_xml: str | FsPath | None = None) -> mujo
     mspec.option.ls_iterations = SOLVER_LS_ITERATIONS
     if spec.max_geom_pairs > 0:   # MJX's broad phase reads this custom numeric (mjx.put_model)
         mspec.add_numeric(name="max_geom_pairs", data=[float(spec.max_geom_pairs)])
+    if spec.max_contact_points > 0:   # and this one after the narrow phase
+        mspec.add_numeric(name="max_contact_points", data=[float(spec.max_contact_points)])
     wb = mspec.worldbody
     _add_body(wb, "table", "box", 0, 1, (0.0, 0.0, PARK_Z))
     _add_body(wb, "target", spec.target_shape, 0, 0, (0.0, 0.0, PARK_Z))

@@ -15,8 +15,8 @@ from ariojax.params import PlannerParams
 from ariojax.planner.types import NO_OBSTACLE_DIST, Mode
 from ariojax.sim.metrics import metrics_to_dict
 from ariojax.sim.paths import PathKind, make_path
-from ariojax.sim.rollout import check_rollout_inputs
-from ariojax.sim.scene import (compile_scene, index_scene, make_body, make_scene, make_sensor,
+from ariojax.sim.rollout import check_rollout_inputs, make_rollout
+from ariojax.sim.scene import (build_world, compile_scene, index_scene, make_body, make_scene, make_sensor,
                                stack_scenes)
 from ariojax.sim.validate import validate_scenes
 
@@ -58,6 +58,7 @@ def test_static_target_in_reach_is_grasped(sim_world, rollout_one, sim_config):
     assert 0.0 < met["t_grasp"] < sim_config.horizon_s
     assert not (met["gripper_contact"] or met["robot_contact"] or met["table_contact"])
     assert met["frames_found"] > 0 and Mode(met["final_mode"]) == Mode.GRASPED
+    assert met["contact_cap_substeps"] == 0   # no contact cap in this model
     # independent of the metric: the recorded target rose >= 5 cm while attached and rides with E
     z0 = tr.p_target[0, 2]
     att = tr.attached
@@ -187,3 +188,31 @@ def test_vmap_over_64_scenes_equals_single_rollouts(sim_world, rollout_one, roll
                 assert a == pytest.approx(b, abs=2e-3, rel=1e-3), (i, name, a, b)
         np.testing.assert_allclose(np.asarray(tr_1.p_grip), np.asarray(tr_b.p_grip[i]), atol=2e-3)
         np.testing.assert_array_equal(np.asarray(tr_1.mode), np.asarray(tr_b.mode[i]))
+
+
+@pytest.mark.slow  # one more batched MJX compile (minutes on 2 cores)
+def test_capped_contacts_give_the_uncapped_episodes_where_not_flagged(sim_world, sim_camera, sim_config,
+                                                                      rollout_batch):
+    """The contact caps (k = 4 pairs a group, K = 16 solver rows, against 84 candidate contacts) on the
+    64 random scenes: every episode the check does not flag is the uncapped model's episode."""
+    import dataclasses
+
+    capped = build_world(dataclasses.replace(sim_world.spec, max_geom_pairs=4, max_contact_points=16))
+    assert capped.data0._impl.contact.dist.shape[0] == 16 < sim_world.data0._impl.contact.dist.shape[0]
+    fn = jax.jit(jax.vmap(make_rollout(capped, sim_camera, sim_config), in_axes=(0, None, 0)))
+    scenes = random_scenes(sim_world, 64)
+    keys = jax.random.split(jax.random.PRNGKey(7), 64)
+    full = jax.tree.map(np.asarray, rollout_batch(scenes, PARAMS, keys)[0])
+    lean = jax.tree.map(np.asarray, fn(scenes, PARAMS, keys)[0])
+    assert np.all(full.contact_cap_substeps == 0)
+    ok = lean.contact_cap_substeps == 0
+    touched = full.robot_contact | full.gripper_contact | full.table_contact
+    assert ok.sum() >= 32 and (ok & touched).any()   # the check passes episodes with contacts too
+    for name, a in vars(full).items():
+        b = getattr(lean, name)
+        if name == "contact_cap_substeps":
+            continue
+        if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
+            np.testing.assert_array_equal(a[ok], b[ok], err_msg=name)
+        else:
+            np.testing.assert_allclose(a[ok], b[ok], atol=2e-3, rtol=1e-3, err_msg=name)
