@@ -257,6 +257,11 @@ def compare_variants(names, res: str, batch: int, horizon: float, variants: list
             if a is None or b is None:
                 continue
             row = {f"flip_{k}": float(np.mean(a[k] != b[k])) for k in OUTCOMES}
+            # the contact-cap check (sim.contact_caps): flips where neither run was flagged are not the caps'
+            clear = (a["contact_cap_substeps"] == 0) & (b["contact_cap_substeps"] == 0)
+            row["cap_flagged_rate"] = float(1.0 - clear.mean())
+            row.update({f"flip_{k}_unflagged": float(np.mean(a[k][clear] != b[k][clear])) if clear.any() else None
+                        for k in OUTCOMES})
             both = (a["min_gripper_clearance"] < 10) & (b["min_gripper_clearance"] < 10)
             row["min_gripper_clearance_median_abs_diff_m"] = float(np.median(np.abs(
                 a["min_gripper_clearance"][both] - b["min_gripper_clearance"][both]))) if both.any() else None

@@ -71,20 +71,25 @@ def test_bench_batch_json_and_speedup(baseline_rows):
 
 @pytest.mark.slow
 def test_bench_batch_compare_pairs_the_same_scenes():
-    """A variant compared with itself flips nothing; the dt variant runs fewer substeps a tick."""
+    """A variant compared with itself flips nothing; the dt variant runs fewer substeps a tick; the
+    contact-cap check's rates come with every row."""
     rows = _run("bench_batch.py", "--merged", "--families", "dynamic_obstacle,clutter", "--compare",
-                "default,default,dt25", "--resolutions", "16x12", "--batches", "2", "--horizon", "0.5", timeout=2400)
+                "default,default,dt25+cp16", "--resolutions", "16x12", "--batches", "2", "--horizon", "0.5",
+                timeout=2400)
     batch = [r for r in rows if r["bench"] == "batch"]
-    assert {(r["variant"], r["family"]) for r in batch} == {(v, f) for v in ("default", "dt25")
+    assert {(r["variant"], r["family"]) for r in batch} == {(v, f) for v in ("default", "dt25+cp16")
                                                            for f in ("dynamic_obstacle", "clutter")}
-    assert {r["n_sub"] for r in batch if r["variant"] == "dt25"} == {10}
+    assert {r["n_sub"] for r in batch if r["variant"] == "dt25+cp16"} == {10}
+    assert all(r["contact_cap_episode_rate"] == 0.0 for r in batch if r["variant"] == "default")
+    assert all(0.0 <= r["contact_cap_episode_rate"] <= 1.0 for r in batch)
     assert all(0.0 <= r["success_rate"] <= 1.0 and "robot_contact_rate" in r for r in batch)
     cmp = [r for r in rows if r["bench"] == "batch_compare"]
     same = [r for r in cmp if r["variant"] == "default"]
     assert len(same) == 2 and all(r[f"flip_{k}"] == 0.0 for r in same
                                   for k in ("success", "gripper_contact", "robot_contact", "table_contact"))
     assert all(r["min_gripper_clearance_median_abs_diff_m"] in (None, 0.0) for r in same)
-    assert len([r for r in cmp if r["variant"] == "dt25"]) == 2
+    assert all(r["cap_flagged_rate"] == 0.0 and r["flip_success_unflagged"] == 0.0 for r in same)
+    assert len([r for r in cmp if r["variant"] == "dt25+cp16"]) == 2
 
 
 def _bench_batch():
@@ -97,6 +102,7 @@ def test_variant_names_parse_to_model_options():
     bb = _bench_batch()
     assert bb.variant_opts("default") == {}
     assert bb.variant_opts("dt25+lean8") == {"timestep": 0.025, "max_geom_pairs": 8}
+    assert bb.variant_opts("lean4+cp16") == {"max_geom_pairs": 4, "max_contact_points": 16}
     assert bb.variant_opts("it4+nocontact") == {"iterations": 4, "ls_iterations": 8, "no_contact": True}
     with pytest.raises(ValueError, match="unknown variant"):
         bb.variant_opts("fast")

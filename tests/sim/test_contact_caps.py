@@ -1,5 +1,7 @@
 """The MJX contact caps against MuJoCo C, and the check of what they may drop (ariojax.sim.contact_caps)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -38,14 +40,30 @@ def _pairs(d):
     return {(int(a), int(b)) for a, b in zip(np.asarray(c.geom1)[pen], np.asarray(c.geom2)[pen])}
 
 
-def _overlaps_np(world, d_c, k):
-    """NumPy oracle: per collision group MJX culls at k, how many pairs' bounding spheres overlap."""
+def _aabb_half_np(m, d_c, g):
+    """World-axis half extents of geom g from MuJoCo C's pose (box, capsule, sphere)."""
+    r, size = d_c.geom_xmat[g].reshape(3, 3), m.geom_size[g]
+    if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+        return np.abs(r) @ size
+    if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        return np.abs(r[:, 2]) * size[1] + size[0]
+    return np.full(3, size[0])
+
+
+def _dropped_touching_np(world, d_c, k):
+    """NumPy oracle: per group MJX culls at k, the pairs whose world boxes overlap but whose
+    bounding-sphere gap ranks k or later (MJX keeps the k least gaps)."""
     m = world.mj_model
     out = []
-    for g in contact_caps.capped_groups(m, k):
+    for _, g in contact_caps.capped_groups(m, k):
         gap = (np.linalg.norm(d_c.geom_xpos[g[:, 1]] - d_c.geom_xpos[g[:, 0]], axis=-1)
                - m.geom_rbound[g[:, 0]] - m.geom_rbound[g[:, 1]])
-        out.append(int(np.sum(gap < 0)))
+        rank = np.argsort(np.argsort(gap, kind="stable"), kind="stable")
+        for (a, b), r in zip(g, rank):
+            box = np.all(np.abs(d_c.geom_xpos[b] - d_c.geom_xpos[a])
+                         <= _aabb_half_np(m, d_c, a) + _aabb_half_np(m, d_c, b))
+            if box and r >= k:
+                out.append((int(a), int(b)))
     return out
 
 
@@ -63,24 +81,52 @@ def test_capped_step_keeps_every_penetrating_contact_and_is_not_flagged():
     assert d._impl.contact.dist.shape == (16,)
     assert _pairs(d) == every and int(np.sum(np.asarray(d._impl.contact.dist) < 0)) == n_pen
     np.testing.assert_allclose(np.asarray(d.qacc), d_c.qacc, rtol=1e-4, atol=1e-3)
-    assert max(_overlaps_np(world, d_c, 3)) <= 3
+    assert not _dropped_touching_np(world, d_c, 3)
     assert not bool(contact_caps.cap_check(world.mj_model)(world.model, d))
 
 
-def test_pair_cap_is_flagged_when_more_spheres_overlap_than_it_keeps():
-    """The box at the gripper overlaps the palm's and both fingers' bounding spheres (three box-box
-    pairs): a cap of 2 or 1 may drop a touching pair and is flagged, a cap of 3 or more is not."""
+def test_pair_cap_is_flagged_when_a_pair_that_can_touch_is_culled():
+    """The box at the gripper: the palm's, both fingers' and the wrist's bounding spheres overlap it, but
+    only the fingers' world boxes do (MuJoCo C: the fingers are the two pairs that touch), and they are
+    the two nearest by sphere. A cap of 1 culls one that can touch and is flagged; 2 or more is not (the
+    NumPy oracle ranks and boxes from MuJoCo C's poses)."""
     full = build_world(SceneSpec())
     d_c = _touching_c(full)
-    xpos = jnp.asarray(d_c.geom_xpos, jnp.float32)
+    d = full.data0.replace(geom_xpos=jnp.asarray(d_c.geom_xpos, jnp.float32),
+                           geom_xmat=jnp.asarray(d_c.geom_xmat.reshape(-1, 3, 3), jnp.float32))
     flags = {}
     for k in (1, 2, 3, 4):
         world = build_world(SceneSpec(max_geom_pairs=k))
-        flags[k] = bool(contact_caps.cap_check(world.mj_model)(world.model, world.data0.replace(geom_xpos=xpos)))
-        assert flags[k] == (max(_overlaps_np(world, d_c, k)) > k), k
-    assert flags == {1: True, 2: True, 3: False, 4: False}
+        flags[k] = bool(contact_caps.cap_check(world.mj_model)(world.model, d))
+        assert flags[k] == bool(_dropped_touching_np(world, d_c, k)), k
+    assert flags == {1: True, 2: False, 3: False, 4: False}
 
 
+def test_pair_cap_ignores_a_big_bounding_sphere_that_cannot_touch():
+    """A table top 10 cm below the gripper: its bounding sphere overlaps five robot boxes' (they rank
+    first by sphere gap), its box none of them. The touching fingers rank 6th and 7th, so a cap of 6
+    or less culls a pair that can touch (flagged), 7 keeps both (not flagged): the big sphere costs
+    slots, not false flags."""
+    full = build_world(SceneSpec())
+    m = full.mj_model
+    d_c = _touching_c(full)
+    table = full.table_geom
+    grip = d_c.site_xpos[full.index.grip_site]
+    d_c.mocap_pos[full.table_mocap] = grip + np.array([0.0, 0.0, -0.45])   # top 10 cm below the gripper
+    m.geom_size[table] = [0.3, 0.4, 0.35]
+    m.geom_rbound[table] = np.linalg.norm(m.geom_size[table])
+    mujoco.mj_forward(m, d_c)
+    assert not any(table in p for p in _penetrating_c(d_c))
+    d = full.data0.replace(geom_xpos=jnp.asarray(d_c.geom_xpos, jnp.float32),
+                           geom_xmat=jnp.asarray(d_c.geom_xmat.reshape(-1, 3, 3), jnp.float32))
+    model = full.model.tree_replace({"geom_size": jnp.asarray(m.geom_size, jnp.float32),
+                                     "geom_rbound": jnp.asarray(m.geom_rbound, jnp.float32)})
+    flags = {}
+    for k in (2, 6, 7):
+        world = build_world(SceneSpec(max_geom_pairs=k))
+        flags[k] = bool(contact_caps.cap_check(world.mj_model)(model, d))
+        assert flags[k] == bool(_dropped_touching_np(dataclasses.replace(world, mj_model=m), d_c, k)), k
+    assert flags == {2: True, 6: True, 7: False}
 def test_point_cap_is_flagged_when_every_kept_contact_is_active():
     """K kept contacts, all penetrating: a dropped one may have been active too. One inactive among
     them (the least-distance K): none dropped was active."""
