@@ -44,13 +44,15 @@ def _add_sweep_arguments(p: argparse.ArgumentParser, default_n: int, default_res
     p.add_argument("--horizon", type=float, default=None, help="episode length override, s")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-validate", action="store_true", help="skip the host-side scene checks")
-    p.add_argument("--max-geom-pairs", type=int, default=0,
+    p.add_argument("--max-geom-pairs", type=int, default=None,
                    help="MJX broad phase: keep the K nearest contact pairs of each geom-type pair (faster; "
-                        "episodes where a dropped pair may have touched are counted in contact_cap_substeps); "
-                        "0 = every pair (default)")
-    p.add_argument("--max-contact-points", type=int, default=0,
-                   help="MJX: keep the K contacts of least distance as solver rows (faster; checked the same "
-                        "way); 0 = every contact (default)")
+                        "episodes where a dropped pair may have touched are flagged and rerun uncapped); "
+                        "0 = every pair; default: 8 on a GPU, 0 on a CPU")
+    p.add_argument("--max-contact-points", type=int, default=None,
+                   help="MJX: keep the K contacts of least distance as solver rows (faster; checked and "
+                        "rerun the same way); 0 = every contact; default: 16 on a GPU, 0 on a CPU")
+    p.add_argument("--no-recheck", action="store_true",
+                   help="with contact caps: keep the flagged episodes as capped (default: rerun them uncapped)")
     _add_common(p)
 
 
@@ -71,7 +73,7 @@ def _run_sweep(args, families, title: str) -> int:
     paths = tuple(str(resolve_family_path(f)) for f in families)
     cfg = SweepConfig(families=paths, n=args.n, seed=args.seed, width=w, height=h, chunk=args.chunk,
                       horizon_s=args.horizon, max_geom_pairs=args.max_geom_pairs,
-                      max_contact_points=args.max_contact_points)
+                      max_contact_points=args.max_contact_points, recheck=not args.no_recheck)
     df = run_sweep(cfg, args.out, load_params(args.params), progress=not args.no_progress,
                    validate=not args.no_validate)
     if df is None:

@@ -50,8 +50,9 @@ class SweepConfig:
     height: int = 60
     chunk: int | None = None
     horizon_s: float | None = None      # override every family's horizon (e.g. a quick demo)
-    max_geom_pairs: int = 0             # SceneSpec.max_geom_pairs: MJX broad-phase cap (0 = none)
-    max_contact_points: int = 0         # SceneSpec.max_contact_points: MJX solver-row cap (0 = none)
+    max_geom_pairs: int | None = None     # SceneSpec.max_geom_pairs: MJX broad-phase cap (0 = none, None = auto)
+    max_contact_points: int | None = None  # SceneSpec.max_contact_points: MJX solver-row cap (0 = none, None = auto)
+    recheck: bool = True                # with caps: rerun the flagged episodes on the uncapped model
 
     def __post_init__(self):
         if self.n < 1:
@@ -60,10 +61,25 @@ class SweepConfig:
             raise ValueError(f"resolution {self.width}x{self.height} is too small (at least 4x3)")
         if self.chunk is not None and self.chunk < 1:
             raise ValueError(f"--chunk must be >= 1, got {self.chunk}")
-        if self.max_geom_pairs < 0:
+        if self.max_geom_pairs is not None and self.max_geom_pairs < 0:
             raise ValueError(f"--max-geom-pairs must be >= 0 (0 = every contact pair), got {self.max_geom_pairs}")
-        if self.max_contact_points < 0:
+        if self.max_contact_points is not None and self.max_contact_points < 0:
             raise ValueError(f"--max-contact-points must be >= 0 (0 = every contact), got {self.max_contact_points}")
+
+
+GPU_CAPS = (8, 16)   # (max_geom_pairs, max_contact_points) of an auto sweep on a GPU (docs/benchmarks.md:
+                     # 1.8x at 160x120 x 4096 on an H100, 1 % of dynamic_obstacle episodes flagged and rerun)
+
+
+def sweep_caps(config: SweepConfig, platform: str | None = None) -> tuple[int, int]:
+    """The sweep's (max_geom_pairs, max_contact_points): the config's, or where it says None (auto)
+    GPU_CAPS on a GPU and none on a CPU (there the caps gain little and the recheck's extra compile
+    costs minutes)."""
+    platform = platform or jax.default_backend()
+    auto = GPU_CAPS if platform == "gpu" else (0, 0)
+    gp = auto[0] if config.max_geom_pairs is None else config.max_geom_pairs
+    cp = auto[1] if config.max_contact_points is None else config.max_contact_points
+    return int(gp), int(cp)
 
 
 def file_digest(path: str | Path) -> str:
@@ -199,6 +215,34 @@ def run_chunk(fn: Callable, batch: tuple, size: int, n_dev: int, put: Callable,
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *parts)
 
 
+RECHECK_SHARE = 64  # flagged episodes of a chunk are rerun in batches of chunk / RECHECK_SHARE (one compile;
+                    # on a GPU a small batch costs about what a big one does, so keep it small)
+
+
+def recheck_flagged(metrics, batch: tuple, run_exact: Callable, size: int, n_dev: int, put: Callable,
+                    log: Callable[[str], None] = print):
+    """Rerun the episodes a contact cap may have changed (``contact_cap_substeps > 0``) with
+    ``run_exact`` (the uncapped model's runner), ``size`` scenes a call; return (metrics with their rows
+    replaced, (n,) bool: which rows were rerun). ``batch``: the chunk's (scenes, keys)."""
+    flagged = np.flatnonzero(np.asarray(metrics.contact_cap_substeps) > 0)
+    rerun = np.zeros(len(np.asarray(metrics.contact_cap_substeps)), bool)
+    if flagged.size == 0:
+        return metrics, rerun
+    rerun[flagged] = True
+    parts = []
+    for a in range(0, flagged.size, size):
+        idx = flagged[a:a + size]
+        parts.append(run_chunk(run_exact, tuple(jax.tree.map(lambda x, i=idx: x[i], b) for b in batch),
+                               size, n_dev, put, log))
+    exact = jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *parts)
+
+    def put_rows(full, ex):
+        out = np.array(full)   # a copy
+        out[flagged] = ex
+        return out
+    return jax.tree.map(put_rows, metrics, exact), rerun
+
+
 def episode_keys(fam_key, start: int, n: int):
     """The physics/sensor key of each episode (a stream apart from the sampling keys)."""
     return sc.scene_keys(jax.random.fold_in(fam_key, 0x5EED), n, start)
@@ -215,8 +259,8 @@ def pad_to(tree, n: int):
 def sweep_spec(config: SweepConfig, families) -> "sc.SceneSpec":
     """The scene model layout of a sweep: every family's obstacles (``merged_spec``) and the config's
     contact caps."""
-    return dataclasses.replace(sc.merged_spec(families), max_geom_pairs=int(config.max_geom_pairs),
-                               max_contact_points=int(config.max_contact_points))
+    gp, cp = sweep_caps(config)
+    return dataclasses.replace(sc.merged_spec(families), max_geom_pairs=gp, max_contact_points=cp)
 
 
 def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None = None,
@@ -238,10 +282,13 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
     manifest_cfg = {"families": {f.name: file_digest(p) for f, p in zip(families, config.families)},
                     "n": config.n, "seed": config.seed, "resolution": f"{config.width}x{config.height}",
                     "horizon_s": config.horizon_s, "params": params_to_toml(params)}
-    if config.max_geom_pairs:   # (absent when off: run dirs of earlier versions still resume)
-        manifest_cfg["max_geom_pairs"] = config.max_geom_pairs
-    if config.max_contact_points:
-        manifest_cfg["max_contact_points"] = config.max_contact_points
+    if spec.max_geom_pairs:   # (absent when off: run dirs of earlier versions still resume)
+        manifest_cfg["max_geom_pairs"] = spec.max_geom_pairs
+    if spec.max_contact_points:
+        manifest_cfg["max_contact_points"] = spec.max_contact_points
+    capped = bool(spec.max_geom_pairs or spec.max_contact_points)
+    if capped and not config.recheck:
+        manifest_cfg["recheck"] = False
     prev = results.read_manifest(out)
     chunk = config.chunk or (prev or {}).get("config", {}).get("chunk")
     if chunk is None:
@@ -278,11 +325,19 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
         if validate:
             from ariojax.sim.validate import validate_scenes
             validate_scenes(world, scenes, name=f"{fam.source}: scene")
-        metrics = run_chunk(lambda s, k: runner(s, params, k), (scenes, keys), chunk, n_dev,
-                            lambda t: shard(t, mesh), log)
+        put = lambda t: shard(t, mesh)  # noqa: E731
+        metrics = run_chunk(lambda s, k: runner(s, params, k), (scenes, keys), chunk, n_dev, put, log)
+        extra = {}
+        if capped and config.recheck:
+            _, exact, _ = sweep_runner(dataclasses.replace(spec, max_geom_pairs=0, max_contact_points=0),
+                                       camera, float(horizon), float(params.dt_plan))
+            size = int(math.ceil(max(chunk // RECHECK_SHARE, 1) / n_dev) * n_dev)
+            metrics, rerun = recheck_flagged(metrics, (scenes, keys), lambda s, k: exact(s, params, k), size,
+                                             n_dev, put, log)
+            extra["contact_cap_rechecked"] = rerun
         cols = {"family": np.array([fam.name] * count), "seed": np.full(count, config.seed),
                 "scene": np.arange(start, start + count), **scene_columns(scenes), **pcols,
-                **metric_columns(metrics)}
+                **metric_columns(metrics), **extra}
         results.write_chunk(results.chunk_file(out, fam.name, k), cols)
         new_chunks += 1
         successes += int(np.sum(metrics.success))
@@ -317,6 +372,9 @@ def summarize(df, out: Path, title: str = "Robustness sweep", log: Callable[[str
     if flagged:
         log(f"contact caps: {flagged} of {len(df)} episodes may differ from the uncapped physics "
             "(contact_cap_substeps > 0); rerun those scenes without --max-geom-pairs/--max-contact-points")
+    if "contact_cap_rechecked" in df:
+        log(f"contact caps: {int(df['contact_cap_rechecked'].sum())} of {len(df)} episodes were flagged and "
+            "rerun on the uncapped model; the rest are the uncapped physics up to summation order")
     path = sweep_report(df, out, title=title)
     log(f"episodes: {out / 'episodes.parquet'}")
     log(f"report:   {path}")

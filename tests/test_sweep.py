@@ -113,6 +113,17 @@ def test_contact_caps_reach_the_scene_model_and_are_checked():
         SweepConfig(families=FAMS, n=1, max_contact_points=-2)
 
 
+def test_contact_caps_are_on_by_default_on_a_gpu_only():
+    from ariojax.sweep import GPU_CAPS, sweep_caps
+
+    auto = SweepConfig(families=FAMS, n=1)
+    assert sweep_caps(auto, "gpu") == GPU_CAPS == (8, 16) and sweep_caps(auto, "cpu") == (0, 0)
+    off = SweepConfig(families=FAMS, n=1, max_geom_pairs=0, max_contact_points=0)
+    assert sweep_caps(off, "gpu") == (0, 0)
+    assert sweep_caps(SweepConfig(families=FAMS, n=1, max_contact_points=24), "gpu") == (8, 24)
+    assert sweep_caps(SweepConfig(families=FAMS, n=1, max_geom_pairs=4), "cpu") == (4, 0)
+
+
 @pytest.mark.slow  # a fresh process compiles the sharded program (minutes on 2 cores)
 def test_two_host_devices_give_the_same_rows(baseline, tmp_path):
     out_a, _ = baseline
@@ -195,3 +206,67 @@ def test_a_chunk_that_does_not_fit_is_split_and_gives_the_same_rows():
         raise ValueError("not memory")
     with pytest.raises(ValueError, match="not memory"):
         run_chunk(broken, (scenes, keys), 8, 1, lambda t: t, logs.append)
+
+
+def test_recheck_reruns_only_the_flagged_episodes_in_batches_of_its_size():
+    """recheck_flagged with a stand-in exact runner (it returns scene index + 1000 and no flags): the
+    flagged rows, and only they, carry its values; it is called on batches of the recheck size."""
+    import jax.numpy as jnp
+
+    from ariojax.params import replace
+    from ariojax.sim.metrics import initial_metrics
+    from ariojax.sweep import recheck_flagged
+
+    n = 10
+    flags = np.array([0, 3, 0, 0, 1, 0, 7, 2, 0, 5], np.int32)
+    met = jax_tree_stack([initial_metrics()] * n)
+    met = replace(met, contact_cap_substeps=jnp.asarray(flags), path_length=jnp.arange(n, dtype=jnp.float32))
+    scenes, keys = jnp.arange(n, dtype=jnp.float32), jnp.arange(n)
+    calls = []
+
+    def exact(s, k):
+        calls.append(int(s.shape[0]))
+        return replace(jax_tree_stack([initial_metrics()] * s.shape[0]), path_length=s + 1000.0,
+                       contact_cap_substeps=jnp.zeros(s.shape[0], jnp.int32))
+
+    out, rerun = recheck_flagged(met, (scenes, keys), exact, size=2, n_dev=1, put=lambda t: t, log=lambda s: None)
+    assert rerun.tolist() == [bool(f) for f in flags]
+    want = np.where(flags > 0, np.arange(n) + 1000.0, np.arange(n))
+    np.testing.assert_array_equal(out.path_length, want)
+    assert np.all(out.contact_cap_substeps == 0)
+    assert calls == [2, 2, 2]            # 5 flagged rows, batches of 2 (the last one padded)
+    _, none = recheck_flagged(replace(met, contact_cap_substeps=jnp.zeros(n, jnp.int32)), (scenes, keys), exact,
+                                 size=2, n_dev=1, put=lambda t: t)
+    assert not none.any() and calls == [2, 2, 2]
+
+
+def jax_tree_stack(trees):
+    import jax
+    import jax.numpy as jnp
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+@pytest.mark.slow  # two more compiles (the capped model, the uncapped one at the recheck size)
+def test_capped_sweep_with_recheck_gives_the_uncapped_rows(baseline, tmp_path, monkeypatch):
+    """The sweep's recheck wiring, end to end: with a cap check that flags every step, every episode is
+    rerun on the uncapped model, so every row is the uncapped sweep's; without the recheck the flags
+    stay in the rows. (What the real check flags: tests/sim/test_contact_caps.py.)"""
+    import dataclasses
+
+    from ariojax.sim import contact_caps
+
+    monkeypatch.setattr(contact_caps, "cap_check", lambda m: (lambda model, d: True))
+    out_a, df_a = baseline
+    cfg = dataclasses.replace(_cfg(), max_geom_pairs=8, max_contact_points=16)
+    df = run_sweep(cfg, tmp_path / "capped", progress=False)
+    assert df.contact_cap_rechecked.all() and (df.contact_cap_substeps == 0).all()
+    for col in df_a.columns:   # floats: the rerun batch has another size, XLA rounds a few ulp apart
+        a, b = df[col].to_numpy(), df_a[col].to_numpy()
+        if a.dtype.kind == "f":
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=col)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=col)
+    raw = run_sweep(dataclasses.replace(cfg, recheck=False), tmp_path / "raw", progress=False)
+    assert "contact_cap_rechecked" not in raw and (raw.contact_cap_substeps > 0).all()
+    manifest = json.loads((tmp_path / "raw" / "manifest.json").read_text())
+    assert manifest["config"]["recheck"] is False and manifest["config"]["max_contact_points"] == 16
