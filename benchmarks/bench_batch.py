@@ -545,11 +545,12 @@ def plot(paths: list[str], out_dir: str) -> list[Path]:
     files.append(_finish_log_plot(fig, ax, "batch (scenes at once)", "episodes / s (20 s closed-loop episodes)",
                                   f"Throughput vs batch, {device}", out / "benchmarks_throughput.png"))
     fig, ax = plt.subplots(figsize=(6, 4))
-    mem = [r for r in rows if "peak_mem_per_scene_mb" in r and var(r) == "default"]
-    for (fam, b) in sorted({(r["family"], r["batch"]) for r in mem}):
+    mem = [r for r in rows if "peak_mem_per_scene_mb" in r]
+    for (fam, b, v) in sorted({(r["family"], r["batch"], var(r)) for r in mem}):
         pts = sorted((parse_res(r["resolution"])[0] * parse_res(r["resolution"])[1], r["peak_mem_per_scene_mb"],
-                      r["resolution"]) for r in mem if r["family"] == fam and r["batch"] == b)
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=f"{fam}, batch {b}")
+                      r["resolution"]) for r in mem if r["family"] == fam and r["batch"] == b and var(r) == v)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-" if v == "default" else "s--",
+                label=f"{fam}, batch {b}" + ("" if v == "default" else f" ({v})"))
         for p in pts:
             ax.annotate(p[2], (p[0], p[1]), fontsize=6)
     ax.set_xscale("log")
