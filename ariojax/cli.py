@@ -47,10 +47,10 @@ def _add_sweep_arguments(p: argparse.ArgumentParser, default_n: int, default_res
     p.add_argument("--max-geom-pairs", type=int, default=None,
                    help="MJX broad phase: keep the K nearest contact pairs of each geom-type pair (faster; "
                         "episodes where a dropped pair may have touched are flagged and rerun uncapped); "
-                        "0 = every pair; default: 8 on a GPU, 0 on a CPU")
+                        "0 = every pair; default: a resumed run's, else 8 on a GPU, 0 on a CPU")
     p.add_argument("--max-contact-points", type=int, default=None,
                    help="MJX: keep the K contacts of least distance as solver rows (faster; checked and "
-                        "rerun the same way); 0 = every contact; default: 16 on a GPU, 0 on a CPU")
+                        "rerun the same way); 0 = every contact; default: a resumed run's, else 16 on a GPU, 0 on a CPU")
     p.add_argument("--no-recheck", action="store_true",
                    help="with contact caps: keep the flagged episodes as capped (default: rerun them uncapped)")
     _add_common(p)

@@ -71,12 +71,16 @@ GPU_CAPS = (8, 16)   # (max_geom_pairs, max_contact_points) of an auto sweep on 
                      # 1.8x at 160x120 x 4096 on an H100, 1 % of dynamic_obstacle episodes flagged and rerun)
 
 
-def sweep_caps(config: SweepConfig, platform: str | None = None) -> tuple[int, int]:
+def sweep_caps(config: SweepConfig, platform: str | None = None, manifest: dict | None = None) -> tuple[int, int]:
     """The sweep's (max_geom_pairs, max_contact_points): the config's, or where it says None (auto)
-    GPU_CAPS on a GPU and none on a CPU (there the caps gain little and the recheck's extra compile
-    costs minutes)."""
+    the caps of the run being resumed (``manifest``: its ``results.read_manifest``; a run directory
+    begun on a GPU resumes on a CPU as it began), else GPU_CAPS on a GPU and none on a CPU (there the
+    caps gain little and the recheck's extra compile costs minutes)."""
     platform = platform or jax.default_backend()
     auto = GPU_CAPS if platform == "gpu" else (0, 0)
+    if manifest is not None:   # (a cap absent from the manifest was off)
+        prev = manifest.get("config", {})
+        auto = (int(prev.get("max_geom_pairs", 0)), int(prev.get("max_contact_points", 0)))
     gp = auto[0] if config.max_geom_pairs is None else config.max_geom_pairs
     cp = auto[1] if config.max_contact_points is None else config.max_contact_points
     return int(gp), int(cp)
@@ -256,10 +260,10 @@ def pad_to(tree, n: int):
     return jax.tree.map(f, tree)
 
 
-def sweep_spec(config: SweepConfig, families) -> "sc.SceneSpec":
-    """The scene model layout of a sweep: every family's obstacles (``merged_spec``) and the config's
-    contact caps."""
-    gp, cp = sweep_caps(config)
+def sweep_spec(config: SweepConfig, families, manifest: dict | None = None) -> "sc.SceneSpec":
+    """The scene model layout of a sweep: every family's obstacles (``merged_spec``) and the contact
+    caps (``sweep_caps``; ``manifest``: the run being resumed, if any)."""
+    gp, cp = sweep_caps(config, manifest=manifest)
     return dataclasses.replace(sc.merged_spec(families), max_geom_pairs=gp, max_contact_points=cp)
 
 
@@ -276,9 +280,10 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
     params = PlannerParams() if params is None else params
     families = sc.load_families(config.families, "sweep")
     robot = load_robot_params()
-    spec = sweep_spec(config, families)
-    n_dev = len(jax.devices())
     out = Path(out)
+    prev = results.read_manifest(out)
+    spec = sweep_spec(config, families, prev)
+    n_dev = len(jax.devices())
     manifest_cfg = {"families": {f.name: file_digest(p) for f, p in zip(families, config.families)},
                     "n": config.n, "seed": config.seed, "resolution": f"{config.width}x{config.height}",
                     "horizon_s": config.horizon_s, "params": params_to_toml(params)}
@@ -289,7 +294,6 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
     capped = bool(spec.max_geom_pairs or spec.max_contact_points)
     if capped and not config.recheck:
         manifest_cfg["recheck"] = False
-    prev = results.read_manifest(out)
     chunk = config.chunk or (prev or {}).get("config", {}).get("chunk")
     if chunk is None:
         n_geoms = 24 + spec.n_obstacles

@@ -124,6 +124,19 @@ def test_contact_caps_are_on_by_default_on_a_gpu_only():
     assert sweep_caps(SweepConfig(families=FAMS, n=1, max_geom_pairs=4), "cpu") == (4, 0)
 
 
+def test_auto_contact_caps_resume_with_the_run_directorys_caps():
+    """A sweep begun on a GPU (auto caps on) resumes on a CPU with the same caps, and the other way
+    round, instead of failing on a manifest mismatch; explicit options still win."""
+    from ariojax.sweep import sweep_caps
+
+    auto = SweepConfig(families=FAMS, n=1)
+    gpu_run = {"config": {"max_geom_pairs": 8, "max_contact_points": 16, "chunk": 64}}
+    cpu_run = {"config": {"chunk": 64}}   # caps absent: off
+    assert sweep_caps(auto, "cpu", gpu_run) == (8, 16)
+    assert sweep_caps(auto, "gpu", cpu_run) == (0, 0)
+    assert sweep_caps(SweepConfig(families=FAMS, n=1, max_geom_pairs=0), "cpu", gpu_run) == (0, 16)
+
+
 @pytest.mark.slow  # a fresh process compiles the sharded program (minutes on 2 cores)
 def test_two_host_devices_give_the_same_rows(baseline, tmp_path):
     out_a, _ = baseline
