@@ -167,18 +167,20 @@ def random_scenes(world, n, seed=0):
     return stack_scenes(scenes)
 
 
-def test_vmap_over_64_scenes_equals_single_rollouts(sim_world, rollout_one, rollout_batch, sim_config):
+@pytest.mark.parametrize("n", [8, pytest.param(64, marks=pytest.mark.slow)])   # 64: the CPU run is a minute
+def test_vmap_over_scenes_equals_single_rollouts(sim_world, rollout_one, rollout_batch, sim_config, n):
     scenes = random_scenes(sim_world, 64)
-    keys = jax.random.split(jax.random.PRNGKey(7), 64)
+    scenes = jax.tree.map(lambda x: x[:n], scenes)
+    keys = jax.random.split(jax.random.PRNGKey(7), 64)[:n]
     check_rollout_inputs(sim_world, sim_config, scenes, PARAMS)
     met_b, tr_b = rollout_batch(scenes, PARAMS, keys)
     met_b = jax.tree.map(np.asarray, met_b)
     for x in jax.tree.leaves(met_b):
-        assert x.shape[0] == 64 and np.all(np.isfinite(x.astype(float)))
+        assert x.shape[0] == n and np.all(np.isfinite(x.astype(float)))
     assert 0 < met_b.success.sum() and met_b.frames_found.min() >= 0
-    # the batch is not 64 copies of one episode
-    assert len(np.unique(np.round(met_b.path_length, 4))) > 32
-    for i in (0, 17, 42, 63):
+    # the batch is not n copies of one episode
+    assert len(np.unique(np.round(met_b.path_length, 4))) > n // 2
+    for i in sorted({0, n // 3, (2 * n) // 3, n - 1}):
         met_1, tr_1 = rollout_one(index_scene(scenes, i), PARAMS, keys[i])
         for name, a in vars(jax.tree.map(np.asarray, met_1)).items():
             b = getattr(met_b, name)[i]
