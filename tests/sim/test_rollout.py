@@ -167,7 +167,9 @@ def random_scenes(world, n, seed=0):
     return stack_scenes(scenes)
 
 
-@pytest.mark.parametrize("n", [8, pytest.param(64, marks=pytest.mark.slow)])   # 64: the CPU run is a minute
+@pytest.mark.slow  # its own batched compile (2-3 min on CI's 2 cores); the batched path runs by default in
+# tests/test_sweep.py and tests/test_tune.py (batch-independence), the planner's vmap-equals-single in test_step.py
+@pytest.mark.parametrize("n", [8, 64])
 def test_vmap_over_scenes_equals_single_rollouts(sim_world, rollout_one, rollout_batch, sim_config, n):
     scenes = random_scenes(sim_world, 64)
     scenes = jax.tree.map(lambda x: x[:n], scenes)
