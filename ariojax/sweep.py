@@ -76,11 +76,11 @@ def sweep_caps(config: SweepConfig, platform: str | None = None, manifest: dict 
     the caps of the run being resumed (``manifest``: its ``results.read_manifest``; a run directory
     begun on a GPU resumes on a CPU as it began), else GPU_CAPS on a GPU and none on a CPU (there the
     caps gain little and the recheck's extra compile costs minutes)."""
-    platform = platform or jax.default_backend()
-    auto = GPU_CAPS if platform == "gpu" else (0, 0)
     if manifest is not None:   # (a cap absent from the manifest was off)
         prev = manifest.get("config", {})
         auto = (int(prev.get("max_geom_pairs", 0)), int(prev.get("max_contact_points", 0)))
+    else:
+        auto = GPU_CAPS if (platform or jax.default_backend()) == "gpu" else (0, 0)
     gp = auto[0] if config.max_geom_pairs is None else config.max_geom_pairs
     cp = auto[1] if config.max_contact_points is None else config.max_contact_points
     return int(gp), int(cp)

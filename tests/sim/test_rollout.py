@@ -171,8 +171,7 @@ def random_scenes(world, n, seed=0):
 # tests/test_sweep.py and tests/test_tune.py (batch-independence), the planner's vmap-equals-single in test_step.py
 @pytest.mark.parametrize("n", [8, 64])
 def test_vmap_over_scenes_equals_single_rollouts(sim_world, rollout_one, rollout_batch, sim_config, n):
-    scenes = random_scenes(sim_world, 64)
-    scenes = jax.tree.map(lambda x: x[:n], scenes)
+    scenes = random_scenes(sim_world, n)   # (the first n of the 64-scene draw: one rng stream)
     keys = jax.random.split(jax.random.PRNGKey(7), 64)[:n]
     check_rollout_inputs(sim_world, sim_config, scenes, PARAMS)
     met_b, tr_b = rollout_batch(scenes, PARAMS, keys)
