@@ -5,6 +5,11 @@ base odometry, and the actuators (arm joint rates, wheel speeds, gripper). Times
 driver's own clock (:meth:`RobotDriver.now`): wall-clock for hardware, simulated time for
 :class:`hw.mujoco_driver.MujocoDriver`, recorded time for :class:`hw.replay.ReplayDriver`.
 
+Every driver also keeps a deadman (:meth:`RobotDriver.set_command_timeout`): the actuators zero base
+and arm velocity by themselves when no fresh command arrives within a bound, whatever the caller's
+thread is doing (blocked in a call, killed). :class:`Deadman` is a timer thread for drivers whose
+hardware has no command timeout of its own.
+
 Units at the boundary: depth in metres (float32, invalid = 0), colour BGR uint8 at the colour
 resolution (``camera.color_scale`` times the depth resolution), joint positions in rad, joint rates
 and wheel speeds in rad/s, odometry in m and rad. :func:`check_frame`, :func:`check_joints`,
@@ -14,7 +19,10 @@ and wheel speeds in rad/s, odometry in m and rad. :func:`check_frame`, :func:`ch
 from __future__ import annotations
 
 import dataclasses
-from typing import Protocol, runtime_checkable
+import math
+import threading
+import time
+from typing import Callable, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -90,8 +98,15 @@ class RobotDriver(Protocol):
     def stop(self) -> None:
         """Zero every velocity (base and arm) now; must not raise if the robot is already stopped."""
 
+    def set_command_timeout(self, timeout_s: float) -> None:
+        """Arm the deadman: from now on, when no ``send_joint_rates`` / ``send_wheels`` has arrived for
+        ``timeout_s`` seconds (driver clock) while a velocity is commanded, zero base and arm velocity
+        as :meth:`stop` does, on the driver's own timer (motor controller, timer thread, simulated
+        time), never waiting for the caller. The loop calls it once before its first command, with a
+        bound from its execution period (``LoopConfig.deadman_periods``)."""
+
     def close(self) -> None:
-        """Release the hardware / simulator."""
+        """Release the hardware / simulator (the robot stopped, the deadman's timer ended)."""
 
 
 # ----------------------------------------------------------------------------- boundary checks
@@ -159,6 +174,77 @@ class EndOfStream(Exception):
     """Raised by a driver that has no more data (a replay that reached the end of its recording)."""
 
 
+def check_timeout(timeout_s) -> float:
+    """A deadman bound: a finite number of seconds > 0, else ValueError."""
+    if isinstance(timeout_s, bool) or not isinstance(timeout_s, (int, float, np.integer, np.floating)) \
+            or not math.isfinite(float(timeout_s)) or float(timeout_s) <= 0:
+        raise ValueError(f"command timeout: expected a finite number of seconds > 0, got {timeout_s!r}")
+    return float(timeout_s)
+
+
+class Deadman:
+    """A command timeout on its own thread, for actuators without one in hardware.
+
+    ``feed(moving)`` after every command (``moving``: a non-zero velocity is now commanded);
+    ``arm(timeout_s)`` starts the timer thread. When ``timeout_s`` has passed (``clock`` seconds)
+    since the last feed of a moving command, the thread calls ``on_expire()`` (zero the velocities)
+    once and counts it in :attr:`trips`. ``lock``: the actuators' own re-entrant lock, held around
+    the feed and the expiry, so a command and the expiry never interleave. :meth:`close` ends the thread.
+    """
+
+    def __init__(self, on_expire: Callable[[], None], lock: threading.RLock | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self._on_expire = on_expire
+        self._clock = clock
+        self._cond = threading.Condition(lock if lock is not None else threading.RLock())
+        self._timeout: float | None = None
+        self._last = clock()
+        self._pending = False
+        self._closed = False
+        self._thread: threading.Thread | None = None
+        self.trips = 0
+
+    def arm(self, timeout_s: float) -> None:
+        timeout = check_timeout(timeout_s)
+        with self._cond:
+            self._timeout = timeout
+            if self._thread is None and not self._closed:
+                self._thread = threading.Thread(target=self._run, name="deadman", daemon=True)
+                self._thread.start()
+            self._cond.notify_all()
+
+    def feed(self, moving: bool) -> None:
+        with self._cond:
+            self._last = self._clock()
+            self._pending = bool(moving)
+            self._cond.notify_all()
+
+    def _run(self) -> None:
+        with self._cond:
+            while not self._closed:
+                if self._timeout is None or not self._pending:
+                    self._cond.wait()
+                    continue
+                left = self._last + self._timeout - self._clock()
+                if left > 0:
+                    self._cond.wait(left)
+                    continue
+                self._pending = False
+                self.trips += 1
+                try:
+                    self._on_expire()
+                except Exception:  # noqa: BLE001 - the timer must outlive a failing actuator call
+                    self._pending = True   # try again after another period
+                    self._last = self._clock()
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+
 # ----------------------------------------------------------------------------- composition
 
 def wheels_to_twist(wheels, wheel_radius: float, track: float) -> tuple[float, float]:
@@ -171,10 +257,15 @@ class KinematicRobot:
     """Actuators without hardware (dry run): commanded rates integrated open-loop, clipped to the joint ranges.
 
     For running a real camera in the loop on a desk (``--driver realsense`` without the ARIO arm):
-    q (6,) follows the commanded arm rates, base yaw and odometry follow the wheel speeds.
+    q (6,) follows the commanded arm rates, base yaw and odometry follow the wheel speeds. Its deadman
+    is a :class:`Deadman` thread on ``clock`` (which must then be a wall clock); :attr:`last_command_t`
+    is the clock time of the last command.
     """
 
     def __init__(self, q0, q_min, q_max, wheel_radius: float, track: float, clock):
+        self._lock = threading.RLock()
+        self._deadman = Deadman(self.stop, self._lock, clock)
+        self.last_command_t: float | None = None
         self._q = np.asarray(q0, np.float64).copy()
         self._q_min, self._q_max = np.asarray(q_min, np.float64), np.asarray(q_max, np.float64)
         self._r, self._b = float(wheel_radius), float(track)
@@ -195,32 +286,59 @@ class KinematicRobot:
         self._q[1:] = np.clip(self._q[1:] + dt * self._qdot[1:], self._q_min[1:], self._q_max[1:])
 
     def read_joints(self) -> JointState:
-        self._advance()
-        return JointState(q=self._q.copy(), t=self._t)
+        with self._lock:
+            self._advance()
+            return JointState(q=self._q.copy(), t=self._t)
 
     def read_odometry(self) -> Odometry:
-        self._advance()
-        return Odometry(x=float(self._xy[0]), y=float(self._xy[1]), yaw=float(self._q[0]), t=self._t)
+        with self._lock:
+            self._advance()
+            return Odometry(x=float(self._xy[0]), y=float(self._xy[1]), yaw=float(self._q[0]), t=self._t)
+
+    def _commanded_moving(self) -> bool:
+        return bool(np.any(self._qdot != 0) or np.any(self._wheels != 0))
 
     def send_joint_rates(self, qdot) -> None:
-        self._advance()
-        self._qdot = np.asarray(qdot, np.float64).copy()
+        with self._lock:
+            self._advance()
+            self._qdot = np.asarray(qdot, np.float64).copy()
+            self.last_command_t = self._t
+            self._deadman.feed(self._commanded_moving())
 
     def send_wheels(self, wheels) -> None:
-        self._advance()
-        self._wheels = np.asarray(wheels, np.float64).copy()
+        with self._lock:
+            self._advance()
+            self._wheels = np.asarray(wheels, np.float64).copy()
+            self.last_command_t = self._t
+            self._deadman.feed(self._commanded_moving())
 
     def send_gripper(self, close: bool) -> None:
-        self.gripper_closed = bool(close)
+        with self._lock:
+            self.gripper_closed = bool(close)
 
     def stop(self) -> None:
-        self._advance()
-        self._qdot, self._wheels = np.zeros(N_JOINTS), np.zeros(2)
+        with self._lock:
+            self._advance()
+            self._qdot, self._wheels = np.zeros(N_JOINTS), np.zeros(2)
+            self._deadman.feed(False)
+
+    def set_command_timeout(self, timeout_s: float) -> None:
+        self._deadman.arm(timeout_s)
+
+    @property
+    def deadman_trips(self) -> int:
+        """How often the deadman zeroed the velocities."""
+        return self._deadman.trips
+
+    def close(self) -> None:
+        self.stop()
+        self._deadman.close()
 
     @property
     def commanded(self) -> tuple[np.ndarray, np.ndarray]:
         """The velocities being executed: (qdot (6,), wheels (2,))."""
-        return self._qdot.copy(), self._wheels.copy()
+        with self._lock:
+            return self._qdot.copy(), self._wheels.copy()
 
 
 class CameraRobotDriver:
@@ -260,6 +378,20 @@ class CameraRobotDriver:
     def stop(self) -> None:
         self.actuators.stop()
 
+    def set_command_timeout(self, timeout_s: float) -> None:
+        self.actuators.set_command_timeout(timeout_s)
+
+    @property
+    def deadman_trips(self) -> int | None:
+        return getattr(self.actuators, "deadman_trips", None)
+
     def close(self) -> None:
-        self.stop()
-        self.camera.close()
+        """Stop and close the actuators (when they can be closed), then the camera; the camera is
+        closed even when the actuators fail."""
+        try:
+            self.stop()
+            closer = getattr(self.actuators, "close", None)
+            if callable(closer):
+                closer()
+        finally:
+            self.camera.close()

@@ -19,7 +19,14 @@ real failure the watchdog must turn into a safe stop:
 - ``sigint_swallowed_at``: the same, but the driver catches and drops the KeyboardInterrupt (as a
   broad ``except`` in a library, or a finaliser where CPython drops exceptions, can);
 - ``nan_joints_at``: ``read_joints`` returns a NaN joint position (a failed encoder read);
-- ``mm_depth_at``: the depth comes in millimetres (a unit bug at the boundary).
+- ``mm_depth_at``: the depth comes in millimetres (a unit bug at the boundary);
+- ``hang_at``: ``read_frame`` blocks until :meth:`FaultyDriver.release` (for ever, unless a test
+  releases it; :attr:`FaultyDriver.hanging` is set while it blocks), then raises RuntimeError: a
+  driver call that never returns.
+
+:class:`FailingLog` is a session writer whose disk fails (``OSError`` ENOSPC) at chosen messages, for
+the loop's stop path; :class:`SyntheticCamera` is a camera without hardware (a constant scene
+stamped on a clock), to run the loop on a wall clock without a simulator.
 
 The wrapper records every call (:attr:`calls`) and the velocities last commanded
 (:attr:`last_qdot`, :attr:`last_wheels`; a ``stop`` sets them to zero), so tests can check that a
@@ -29,11 +36,17 @@ fault ended in ``stop()`` with zero velocity as the last command.
 from __future__ import annotations
 
 import dataclasses
+import errno
+import os
 import signal
+import threading
+from typing import Callable
 
 import numpy as np
 
-from hw.driver import Frame
+from ariojax.params import CameraParams
+from hw import log as hwlog
+from hw.driver import Frame, color_shape
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +67,7 @@ class Faults:
     sigint_swallowed_at: int | None = None
     nan_joints_at: int | None = None
     mm_depth_at: int | None = None
+    hang_at: int | None = None
 
 
 class FaultyDriver:
@@ -67,6 +81,12 @@ class FaultyDriver:
         self.last_wheels = np.zeros(2)
         self._frozen: Frame | None = None
         self._rng = np.random.default_rng(0)
+        self.hanging = threading.Event()
+        self._released = threading.Event()
+
+    def release(self) -> None:
+        """Let a hung ``read_frame`` (``hang_at``) return (it raises)."""
+        self._released.set()
 
     def __getattr__(self, name):  # e.g. ``grasped`` of the simulator
         return getattr(self.inner, name)
@@ -90,6 +110,10 @@ class FaultyDriver:
                 pass
         if f.raise_at == k:
             raise RuntimeError(f"injected driver fault at tick {k}")
+        if f.hang_at == k:
+            self.hanging.set()
+            self._released.wait()
+            raise RuntimeError(f"injected hung call at tick {k} released")
         if f.delay_at == k:
             self.inner.wait_until(self.inner.now() + f.delay_s)
         frame = self.inner.read_frame()
@@ -145,5 +169,74 @@ class FaultyDriver:
         self.last_qdot, self.last_wheels = np.zeros(6), np.zeros(2)
         self.inner.stop()
 
+    def set_command_timeout(self, timeout_s: float) -> None:
+        self.calls.append("set_command_timeout")
+        self.inner.set_command_timeout(timeout_s)
+
     def close(self) -> None:
+        self.calls.append("close")
         self.inner.close()
+
+
+class FailingLog(hwlog.SessionWriter):
+    """A :class:`hw.log.SessionWriter` whose disk fails: ``fails(index, topic, payload)`` picks the
+    messages (index from 0, in write order) whose write raises ``OSError(ENOSPC)``; ``sticky``: every
+    write, flush and close after the first failure raises too (a full disk), else only the picked
+    messages fail. ``fail_close``: close raises. The messages written are in :attr:`written`
+    (topic, payload)."""
+
+    def __init__(self, directory, fails: Callable[[int, str, dict], bool], sticky: bool = True,
+                 fail_close: bool = False, fsync: bool = False):
+        self._fails, self._sticky, self._fail_close = fails, sticky, fail_close
+        self._count = 0
+        self.failed = False
+        self.written: list[tuple[str, dict]] = []
+        super().__init__(directory, fsync=fsync)
+
+    @staticmethod
+    def _full():
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    def write(self, topic: str, t: float, payload: dict, seq: int = 0) -> None:
+        i = self._count
+        self._count += 1
+        if (self.failed and self._sticky) or self._fails(i, topic, payload):
+            self.failed = True
+            raise self._full()
+        super().write(topic, t, payload, seq)
+        self.written.append((topic, payload))
+
+    def flush(self) -> None:
+        if self.failed and self._sticky:
+            raise self._full()
+        super().flush()
+
+    def close(self) -> None:
+        if self._fail_close or (self.failed and self._sticky):
+            super().abort()
+            raise self._full()
+        super().close()
+
+
+class SyntheticCamera:
+    """A camera without hardware: every ``read_frame`` is a new frame of a constant scene (depth
+    ``depth_m`` everywhere, black colour, no target) stamped with ``clock()``."""
+
+    def __init__(self, camera: CameraParams, clock: Callable[[], float], depth_m: float = 0.8):
+        self._camera, self._clock = camera, clock
+        self._depth = np.full((camera.height, camera.width), np.float32(depth_m))
+        self._color = np.zeros(color_shape(camera), np.uint8)
+        self._seq = -1
+
+    def now(self) -> float:
+        return self._clock()
+
+    def read_frame(self) -> Frame:
+        self._seq += 1
+        t = float(self._clock())
+        # the pixels change by one depth ulp a frame: a real sensor's noise (frozen-pixel rule)
+        depth = np.nextafter(self._depth, np.float32(np.inf) if self._seq % 2 else np.float32(0))
+        return Frame(color=self._color.copy(), depth=depth.astype(np.float32), t_color=t, t_depth=t, seq=self._seq)
+
+    def close(self) -> None:
+        pass

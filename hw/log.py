@@ -19,9 +19,17 @@ topic                       schema              content
 ``/perception/target_mask`` foxglove.RawImage   mono8 (0 / 255), every planned cycle
 ==========================  ==================  =================================================
 
-The writer closes an MCAP chunk and flushes (and by default fsyncs) the file after every cycle,
-so a crash loses at most the cycle being written. :func:`read_log` reads files whose writer never
-finished (no summary, truncated tail): it returns every complete record before the damage.
+Crash safety. Chunks are small (``CHUNK_BYTES`` of messages before compression), and the writer
+closes the chunk in progress and commits it at every :meth:`SessionWriter.flush` (the loop flushes
+after every cycle and every command sent): one positioned write puts the new chunks on disk
+followed by a provisional end of file (DataEnd, a Footer without summary, the closing magic), then
+the file is fsynced; the next commit writes over that provisional end. So a session killed between
+two commits (SIGKILL, power loss after the fsync) leaves a well-formed MCAP file without a summary,
+which the ``mcap`` library's own readers (``make_reader(f).iter_messages()``, ``NonSeekingReader``)
+read to its end: every message up to the last commit. Only a kill during a commit's write can
+leave a damaged tail; then readers get every chunk before it. :meth:`SessionWriter.close` writes
+the summary over the provisional end. :func:`read_log` reads any of these files (complete = a
+summary was written), and truncated ones: every complete record before the damage.
 Non-finite floats are written as ``null`` (strict JSON) and their field paths listed under
 ``"nonfinite"`` in the same message.
 """
@@ -37,11 +45,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from mcap.data_stream import RecordBuilder
+from mcap.records import Channel, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
-from mcap.records import Channel, Footer, Message, Schema
-from mcap.writer import CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 
 SESSION_FILE = "session.mcap"
+CHUNK_BYTES = 64 * 1024   # a chunk is closed once its messages exceed this (before compression)
 
 TOPIC_SESSION = "/ariojax/session"
 TOPIC_CYCLE = "/ariojax/cycle"
@@ -86,6 +96,8 @@ SCHEMAS: dict[str, dict] = {
                       target={"type": ["object", "null"]}, p_ext=_VEC, has_p_ext={"type": "boolean"},
                       command={"type": ["object", "null"]}, info={"type": ["object", "null"]},
                       timing={"type": "object"}, reason={"type": ["string", "null"]},
+                      t_ready={"type": "number", "description": "driver time when the command was ready"},
+                      dropped={"type": ["string", "null"], "description": "why the command was not executed"},
                       sim={"type": "object", "description": "simulator ground truth (sim driver only)"},
                       nonfinite={"type": "array", "items": {"type": "string"}}),
     TOPIC_EXEC: _obj("ariojax.Exec", "A command sent to the actuators",
@@ -160,19 +172,90 @@ def decode_image(msg: dict) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- writer
 
-class SessionWriter:
-    """Writes one session's MCAP file; :meth:`flush` after each cycle makes it crash-safe."""
+def _provisional_end() -> bytes:
+    """DataEnd, a Footer without summary (summary_start 0) and the closing magic: a well-formed end of file."""
+    b = RecordBuilder()
+    DataEnd(data_section_crc=0).write(b)
+    Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+    return b.end() + MCAP0_MAGIC
 
-    def __init__(self, directory: str | Path, fsync: bool = True):
+
+_END = _provisional_end()
+
+
+class _CommittedFile:
+    """The stream the MCAP writer writes into: bytes are held in memory until :meth:`commit`, which
+    writes them at the end of the committed data, followed by the provisional end (or, for the
+    final commit, nothing: the writer's own summary and footer are in the data), in one positioned
+    write, then truncates any stale bytes and fsyncs."""
+
+    def __init__(self, path: Path, fsync: bool):
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pending = bytearray()
+        self._committed = 0
+        self._end_len = 0        # bytes of provisional end on disk after the committed data
+        self._fsync = fsync
+
+    def write(self, data) -> int:
+        self._pending += data
+        return len(data)
+
+    def tell(self) -> int:
+        return self._committed + len(self._pending)
+
+    def flush(self) -> None:   # the MCAP writer's flush: commits are explicit
+        pass
+
+    def _pwrite(self, data: bytes, offset: int) -> None:
+        view = memoryview(data)
+        while view:
+            n = os.pwrite(self._fd, view, offset)
+            view, offset = view[n:], offset + n
+
+    def commit(self, final: bool = False) -> None:
+        end = b"" if final else _END
+        self._pwrite(bytes(self._pending) + end, self._committed)
+        self._committed += len(self._pending)
+        self._pending.clear()
+        if final or len(end) < self._end_len:
+            os.ftruncate(self._fd, self._committed + len(end))
+        self._end_len = len(end)
+        if self._fsync:
+            os.fsync(self._fd)
+
+    def restore(self) -> None:
+        """After a failed commit: drop what was not committed, put the provisional end back (best effort)."""
+        self._pending.clear()
+        os.ftruncate(self._fd, self._committed)
+        self._pwrite(_END, self._committed)
+        self._end_len = len(_END)
+        os.fsync(self._fd)
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+class SessionWriter:
+    """Writes one session's MCAP file; every :meth:`flush` commits what was written (crash-safe, module docstring).
+
+    A failed flush puts the file back to its last commit, so it stays readable; the writer is then
+    :attr:`broken` and every later call raises. :meth:`abort` closes the file without a summary.
+    """
+
+    def __init__(self, directory: str | Path, fsync: bool = True, chunk_bytes: int = CHUNK_BYTES):
         self.path = Path(directory) / SESSION_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")
-        self._fsync = fsync
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+        self._file = _CommittedFile(self.path, fsync)
+        self._writer = Writer(self._file, chunk_size=int(chunk_bytes), compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="ariojax.hw")
         self._channels: dict[str, int] = {}
         self._closed = False
+        self.broken: str | None = None
         self.flush()
+
+    def _check(self) -> None:
+        if self.broken is not None:
+            raise OSError(f"session log {self.path} failed earlier: {self.broken}")
 
     def _channel(self, topic: str) -> int:
         if topic not in self._channels:
@@ -185,6 +268,7 @@ class SessionWriter:
 
     def write(self, topic: str, t: float, payload: dict, seq: int = 0) -> None:
         """One JSON message on ``topic`` at driver time ``t`` (s), sequence ``seq``."""
+        self._check()
         ns = time_ns(t)
         self._writer.add_message(self._channel(topic), log_time=ns, publish_time=ns,
                                  data=encode_json(payload), sequence=int(seq))
@@ -194,23 +278,48 @@ class SessionWriter:
         self.write(topic, t, raw_image(image, encoding, t), seq)
 
     def flush(self) -> None:
-        """Close the current chunk, write it out and (if enabled) fsync the file."""
+        """Close the current chunk and commit everything written so far (fsynced when enabled)."""
         if self._closed:
             return
-        self._writer.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
+        self._check()
+        try:
+            self._writer.flush()
+            self._file.commit()
+        except BaseException as e:
+            self._fail(e)
+            raise
+
+    def _fail(self, e: BaseException) -> None:
+        self.broken = f"{type(e).__name__}: {e}"
+        try:
+            self._file.restore()
+        except OSError:
+            pass
 
     def close(self) -> None:
         """Write the MCAP summary and close the file (idempotent)."""
         if self._closed:
             return
-        self._writer.finish()
-        self._file.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
+        self._check()
+        try:
+            self._writer.finish()
+            self._file.commit(final=True)
+        except BaseException as e:
+            self._fail(e)
+            self.abort()
+            raise
         self._file.close()
         self._closed = True
+
+    def abort(self) -> None:
+        """Close the file as it is: no summary, readable up to the last commit (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._file.close()
+        except OSError:
+            pass
 
 
 # ----------------------------------------------------------------------------- reader
@@ -227,7 +336,8 @@ class LogMessage:
 
 @dataclasses.dataclass(frozen=True)
 class LogContents:
-    """All messages of a session file in file order; complete = the writer finished (footer seen)."""
+    """All messages of a session file in file order; complete = the writer finished (a footer with a
+    summary: a file that ends at a commit's provisional footer is not complete)."""
 
     messages: tuple[LogMessage, ...]
     complete: bool
@@ -259,7 +369,7 @@ def read_log(path: str | Path) -> LogContents:
                     out.append(LogMessage(channels[rec.channel_id], rec.log_time, rec.sequence,
                                           json.loads(rec.data)))
                 elif isinstance(rec, Footer):
-                    complete = True
+                    complete = rec.summary_start != 0
                 elif isinstance(rec, Schema):
                     pass
         except Exception as e:  # truncated or damaged tail: keep what came before

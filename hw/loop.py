@@ -17,7 +17,18 @@ the command, a driver exception, a boundary-check failure (shape / dtype / unit 
 a missed deadline beyond its bound, Ctrl-C (SIGINT, and SIGTERM while the loop runs in the main
 thread) each call ``driver.stop()`` (zero base and arm velocity), log the reason and end the loop
 with a :class:`LoopResult`. A frame that simply did not arrive (dropped) holds the previous command
-for that tick, until it becomes stale.
+for that tick, until it becomes stale. A command that is ready later than
+``WatchdogConfig.command_deadline_periods`` after its tick is dropped (logged as a
+``command_dropped`` event): the next execution sends zero velocity instead, until a command
+arrives in time.
+
+The stop path cannot be skipped: whatever ends the session (a fault, an exception, a failing log,
+Ctrl-C), ``driver.stop()`` comes first, then the stop is logged where the log still works (each
+write guarded; what cannot be written goes to stderr), then the log and the driver are closed
+(``driver.close()`` always runs). A log that fails mid-session is itself a fault (``log error``).
+Independent of all that, the driver's deadman (``RobotDriver.set_command_timeout``, armed before
+the first tick with ``LoopConfig.deadman_periods`` execution periods) zeroes the actuators when no
+fresh command arrives, also while the loop is blocked inside a driver call.
 
 Planner time: ``obs.t = frame.t_depth - t0`` (float32 seconds since the session start; absolute
 clock values would lose precision in float32).
@@ -27,7 +38,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import signal
+import sys
 import threading
 import time
 import traceback
@@ -45,7 +58,7 @@ from hw import log as hwlog
 from hw import watchdog as wd
 from hw.driver import EndOfStream, RobotDriver, check_frame, check_joints, check_odometry
 from hw.perceive import Perception, not_found
-from hw.pext_server import PextServer
+from hw.pext_server import PextServer, validate_pose
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +67,9 @@ class LoopConfig:
 
     duration: session length on the driver clock, s; stop_after_grasp_s: end this long after the
     gripper first closes (None: run to ``duration``); color_every: log the colour image every N
-    planner cycles (0 never, 1 every cycle: needed to replay CamShift); fsync: fsync the log each cycle.
+    planner cycles (0 never, 1 every cycle: needed to replay CamShift); fsync: fsync the log each cycle;
+    deadman_periods: the driver's command timeout in execution periods (``dt_exec``). Bad values
+    raise ValueError naming the field.
     """
 
     dt_plan: float | None = None
@@ -64,6 +79,22 @@ class LoopConfig:
     color_every: int = 0
     fsync: bool = True
     watchdog: wd.WatchdogConfig = wd.WatchdogConfig()
+    deadman_periods: float = 2.0
+
+    def __post_init__(self):
+        for name, lo, optional in (("dt_plan", 0.0, True), ("dt_exec", 0.0, True), ("duration", 0.0, False),
+                                   ("stop_after_grasp_s", None, True), ("deadman_periods", 0.0, False)):
+            v = getattr(self, name)
+            if v is None and optional:
+                continue
+            ok = not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating)) and \
+                math.isfinite(float(v)) and (float(v) > lo if lo is not None else float(v) >= 0.0)
+            if not ok:
+                raise ValueError(f"LoopConfig.{name}: expected a finite number of seconds "
+                                 f"{'> 0' if lo is not None else '>= 0'}, got {v!r}")
+        if isinstance(self.color_every, bool) or not isinstance(self.color_every, (int, np.integer)) \
+                or self.color_every < 0:
+            raise ValueError(f"LoopConfig.color_every: expected an integer >= 0, got {self.color_every!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,33 +200,147 @@ def target_dict(t: TargetObs) -> dict:
 
 # ----------------------------------------------------------------------------- signals
 
+class _Signals:
+    """What :func:`_interrupts_as_keyboard` received; ``deferred``: record only, raise nothing (the stop path)."""
+
+    def __init__(self):
+        self.received: list[str] = []
+        self.deferred = False
+
+
 @contextlib.contextmanager
 def _interrupts_as_keyboard():
-    """SIGINT and SIGTERM -> KeyboardInterrupt while the loop runs, and remembered: yields the list of
-    signal names received, which the loop checks every iteration, so a KeyboardInterrupt that some
-    code swallows (a broad ``except``, or a finaliser, where CPython drops exceptions) still stops the
-    robot at the next tick. Main thread only (elsewhere: an empty list, Python's own handling)."""
-    received: list[str] = []
+    """SIGINT and SIGTERM -> KeyboardInterrupt while the loop runs, and remembered: yields a
+    :class:`_Signals` whose ``received`` the loop checks every iteration, so a KeyboardInterrupt that
+    some code swallows (a broad ``except``, or a finaliser, where CPython drops exceptions) still stops
+    the robot at the next tick; once ``deferred`` (the stop path) a signal is recorded only. Main
+    thread only (elsewhere: nothing is installed, Python's own handling)."""
+    sig = _Signals()
     if threading.current_thread() is not threading.main_thread():
-        yield received
+        yield sig
         return
 
     def handler(signum, frame):
-        received.append("SIGINT (Ctrl-C)" if signum == signal.SIGINT else f"signal {signum}")
-        raise KeyboardInterrupt(received[-1])
-    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+        sig.received.append("SIGINT (Ctrl-C)" if signum == signal.SIGINT else f"signal {signum}")
+        if not sig.deferred:
+            raise KeyboardInterrupt(sig.received[-1])
+    old = {s_: signal.signal(s_, handler) for s_ in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield received
+        yield sig
     finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
+        for s_, h in old.items():
+            signal.signal(s_, h)
+
+
+# ----------------------------------------------------------------------------- the log, guarded
+
+class _LogFailed(Exception):
+    """The session log failed: the loop stops the robot (``log error``)."""
+
+
+class _DriverFault(Exception):
+    """A driver call outside a tick failed (the set-up stop, the clock, the deadman)."""
+
+
+class _SessionLog:
+    """The loop's view of the session writer (None: no log). The first failure is kept in
+    :attr:`error`; after it nothing more is written. :meth:`write` / :meth:`flush` raise
+    :class:`_LogFailed` (the loop's fault); :meth:`try_write` and :meth:`close` never raise (the stop path)."""
+
+    def __init__(self, writer: hwlog.SessionWriter | None = None):
+        self.writer = writer
+        self.error: str | None = None
+
+    def _call(self, fn, *args) -> None:
+        if self.writer is None:
+            return
+        if self.error is not None:
+            raise _LogFailed(self.error)
+        try:
+            fn(*args)
+        except Exception as e:  # noqa: BLE001 - whatever the writer raises ends the session the same way
+            self.error = f"{type(e).__name__}: {e}"
+            raise _LogFailed(self.error) from e
+
+    def write(self, topic: str, t: float, payload: dict, seq: int = 0) -> None:
+        self._call(lambda: self.writer.write(topic, t, payload, seq))
+
+    def flush(self) -> None:
+        self._call(lambda: self.writer.flush())
+
+    def try_write(self, topic: str, t: float, payload: dict, seq: int = 0) -> bool:
+        """Write and flush one message; False (nothing raised) when it could not be written."""
+        try:
+            self.write(topic, t, payload, seq)
+            self.flush()
+            return self.writer is not None
+        except Exception:  # noqa: BLE001
+            return False
+
+    def close(self) -> str | None:
+        """Close the writer (after a failure: as it is, readable up to its last commit); the error or None."""
+        if self.writer is None:
+            return None
+        try:
+            if self.error is None:
+                self.writer.close()
+            else:
+                self.writer.abort()
+        except Exception as e:  # noqa: BLE001
+            return f"{type(e).__name__}: {e}"
+        return None
+
+
+def _stderr(lines: list[str]) -> None:
+    """The last resort for what the log could not keep (never raises)."""
+    try:
+        sys.stderr.write("".join(f"hw.loop: {line}\n" for line in lines))
+        sys.stderr.flush()
+    except Exception:  # noqa: BLE001
+        pass
+
+
+def _shutdown(driver, log: _SessionLog, t: float, cycle: int, status: str, reason: str) -> None:
+    """The stop path: ``driver.stop()`` (up to 3 tries) before anything else, then the zero command and
+    the stop event logged (guarded), the log closed, ``driver.close()``; what could not be logged, and
+    any failure of these steps, on stderr. Never raises."""
+    stop_error = None
+    for _ in range(3):
+        try:
+            driver.stop()
+            stop_error = None
+            break
+        except BaseException as e:  # noqa: BLE001 - a KeyboardInterrupt in the stop path must not skip it
+            stop_error = f"{type(e).__name__}: {e}"
+    t = t if math.isfinite(t) else 0.0
+    z = zero_command()
+    logged = log.try_write(hwlog.TOPIC_EXEC, t, {"t": t, "cycle": cycle, "qdot": z["qdot"], "wheels": z["wheels"],
+                                                 "gripper": z["gripper"], "stop": True})
+    trips = getattr(driver, "deadman_trips", None)
+    logged &= log.try_write(hwlog.TOPIC_EVENT, t, {"t": t, "kind": "stop", "detail": reason, "data": {
+        "status": status, "stop_error": stop_error, "deadman_trips": None if trips is None else int(trips)}})
+    close_error = log.close()
+    driver_error = None
+    try:
+        driver.close()
+    except BaseException as e:  # noqa: BLE001
+        driver_error = f"{type(e).__name__}: {e}"
+    if (log.writer is not None and (not logged or log.error or close_error)) or stop_error or driver_error:
+        lines = [f"session {status}: {reason}"]
+        lines += [f"the session log failed: {log.error}"] if log.error else []
+        lines += ["the stop was not logged"] if log.writer is not None and not logged else []
+        lines += [f"closing the session log failed: {close_error}"] if close_error else []
+        lines += [f"driver.stop() failed: {stop_error}"] if stop_error else ["the robot was stopped (driver.stop())"]
+        lines += [f"driver.close() failed: {driver_error}"] if driver_error else []
+        _stderr(lines)
 
 
 # ----------------------------------------------------------------------------- the loop
 
 @dataclasses.dataclass(frozen=True)
 class _Tick:
-    """One planner tick's outcome: the cycle record, images to log, a stop reason or None."""
+    """One planner tick's outcome: the cycle record, images to log, a stop reason or None, and whether the
+    command was dropped for being late (``dropped``: the reason)."""
 
     record: dict
     depth: np.ndarray | None
@@ -203,6 +348,7 @@ class _Tick:
     mask: np.ndarray | None
     reason: str | None
     planned: bool
+    dropped: str | None = None
 
 
 def _session_record(driver_name: str, scenario, cfg: LoopConfig, params: PlannerParams, robot: RobotParams,
@@ -225,35 +371,63 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
     """Run the loop until the duration, the grasp hold, the end of a recording, a fault or Ctrl-C.
 
     P_ext per cycle: ``p_ext_fn()`` when given (replay), else the newest pose accepted by
-    ``pext_server``, else ``p_ext`` (scenario file / ``--p-ext``), else none (the planner's home pose).
+    ``pext_server``, else ``p_ext`` (scenario file / ``--p-ext``; checked by
+    ``hw.pext_server.validate_pose`` like the socket's), else none (the planner's home pose).
     ``on_cycle(k, record)`` is called after each logged planner tick (tests, progress).
-    """
-    dt_plan = float(params.dt_plan if cfg.dt_plan is None else cfg.dt_plan)
-    dt_exec = float(params.dt_exec if cfg.dt_exec is None else cfg.dt_exec)
-    if not (dt_plan > 0 and dt_exec > 0):
-        raise ValueError(f"LoopConfig: dt_plan and dt_exec must be positive, got {dt_plan}, {dt_exec}")
-    step, compile_s = compile_step(params, robot, camera)
-    if perception.warm_up is not None:
-        perception.warm_up(camera)
-    writer = hwlog.SessionWriter(log_dir, fsync=cfg.fsync) if log_dir is not None else None
 
-    def log(topic, t, payload, seq=0):
-        if writer is not None:
-            writer.write(topic, t, payload, seq)
+    The loop owns the driver from the call on: it ends with the stop path (module docstring) and
+    ``driver.close()`` whatever happens. Errors before the first tick (a bad P_ext, a driver without
+    a deadman, a log directory that cannot be written, a compile error) are raised after the stop
+    path; everything after ends in the returned LoopResult.
+    """
+    log = _SessionLog()
+    t0 = float("nan")
+    k = m = 0
+    shut_down = False
+    try:
+        dt_plan = float(params.dt_plan if cfg.dt_plan is None else cfg.dt_plan)
+        dt_exec = float(params.dt_exec if cfg.dt_exec is None else cfg.dt_exec)
+        if not (math.isfinite(dt_plan) and math.isfinite(dt_exec) and dt_plan > 0 and dt_exec > 0):
+            raise ValueError(f"LoopConfig: dt_plan and dt_exec must be finite and positive, got {dt_plan}, {dt_exec}")
+        if p_ext is not None:
+            p_ext = validate_pose(p_ext, robot, "p_ext")
+        if not callable(getattr(driver, "set_command_timeout", None)):
+            raise ValueError(f"driver {type(driver).__name__}: no set_command_timeout (the deadman every "
+                             "RobotDriver must have; docs/robot.md, 'Writing a driver')")
+        deadman_s = float(cfg.deadman_periods * dt_exec)
+        step, compile_s = compile_step(params, robot, camera)
+        if perception.warm_up is not None:
+            perception.warm_up(camera)
+        if log_dir is not None:
+            log = _SessionLog(hwlog.SessionWriter(log_dir, fsync=cfg.fsync))
+        with _interrupts_as_keyboard() as sig:
+            result = _run(driver, params, robot, camera, perception, cfg, log, dt_plan, dt_exec, deadman_s, step,
+                          compile_s, p_ext, pext_server, p_ext_fn, scenario, driver_name, session_extra, on_cycle,
+                          sig)
+            shut_down = True   # _run ended with the stop path
+        return result
+    finally:
+        if not shut_down:
+            err = sys.exc_info()[1]
+            _shutdown(driver, log, _now_or(driver, 0.0), 0, "fault",
+                      f"set-up error: {type(err).__name__}: {err}" if err is not None else "set-up error")
+
+
+def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_plan, dt_exec, deadman_s, step,
+         compile_s, p_ext, pext_server, p_ext_fn, scenario, driver_name, session_extra, on_cycle,
+         sig: _Signals) -> LoopResult:
+    """The session proper, from the first ``driver.stop()`` to the stop path (:func:`run_loop`)."""
 
     def event(t, kind, detail=None, data=None):
-        log(hwlog.TOPIC_EVENT, t, {"t": t, "kind": kind, "detail": detail, "data": data})
+        log.write(hwlog.TOPIC_EVENT, t, {"t": t, "kind": kind, "detail": detail, "data": data})
 
-    def send(t, cycle, command, stop=False):
-        """Send a command to the actuators (or stop), log it."""
-        if stop:
-            driver.stop()
-        else:
-            driver.send_joint_rates(command["qdot"].astype(np.float64))
-            driver.send_wheels(command["wheels"].astype(np.float64))
-            driver.send_gripper(command["gripper"])
-        log(hwlog.TOPIC_EXEC, t, {"t": t, "cycle": cycle, "qdot": command["qdot"], "wheels": command["wheels"],
-                                  "gripper": command["gripper"], "stop": stop})
+    def send(t, cycle, command):
+        """Send a command to the actuators, log it."""
+        driver.send_joint_rates(command["qdot"].astype(np.float64))
+        driver.send_wheels(command["wheels"].astype(np.float64))
+        driver.send_gripper(command["gripper"])
+        log.write(hwlog.TOPIC_EXEC, t, {"t": t, "cycle": cycle, "qdot": command["qdot"], "wheels": command["wheels"],
+                                        "gripper": command["gripper"], "stop": False})
 
     state = init_state(robot)
     wstate = None
@@ -266,6 +440,7 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
     cycles = planned = skipped = 0
     t_grasp = None
     t0 = float("nan")
+    late_bound = cfg.watchdog.command_deadline_periods * dt_plan
 
     def tick(k: int, t_tick: float) -> _Tick:
         """One planner tick (reads, checks, perception, plan_step); no exception escapes but KeyboardInterrupt."""
@@ -350,104 +525,124 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
         if r:
             return _Tick(rec, frame.depth, color, target.mask, r, True)
         state = new_state
-        return _Tick(rec, frame.depth, color, target.mask, None, True)
+        try:
+            t_ready = float(driver.now())
+        except (KeyboardInterrupt, EndOfStream):
+            raise
+        except Exception as e:
+            rec["reason"] = f"driver exception: {type(e).__name__}: {e}"
+            return _Tick(rec, frame.depth, color, target.mask, rec["reason"], True)
+        rec["t_ready"] = t_ready
+        dropped = wd.check_command_deadline(t_ready, t_tick, dt_plan, cfg.watchdog)
+        rec["dropped"] = dropped
+        return _Tick(rec, frame.depth, color, target.mask, None, True, dropped)
 
     try:
-        with _interrupts_as_keyboard() as received:
-            try:
-                driver.stop()
-                t0 = float(driver.now())
-                wstate = wd.WatchdogState(t_start=t0)
-                log(hwlog.TOPIC_SESSION, t0, _session_record(driver_name, scenario, cfg, params, robot, camera,
-                                                             perception, t0, dt_plan, dt_exec, session_extra))
-                event(t0, "start", f"plan_step compiled in {compile_s:.2f} s", {"compile_s": compile_s})
-                if writer is not None:
-                    writer.flush()
-                while True:
-                    if received:   # an interrupt that was caught and dropped on its way up
-                        raise KeyboardInterrupt(received[0])
-                    t_plan, t_exec = t0 + k * dt_plan, t0 + m * dt_exec
-                    t_next = min(t_plan, t_exec)
-                    if t_next > t0 + cfg.duration + 1e-9:
-                        status, reason = "done", "duration"
-                        break
-                    if t_grasp is not None and cfg.stop_after_grasp_s is not None and \
-                            t_next >= t_grasp + cfg.stop_after_grasp_s:
-                        status, reason = "done", "grasped"
-                        break
-                    driver.wait_until(t_next)
-                    if t_plan <= t_exec:
-                        if pext_server is not None:
-                            for ev in pext_server.poll():
-                                if ev.kind == "accepted":
-                                    socket_pose = ev.pose
-                                elif ev.kind == "cleared":
-                                    socket_pose = None
-                                event(t_plan, f"p_ext_{ev.kind}", ev.error,
-                                      {"pose": ev.pose, "peer": ev.peer})
-                        res = tick(k, t_plan)
-                        cycles += 1
-                        l0 = time.perf_counter()
-                        if res.depth is not None:
-                            log(hwlog.TOPIC_DEPTH, t_plan, hwlog.raw_image(res.depth, "32FC1", t_plan), k)
-                        if res.mask is not None:
-                            log(hwlog.TOPIC_MASK, t_plan, hwlog.raw_image(res.mask.astype(np.uint8) * 255,
-                                                                           "mono8", t_plan), k)
-                        if res.color is not None and cfg.color_every > 0 and k % cfg.color_every == 0:
-                            log(hwlog.TOPIC_COLOR, t_plan, hwlog.raw_image(res.color, "bgr8", t_plan), k)
-                        if not res.planned and res.reason is None:
-                            event(t_plan, "frame_dropped", "no new frame: previous command held")
-                        log(hwlog.TOPIC_CYCLE, t_plan, res.record, k)
-                        res.record["timing"]["log_ms"] = 1e3 * (time.perf_counter() - l0)
-                        if res.planned:
-                            planned += 1
-                            tm = res.record["timing"]
-                            timings.append([tm[n] for n in TIMING_NAMES])
-                        if on_cycle is not None:
-                            on_cycle(k, res.record)
-                        if res.reason is not None:
-                            status, reason = "fault", res.reason
-                            break
-                        if res.planned:
-                            latest = res.record["command"]
-                            if latest["gripper"] and t_grasp is None:
-                                t_grasp = t_plan
-                        if writer is not None:
-                            writer.flush()
-                        k += 1
-                        now = res.record["now"]
-                        while now is not None and t0 + k * dt_plan < now - 1e-9:
-                            k += 1
-                            skipped += 1
-                    else:
-                        try:
-                            send(t_exec, k - 1, latest)
-                        except (KeyboardInterrupt, EndOfStream):
-                            raise
-                        except Exception as e:
-                            status, reason = "fault", f"driver exception: {type(e).__name__}: {e}"
-                            break
-                        if writer is not None:
-                            writer.flush()
-                        m += 1
-                        now_e = _now_or(driver, t_exec)
-                        while t0 + m * dt_exec < now_e - 1e-9:  # late: skip, never bunch executions up
-                            m += 1
-            except KeyboardInterrupt as e:
-                status, reason = "interrupted", f"interrupt: {e or 'SIGINT (Ctrl-C)'}"
-            except EndOfStream:
-                status, reason = "done", "end of recording"
-            except Exception as e:  # a bug in the loop itself: stop the robot, keep the traceback
-                status, reason = "fault", f"loop error: {type(e).__name__}: {e}"
-                event(_now_or(driver, t0), "error", traceback.format_exc())
-            _safe_stop(driver, send, event, _now_or(driver, t0), k, status, reason)
-    finally:
-        if writer is not None:
-            writer.close()
+        try:
+            driver.stop()
+            t0 = float(driver.now())
+            driver.set_command_timeout(deadman_s)
+        except (KeyboardInterrupt, EndOfStream):
+            raise
+        except Exception as e:
+            raise _DriverFault(f"driver exception: {type(e).__name__}: {e}") from e
+        wstate = wd.WatchdogState(t_start=t0)
+        log.write(hwlog.TOPIC_SESSION, t0, _session_record(driver_name, scenario, cfg, params, robot, camera,
+                                                           perception, t0, dt_plan, dt_exec, session_extra))
+        event(t0, "start", f"plan_step compiled in {compile_s:.2f} s",
+              {"compile_s": compile_s, "deadman_s": deadman_s, "command_deadline_s": late_bound})
+        log.flush()
+        while True:
+            if sig.received:   # an interrupt that was caught and dropped on its way up
+                raise KeyboardInterrupt(sig.received[0])
+            t_plan, t_exec = t0 + k * dt_plan, t0 + m * dt_exec
+            t_next = min(t_plan, t_exec)
+            if t_next > t0 + cfg.duration + 1e-9:
+                status, reason = "done", "duration"
+                break
+            if t_grasp is not None and cfg.stop_after_grasp_s is not None and \
+                    t_next >= t_grasp + cfg.stop_after_grasp_s:
+                status, reason = "done", "grasped"
+                break
+            driver.wait_until(t_next)
+            if t_plan <= t_exec:
+                if pext_server is not None:
+                    events = pext_server.poll()
+                    last = max((i for i, ev in enumerate(events) if ev.kind in ("accepted", "cleared")), default=None)
+                    for i, ev in enumerate(events):   # the newest pose of the tick wins
+                        if i == last:
+                            socket_pose = ev.pose if ev.kind == "accepted" else None
+                        event(t_plan, f"p_ext_{ev.kind}", ev.error,
+                              {"pose": ev.pose, "peer": ev.peer, "applied": i == last})
+                res = tick(k, t_plan)
+                cycles += 1
+                l0 = time.perf_counter()
+                if res.depth is not None:
+                    log.write(hwlog.TOPIC_DEPTH, t_plan, hwlog.raw_image(res.depth, "32FC1", t_plan), k)
+                if res.mask is not None:
+                    log.write(hwlog.TOPIC_MASK, t_plan, hwlog.raw_image(res.mask.astype(np.uint8) * 255,
+                                                                        "mono8", t_plan), k)
+                if res.color is not None and cfg.color_every > 0 and k % cfg.color_every == 0:
+                    log.write(hwlog.TOPIC_COLOR, t_plan, hwlog.raw_image(res.color, "bgr8", t_plan), k)
+                if not res.planned and res.reason is None:
+                    event(t_plan, "frame_dropped", "no new frame: previous command held")
+                if res.dropped is not None:
+                    event(t_plan, "command_dropped", res.dropped, {"cycle": k, "t_ready": res.record["t_ready"]})
+                log.write(hwlog.TOPIC_CYCLE, t_plan, res.record, k)
+                res.record["timing"]["log_ms"] = 1e3 * (time.perf_counter() - l0)
+                if res.planned:
+                    planned += 1
+                    tm = res.record["timing"]
+                    timings.append([tm[n] for n in TIMING_NAMES])
+                if on_cycle is not None:
+                    on_cycle(k, res.record)
+                if res.reason is not None:
+                    status, reason = "fault", res.reason
+                    break
+                if res.planned and res.dropped is None:
+                    latest = res.record["command"]
+                    if latest["gripper"] and t_grasp is None:
+                        t_grasp = t_plan
+                elif res.dropped is not None:   # too late to execute: hold still (gripper as it is)
+                    latest = dict(latest, qdot=np.zeros(6, np.float32), wheels=np.zeros(2, np.float32),
+                                  v_base=np.zeros(2, np.float32))
+                log.flush()
+                k += 1
+                now = res.record["now"]
+                while now is not None and t0 + k * dt_plan < now - 1e-9:
+                    k += 1
+                    skipped += 1
+            else:
+                try:
+                    send(t_exec, k - 1, latest)
+                except (KeyboardInterrupt, EndOfStream, _LogFailed):
+                    raise
+                except Exception as e:
+                    status, reason = "fault", f"driver exception: {type(e).__name__}: {e}"
+                    break
+                log.flush()
+                m += 1
+                now_e = _now_or(driver, t_exec)
+                while t0 + m * dt_exec < now_e - 1e-9:  # late: skip, never bunch executions up
+                    m += 1
+    except KeyboardInterrupt as e:
+        status, reason = "interrupted", f"interrupt: {e or 'SIGINT (Ctrl-C)'}"
+    except EndOfStream:
+        status, reason = "done", "end of recording"
+    except _DriverFault as e:
+        status, reason = "fault", str(e)
+    except _LogFailed as e:
+        status, reason = "fault", f"log error: {e}"
+    except Exception as e:  # a bug in the loop itself: stop the robot, keep the traceback
+        status, reason = "fault", f"loop error: {type(e).__name__}: {e}"
+        log.try_write(hwlog.TOPIC_EVENT, _now_or(driver, t0), {"t": _now_or(driver, t0), "kind": "error",
+                                                               "detail": traceback.format_exc(), "data": None})
+    sig.deferred = True
+    _shutdown(driver, log, _now_or(driver, t0), k, status, reason)
     grasped = getattr(driver, "grasped", None)
     return LoopResult(status=status, reason=reason, cycles=cycles, planned=planned, skipped=skipped,
                       timings=np.asarray(timings, np.float64).reshape(-1, len(TIMING_NAMES)), compile_s=compile_s,
-                      log_path=None if writer is None else writer.path,
+                      log_path=None if log.writer is None else log.writer.path,
                       grasped=None if grasped is None else bool(grasped), last_mode=int(latest["mode"]))
 
 
@@ -457,21 +652,6 @@ def _now_or(driver: RobotDriver, default: float) -> float:
         return float(driver.now())
     except Exception:
         return default
-
-
-def _safe_stop(driver, send, event, t: float, cycle: int, status: str, reason: str) -> None:
-    """driver.stop() (retried once), the zero command logged, then the stop event with its reason."""
-    err = None
-    for _ in range(2):
-        try:
-            send(t, cycle, zero_command(), stop=True)
-            err = None
-            break
-        except KeyboardInterrupt:
-            err = "interrupted during stop"
-        except Exception as e:
-            err = f"{type(e).__name__}: {e}"
-    event(t, "stop", reason, {"status": status, "stop_error": err})
 
 
 # ----------------------------------------------------------------------------- statistics

@@ -23,6 +23,11 @@ model. This module runs it in ``mujoco.MjData`` (not MJX) at the model timestep 
   (differential drive) -> the base's velocity servos along the current heading; arm velocity servos
   track qdot[1:] (qdot[0], the base yaw rate, is realised by the wheels); finger position servos
   open / closed (or the attached target's half width). Commands are held until the next one.
+- deadman (:meth:`MujocoDriver.set_command_timeout`) in simulated time: the physics executes a
+  velocity command until ``timeout`` seconds of simulated time after it was sent, then zero (as
+  :meth:`MujocoDriver.stop`), so a caller that blocks (or a real-time session whose loop hangs)
+  leaves the simulated robot moving for at most the bound (:attr:`MujocoDriver.deadman_trips`
+  counts the expiries, :attr:`MujocoDriver.commanded` is what the actuators execute).
 - mocap bodies follow the scene's scripted paths (``ariojax.sim.paths``).
 - grasping as in the batched sim (``ariojax.sim.grasp``, tested every substep): while the gripper is
   commanded closed, the first substep with the target in the grasp region attaches it; it then
@@ -49,7 +54,7 @@ from ariojax.sim.render import BACKGROUND_RGB, geom_colors
 from ariojax.sim.rollout import GraspState, quat_to_mat
 from ariojax.sim.scene import CAMERA_GEOMGROUP, Scene, World, aabb_half, park_position, rbound, scene_bodies
 from ariojax.sim.sensor import sense_depth
-from hw.driver import Frame, JointState, Odometry, color_shape
+from hw.driver import Frame, JointState, Odometry, check_timeout, color_shape
 
 _OPT_FLIP = np.array([1.0, -1.0, -1.0])
 
@@ -137,6 +142,9 @@ class MujocoDriver:
                               hold_quat=f32([1.0, 0, 0, 0]), z_attach=f32(0.0))
         self._qdot = np.zeros(6)
         self._v = self._w = 0.0
+        self._timeout: float | None = None   # deadman bound (s of simulated time), None = not armed
+        self._t_command = 0.0                 # simulated time of the last velocity command
+        self.deadman_trips = 0
         self._close = False
         self._success = False
         self.t_grasp: float | None = None
@@ -207,6 +215,11 @@ class MujocoDriver:
 
     def _substep(self) -> None:
         """One physics step, then the grasp test (the batched sim's substep, in MuJoCo C)."""
+        if self._timeout is not None and self.d.time >= self._t_command + self._timeout - 1e-9 and \
+                (self._qdot.any() or self._v != 0.0 or self._w != 0.0):   # the deadman expires
+            self._qdot = np.zeros(6)
+            self._v = self._w = 0.0
+            self.deadman_trips += 1
         ctrl, tp, tq = self._set_mocap(float(self.d.time))
         self.d.ctrl[:] = ctrl
         mujoco.mj_step(self.m, self.d)
@@ -262,11 +275,18 @@ class MujocoDriver:
     def send_joint_rates(self, qdot) -> None:
         self._catch_up()
         self._qdot = np.asarray(qdot, np.float64).reshape(6).copy()
+        self._t_command = float(self.d.time)
 
     def send_wheels(self, wheels) -> None:
         self._catch_up()
         v, w = self._twist(np.asarray(wheels, np.float32).reshape(2))
         self._v, self._w = float(v), float(w)
+        self._t_command = float(self.d.time)
+
+    def set_command_timeout(self, timeout_s: float) -> None:
+        """Arm the deadman: a velocity command runs for at most ``timeout_s`` s of simulated time."""
+        self._timeout = check_timeout(timeout_s)
+        self._t_command = float(self.d.time)
 
     def send_gripper(self, close: bool) -> None:
         self._catch_up()

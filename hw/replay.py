@@ -22,7 +22,7 @@ import numpy as np
 from ariojax.params import CameraParams, PlannerParams, RobotParams
 from ariojax.planner.types import TargetObs
 from hw import log as hwlog
-from hw.driver import EndOfStream, Frame, JointState, Odometry, color_shape
+from hw.driver import EndOfStream, Frame, JointState, Odometry, check_timeout, color_shape
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +84,7 @@ class ReplayDriver:
         self.session = session
         self.camera = camera
         self.sent: list[dict] = []
+        self.command_timeout: float | None = None
         self._cursor = -1
         self._clock = float(session.header["config"]["t0"])
 
@@ -156,6 +157,10 @@ class ReplayDriver:
 
     def stop(self) -> None:
         self.sent.append({"t": self._clock, "stop": True})
+
+    def set_command_timeout(self, timeout_s: float) -> None:
+        """A recording has no actuators to time out: the bound is kept (:attr:`command_timeout`) only."""
+        self.command_timeout = check_timeout(timeout_s)
 
     def close(self) -> None:
         pass

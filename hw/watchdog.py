@@ -14,12 +14,15 @@ Rules (all bounds in :class:`WatchdogConfig`):
 - deadline: a planner cycle reads its inputs more than ``deadline_periods`` periods after its tick
   (a slow previous cycle or a blocking driver) ``max_missed`` times in a row, or once more than
   ``max_overrun_periods`` periods after it;
-- non-finite: a NaN/inf in the frame, joints, odometry, target observation or command.
+- non-finite: a NaN/inf in the frame, joints, odometry, target observation or command;
+- late command (not a stop: the command is dropped): a command ready more than
+  ``command_deadline_periods`` planner periods after its tick (:func:`check_command_deadline`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -31,7 +34,7 @@ TIME_EPS = 1e-6  # s: clock comparisons tolerate float round-off of accumulated 
 
 @dataclasses.dataclass(frozen=True)
 class WatchdogConfig:
-    """Bounds of the watchdog's rules (see the module docstring)."""
+    """Bounds of the watchdog's rules (see the module docstring); a bad bound raises ValueError naming it."""
 
     stale_periods: float = 2.0
     frozen_repeats: int = 2
@@ -39,6 +42,17 @@ class WatchdogConfig:
     deadline_periods: float = 0.5
     max_missed: int = 3
     max_overrun_periods: float = 2.0
+    command_deadline_periods: float = 1.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            integer = f.type in ("int", int)
+            ok = not isinstance(v, bool) and isinstance(v, (int, np.integer) if integer else (int, float, np.integer,
+                                                                                                np.floating))
+            if not ok or not math.isfinite(float(v)) or v <= 0:
+                raise ValueError(f"WatchdogConfig.{f.name}: expected a finite {'integer' if integer else 'number'} "
+                                 f"> 0, got {v!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +117,15 @@ def check_deadline(state: WatchdogState, now: float, t_tick: float, dt_plan: flo
     if missed >= cfg.max_missed:
         return new, f"deadline: {missed} consecutive cycles started > {cfg.deadline_periods * dt_plan:.3f} s late"
     return new, None
+
+
+def check_command_deadline(t_ready: float, t_tick: float, dt_plan: float, cfg: WatchdogConfig) -> str | None:
+    """The drop reason of a command ready at ``t_ready`` for the tick due at ``t_tick``, or None when in time."""
+    late = t_ready - t_tick
+    bound = cfg.command_deadline_periods * dt_plan
+    if late > bound + TIME_EPS:
+        return f"command late: ready {late:.3f} s after its tick (> {bound:.3f} s): not executed"
+    return None
 
 
 def check_finite(**arrays) -> str | None:
