@@ -1,16 +1,22 @@
 """The ``ariojax`` command: argparse subcommands, one function per subcommand (DESIGN.md section 2).
 
 Each subcommand registers its parser in :func:`build_parser` and is run by a ``cmd_<name>(args) -> int``
-function; :func:`main` turns a ``ValueError`` (bad input, named by the code that raised it) into a
-one-line error and exit status 2.
+function. :func:`main` turns a ``ValueError`` (bad input, named by the code that raised it) and an OS
+error (a path, port or device that cannot be used, a missing optional SDK) into a one-line error
+(``--debug``: with the traceback). Exit codes (``ariojax.cliargs``): 0 success, 1 other errors, 2 bad
+input, 3 robot fault, 4 a replay that did not reproduce, 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
+import traceback
 from pathlib import Path
+
+from ariojax import cliargs as ca
 
 _CPU_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"  # vmapped mjx.step hang on CPU
 
@@ -36,23 +42,25 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def _add_sweep_arguments(p: argparse.ArgumentParser, default_n: int, default_res: str) -> None:
-    p.add_argument("--n", type=int, default=default_n, help="scenes per family")
+    p.add_argument("--n", type=ca.positive_int, default=default_n, help="scenes per family")
     p.add_argument("--out", type=Path, default=None, help="output directory (resumable)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=ca.seed, default=0)
     p.add_argument("--resolution", default=default_res, help="depth resolution WxH, e.g. 160x120")
-    p.add_argument("--chunk", type=int, default=None, help="scenes per chunk (default: sized to the device)")
-    p.add_argument("--horizon", type=float, default=None, help="episode length override, s")
+    p.add_argument("--chunk", type=ca.positive_int, default=None, help="scenes per chunk (default: sized to the device)")
+    p.add_argument("--horizon", type=ca.positive_float, default=None, help="episode length override, s")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-validate", action="store_true", help="skip the host-side scene checks")
-    p.add_argument("--max-geom-pairs", type=int, default=None,
+    p.add_argument("--max-geom-pairs", type=ca.nonneg_int, default=None,
                    help="MJX broad phase: keep the K nearest contact pairs of each geom-type pair (faster; "
                         "episodes where a dropped pair may have touched are flagged and rerun uncapped); "
                         "0 = every pair; default: a resumed run's, else 8 on a GPU, 0 on a CPU")
-    p.add_argument("--max-contact-points", type=int, default=None,
+    p.add_argument("--max-contact-points", type=ca.nonneg_int, default=None,
                    help="MJX: keep the K contacts of least distance as solver rows (faster; checked and "
                         "rerun the same way); 0 = every contact; default: a resumed run's, else 16 on a GPU, 0 on a CPU")
     p.add_argument("--no-recheck", action="store_true",
                    help="with contact caps: keep the flagged episodes as capped (default: rerun them uncapped)")
+    p.add_argument("--allow-version-change", action="store_true",
+                   help="resume a run begun with other code versions (the manifest records both)")
     _add_common(p)
 
 
@@ -75,7 +83,7 @@ def _run_sweep(args, families, title: str) -> int:
                       horizon_s=args.horizon, max_geom_pairs=args.max_geom_pairs,
                       max_contact_points=args.max_contact_points, recheck=not args.no_recheck)
     df = run_sweep(cfg, args.out, load_params(args.params), progress=not args.no_progress,
-                   validate=not args.no_validate)
+                   validate=not args.no_validate, allow_version_change=args.allow_version_change)
     if df is None:
         return 1
     summarize(df, args.out, title=title)
@@ -128,17 +136,18 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``ariojax run``."""
     p.add_argument("scenario", help="scenario TOML (fixed values, or a family file: one scene is sampled)")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--seed", type=int, default=None, help="episode seed (sensor noise; family sampling)")
+    p.add_argument("--seed", type=ca.seed, default=None, help="episode seed (sensor noise; family sampling)")
     p.add_argument("--params", default=None, help="PlannerParams overrides (TOML)")
     p.add_argument("--video", action="store_true", help="also write episode.gif")
-    p.add_argument("--width", type=int, default=None, help="depth image width (default: the scenario's)")
-    p.add_argument("--height", type=int, default=None, help="depth image height (default: the scenario's)")
-    p.add_argument("--horizon", type=float, default=None, help="episode length, s (default: the scenario's)")
+    p.add_argument("--width", type=ca.positive_int, default=None, help="depth image width (default: the scenario's)")
+    p.add_argument("--height", type=ca.positive_int, default=None, help="depth image height (default: the scenario's)")
+    p.add_argument("--horizon", type=ca.positive_float, default=None, help="episode length, s (default: the scenario's)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``ariojax`` argument parser with every subcommand registered."""
     parser = argparse.ArgumentParser(prog="ariojax", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true", help="print the traceback of an error")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("sweep", help="batch robustness sweep over scenario families", description=cmd_sweep.__doc__)
@@ -167,18 +176,34 @@ def build_parser() -> argparse.ArgumentParser:
                        description=cmd_robot.__doc__)
     add_robot_arguments(p)
     p.set_defaults(func=cmd_robot)
+    for p in sub.choices.values():   # also after the subcommand (the top-level value stays when absent)
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help="print the traceback of an error")
     return parser
 
 
+_ENVIRONMENT_ERRNOS = {errno.ENOSPC, errno.EIO, errno.EDQUOT, errno.ENOMEM}   # not the input's fault: exit 1
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``ariojax`` console script."""
+    """Entry point of the ``ariojax`` console script (exit codes: module docstring)."""
     _setup_jax()   # first: the parsers of tune and robot import JAX and MJX
     args = build_parser().parse_args(argv)
+
+    def fail(e: BaseException, code: int, what: str = "error") -> int:
+        if args.debug:
+            traceback.print_exc()
+        print(f"ariojax {args.command}: {what}: {e}" if str(e) else f"ariojax {args.command}: {what}", file=sys.stderr)
+        return code
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return fail(KeyboardInterrupt(), ca.EXIT_INTERRUPTED, "interrupted")
     except ValueError as e:
-        print(f"ariojax {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        return fail(e, ca.EXIT_BAD_INPUT)
+    except ImportError as e:   # an optional SDK that is not installed (e.g. pyrealsense2)
+        return fail(e, ca.EXIT_BAD_INPUT)
+    except OSError as e:
+        return fail(e, ca.EXIT_ERROR if e.errno in _ENVIRONMENT_ERRNOS else ca.EXIT_BAD_INPUT)
 
 
 if __name__ == "__main__":

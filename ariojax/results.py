@@ -1,25 +1,128 @@
 """Episode tables on disk: atomic Parquet chunks, resumable chunk sets, and their manifest.
 
 A sweep (or a parameter search) writes one Parquet file per chunk of episodes. A chunk file appears
-atomically (written to a temporary name, then renamed), so a run killed mid-chunk leaves no partial
-file and loses at most the chunk in flight; rerunning the same command skips every chunk on disk.
-The manifest pins the run's configuration: resuming into a directory made by another configuration is
-an error, never a silent mix.
+atomically (written to a temporary name with page checksums, fsynced, renamed, the directory
+fsynced), so a run killed mid-chunk (or a power loss) leaves no partial file and loses at most the
+chunk in flight; rerunning the same command skips every chunk on disk that passes the resume check
+(:func:`chunk_done`: it reads whole, every page checksum holds, its schema is the run's, its row
+count the expected one; a chunk that fails is moved aside to ``*.bad`` and redone).
+
+The manifest pins the run's configuration and the code that made it (:func:`code_versions`: the
+package versions and the project's git revision where there is one): resuming into a directory made
+by another configuration is an error, and so is resuming with other code versions unless the caller
+allows it (``allow_version_change``; every such resume is recorded under ``resumes``). The first
+chunk of each chunk set records its schema there. Chunk set names are limited to ``[A-Za-z0-9_-]``
+(:func:`check_name`), so a chunk file never lands outside ``chunks/``. A run directory is locked
+(``.lock``, an OS file lock released when the process ends, however it ends) from
+:func:`open_run_dir` to :func:`release_run_dir`: a second process is refused.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
+import re
+import subprocess
+import time
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from filelock import FileLock, Timeout
 
 MANIFEST = "manifest.json"
+LOCK = ".lock"
+NAME_RE = re.compile(r"[A-Za-z0-9_-]+")
+VERSIONED = ("ariojax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "pyarrow")  # packages whose
+# versions a manifest records and a resume compares (with the git revision)
+
+_LOCKS: dict[Path, FileLock] = {}
+
+
+def check_name(name: str, what: str = "chunk set") -> str:
+    """``name`` if it is non-empty and only ``[A-Za-z0-9_-]``, else ValueError naming ``what``."""
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
+        raise ValueError(f"{what} name {name!r}: only letters, digits, '_' and '-' are allowed")
+    return name
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
+    """``write(tmp)`` to a temporary name beside ``path``, fsync it, rename it over ``path``, fsync the directory."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+    _fsync_dir(path.parent)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    write_atomic(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str)))
+
+
+def _git_revision(root: Path) -> dict | None:
+    """{"revision", "dirty"} of the git work tree whose top is ``root``, else None (no git, not a checkout)."""
+    def git(*args):
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10)
+    try:
+        top = git("rev-parse", "--show-toplevel")
+        if top.returncode != 0 or Path(top.stdout.strip()).resolve() != root.resolve():
+            return None
+        rev = git("rev-parse", "HEAD")
+        if rev.returncode != 0:
+            return None
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+        return {"revision": rev.stdout.strip(), "dirty": bool(dirty.stdout.strip()) if dirty.returncode == 0 else None}
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+@functools.lru_cache(maxsize=1)
+def code_versions() -> dict:
+    """The code a run is made with, taken once a process: {package: version or None for VERSIONED,
+    "git": {"revision", "dirty"} of the project's checkout, or None when installed from a wheel}."""
+    from importlib import metadata
+    out: dict[str, Any] = {}
+    for name in VERSIONED:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    out["git"] = _git_revision(Path(__file__).resolve().parents[1])
+    return out
+
+
+def _comparable(versions: Mapping[str, Any] | None) -> dict:
+    """What a resume compares: the package versions and the git revision (a dirty tree is only recorded)."""
+    if not versions:
+        return {}
+    git = versions.get("git") or {}
+    return {**{k: versions.get(k) for k in VERSIONED}, "git revision": git.get("revision")}
+
+
+def version_changes(old: Mapping[str, Any] | None, new: Mapping[str, Any]) -> list[str]:
+    """``'name: old -> new'`` for each compared version that differs (every one when ``old`` is unknown)."""
+    a, b = _comparable(old), _comparable(new)
+    if not a:
+        return ["versions: not recorded (a run directory from before they were) -> "
+                + ", ".join(f"{k} {v}" for k, v in b.items())]
+    return [f"{k}: {a.get(k)} -> {b.get(k)}" for k in b if a.get(k) != b.get(k)]
 
 
 def config_digest(config: Mapping[str, Any]) -> str:
@@ -39,12 +142,39 @@ def read_manifest(out: str | Path) -> dict | None:
         raise ValueError(f"{path}: unreadable manifest ({e}); remove the directory or pick another --out") from None
 
 
-def open_run_dir(out: str | Path, config: Mapping[str, Any]) -> Path:
-    """Create ``out`` (or reopen it for resuming); raise if it holds another configuration's run."""
+def _lock(out: Path) -> None:
+    """Take the run directory's lock for this process (re-entrant), or ValueError when another holds it."""
+    key = out.resolve()
+    if key in _LOCKS:
+        return
+    lock = FileLock(str(out / LOCK), timeout=0)
+    try:
+        lock.acquire()
+    except Timeout:
+        raise ValueError(f"{out}: in use by another process (its lock {out / LOCK} is held); wait for that run "
+                         "to end or pick another --out") from None
+    _LOCKS[key] = lock
+
+
+def release_run_dir(out: str | Path) -> None:
+    """Release the lock :func:`open_run_dir` took (no-op when this process holds none)."""
+    lock = _LOCKS.pop(Path(out).resolve(), None)
+    if lock is not None:
+        lock.release()
+
+
+def open_run_dir(out: str | Path, config: Mapping[str, Any], allow_version_change: bool = False,
+                 log: Callable[[str], None] = print) -> Path:
+    """Create ``out`` (or reopen it for resuming) and lock it; raise if it holds another configuration's
+    run, or a run of other code versions (:func:`code_versions`) unless ``allow_version_change``."""
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
+    _lock(out)
     path = out / MANIFEST
     digest = config_digest(config)
+    versions = code_versions()
     if path.exists():
         try:
             old = json.loads(path.read_text())
@@ -55,29 +185,93 @@ def open_run_dir(out: str | Path, config: Mapping[str, Any]) -> Path:
                           if old.get("config", {}).get(k) != json.loads(json.dumps(config, default=str)).get(k))
             raise ValueError(f"{out}: holds a run with another configuration (differs in {diff}); "
                              "use a fresh --out directory to start a new run")
+        changes = version_changes(old.get("versions"), versions)
+        if changes:
+            if not allow_version_change:
+                raise ValueError(f"{out}: was begun with other code versions ({'; '.join(changes)}); resuming "
+                                 "would mix their rows in one table. Use a fresh --out, or pass "
+                                 "--allow-version-change to resume anyway (recorded in the manifest)")
+            log(f"{out}: resuming with other code versions ({'; '.join(changes)}), as allowed")
+            old.setdefault("resumes", []).append({"versions": versions, "unix_time": time.time()})
+            _write_json(path, old)
     else:
-        tmp = path.with_suffix(".tmp")
-        tmp.write_text(json.dumps({"digest": digest, "config": config}, indent=2, sort_keys=True, default=str))
-        os.replace(tmp, path)
+        _write_json(path, {"digest": digest, "config": config, "versions": versions, "schemas": {}})
     (out / "chunks").mkdir(exist_ok=True)
     return out
 
 
+def _set_name(path: Path) -> str:
+    return path.name.rsplit("-", 1)[0]
+
+
+def _schema_list(schema: pa.Schema) -> list[list[str]]:
+    return [[f.name, str(f.type)] for f in schema]
+
+
+def _recorded_schema(path: Path) -> list | None:
+    """The schema the run's manifest records for this chunk's set (None: none yet, or no manifest)."""
+    m = Path(path).parent.parent / MANIFEST
+    if not m.exists():
+        return None
+    return json.loads(m.read_text()).get("schemas", {}).get(_set_name(Path(path)))
+
+
+def _record_schema(path: Path, schema: pa.Schema) -> None:
+    """Record a chunk set's schema in the manifest (first chunk), or raise if it differs from the recorded one."""
+    m = Path(path).parent.parent / MANIFEST
+    if not m.exists():
+        return
+    manifest = json.loads(m.read_text())
+    name, got = _set_name(Path(path)), _schema_list(schema)
+    want = manifest.setdefault("schemas", {}).get(name)
+    if want is None:
+        manifest["schemas"][name] = got
+        _write_json(m, manifest)
+    elif want != got:
+        raise ValueError(f"{path}: the code writes another schema than the run's earlier chunks "
+                         f"({_schema_diff(want, got)}): their rows cannot be mixed; use a fresh --out")
+
+
+def _schema_diff(want: list, got: list) -> str:
+    a, b = {n: t for n, t in want}, {n: t for n, t in got}
+    parts = [f"missing {sorted(set(a) - set(b))}"] if set(a) - set(b) else []
+    parts += [f"extra {sorted(set(b) - set(a))}"] if set(b) - set(a) else []
+    parts += [f"{n}: {a[n]} -> {b[n]}" for n in a if n in b and a[n] != b[n]]
+    return "; ".join(parts) or "column order"
+
+
 def chunk_file(out: Path, name: str, index: int) -> Path:
-    """Path of chunk ``index`` of the chunk set ``name``."""
-    return Path(out) / "chunks" / f"{name}-{index:05d}.parquet"
+    """Path of chunk ``index`` of the chunk set ``name`` (``[A-Za-z0-9_-]`` only)."""
+    return Path(out) / "chunks" / f"{check_name(name)}-{index:05d}.parquet"
 
 
-def chunk_done(path: Path) -> bool:
-    """True if the chunk file exists and reads back as Parquet."""
+def check_chunk(path: Path, rows: int | None = None) -> str | None:
+    """Why a chunk file cannot be kept (unreadable, a page checksum, another schema than the run's,
+    not ``rows`` rows), or None when it passes."""
+    try:
+        table = pq.read_table(path, page_checksum_verification=True)
+    except Exception as e:  # noqa: BLE001 - any reader failure means the file is not usable
+        return f"unreadable ({type(e).__name__}: {e})"
+    want = _recorded_schema(path)
+    if want is not None and want != _schema_list(table.schema):
+        return f"another schema than the run's ({_schema_diff(want, _schema_list(table.schema))})"
+    if rows is not None and table.num_rows != rows:
+        return f"{table.num_rows} rows, expected {rows}"
+    return None
+
+
+def chunk_done(path: Path, rows: int | None = None, log: Callable[[str], None] = print) -> bool:
+    """True if the chunk file exists and passes :func:`check_chunk`; a failing file is moved aside to
+    ``<name>.bad`` (logged) so that it is redone."""
     if not path.exists():
         return False
-    try:
-        pq.read_metadata(path)
+    problem = check_chunk(path, rows)
+    if problem is None:
         return True
-    except Exception:  # a corrupt file is redone  # noqa: BLE001
-        path.unlink(missing_ok=True)
-        return False
+    bad = path.with_name(path.name + ".bad")
+    os.replace(path, bad)
+    log(f"{path}: {problem}; moved to {bad.name}, redoing it")
+    return False
 
 
 def to_table(columns: Mapping[str, Any]) -> pa.Table:
@@ -96,17 +290,20 @@ def to_table(columns: Mapping[str, Any]) -> pa.Table:
 
 
 def write_chunk(path: Path, columns: Mapping[str, Any]) -> None:
-    """Write a chunk atomically."""
+    """Write a chunk atomically (page checksums, fsync before the rename); its schema must be the run's."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(to_table(columns), tmp)
-    os.replace(tmp, path)
+    table = to_table(columns)
+    _record_schema(path, table.schema)
+    write_atomic(path, lambda tmp: pq.write_table(table, tmp, write_page_checksum=True))
 
 
 def gather(paths: list[Path], dest: Path) -> pa.Table:
     """Concatenate chunk files in the given order into ``dest``; return the table."""
-    table = pa.concat_tables([pq.read_table(p) for p in paths]) if paths else pa.table({})
-    tmp = dest.with_name(dest.name + ".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, dest)
+    tables = [pq.read_table(p, page_checksum_verification=True) for p in paths]
+    for p, t in zip(paths[1:], tables[1:]):
+        if t.schema != tables[0].schema:
+            raise ValueError(f"{p}: another schema than {paths[0]} "
+                             f"({_schema_diff(_schema_list(tables[0].schema), _schema_list(t.schema))})")
+    table = pa.concat_tables(tables) if tables else pa.table({})
+    write_atomic(dest, lambda tmp: pq.write_table(table, tmp, write_page_checksum=True))
     return table

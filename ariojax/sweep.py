@@ -8,8 +8,9 @@ one Parquet row per episode: family, seed, scene index, scene parameters, planne
   with its own key, so the rows do not depend on the chunk size, the number of devices, or on
   whether the run was interrupted.
 - Resume: every chunk is a Parquet file written atomically; rerunning the same command skips the
-  chunks on disk (a run killed mid-chunk loses that chunk only). The manifest pins the
-  configuration (``ariojax.results``).
+  chunks on disk that pass the resume check (a run killed mid-chunk loses that chunk only). The
+  manifest pins the configuration and the code versions, and the run directory is locked
+  (``ariojax.results``).
 - Sharding: the scene axis of a chunk is split over all local devices with ``jax.sharding``
   (chunk sizes are rounded to a multiple of the device count; one device works the same way).
 - All families of one sweep share one compiled model (``scenario.merged_spec``) and, when their
@@ -57,6 +58,10 @@ class SweepConfig:
     def __post_init__(self):
         if self.n < 1:
             raise ValueError(f"--n must be >= 1, got {self.n}")
+        if not 0 <= self.seed < 2**32:
+            raise ValueError(f"--seed must be in [0, 2**32), got {self.seed}")
+        if self.horizon_s is not None and not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
+            raise ValueError(f"--horizon must be a finite number of seconds > 0, got {self.horizon_s}")
         if self.width < 4 or self.height < 3:
             raise ValueError(f"resolution {self.width}x{self.height} is too small (at least 4x3)")
         if self.chunk is not None and self.chunk < 1:
@@ -269,16 +274,26 @@ def sweep_spec(config: SweepConfig, families, manifest: dict | None = None) -> "
 
 def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None = None,
               progress: bool = True, stop_after_chunks: int | None = None,
-              log: Callable[[str], None] = print, validate: bool = True):
+              log: Callable[[str], None] = print, validate: bool = True, allow_version_change: bool = False):
     """Run (or resume) a sweep into ``out``; return the episode table (pandas DataFrame).
 
     ``stop_after_chunks`` stops after that many newly computed chunks (tests use it to simulate an
-    interrupted run).
+    interrupted run). ``allow_version_change``: resume a run begun with other code versions
+    (``results.open_run_dir``). The run directory is locked while this runs.
     """
+    try:
+        return _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, allow_version_change)
+    finally:
+        results.release_run_dir(out)
+
+
+def _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, allow_version_change):
     from ariojax.robot import load_robot_params
 
     params = PlannerParams() if params is None else params
     families = sc.load_families(config.families, "sweep")
+    for fam in families:   # chunk files are named after the families
+        results.check_name(fam.name, f"{fam.source}: family")
     robot = load_robot_params()
     out = Path(out)
     prev = results.read_manifest(out)
@@ -300,14 +315,15 @@ def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None
         chunk = auto_chunk(config.n, n_dev, config.width, config.height, n_geoms)
     chunk = int(math.ceil(chunk / n_dev) * n_dev)
     manifest_cfg["chunk"] = chunk
-    results.open_run_dir(out, manifest_cfg)
+    results.open_run_dir(out, manifest_cfg, allow_version_change=allow_version_change, log=log)
 
     camera = load_camera_params(width=config.width, height=config.height)
     mesh = _mesh()
     pcols = param_columns(params)
     n_chunks = math.ceil(config.n / chunk)
     todo = [(fi, k) for fi in range(len(families)) for k in range(n_chunks)
-            if not results.chunk_done(results.chunk_file(out, families[fi].name, k))]
+            if not results.chunk_done(results.chunk_file(out, families[fi].name, k),
+                                      rows=min(chunk, config.n - k * chunk), log=log)]
     total = len(families) * config.n
     done_scenes = total - sum(min(chunk, config.n - k * chunk) for _, k in todo)
     bar = None

@@ -446,11 +446,23 @@ def params_of_row(row: pd.Series, base: PlannerParams) -> PlannerParams:
 
 def run_tune(config: TuneConfig, out: str | Path, base: PlannerParams | None = None, progress: bool = True,
              validate: bool = True, stop_after_batches: int | None = None, heatmap_y: str | None = None,
-             log: Callable[[str], None] = print, evaluator=None) -> pd.DataFrame | None:
+             log: Callable[[str], None] = print, evaluator=None,
+             allow_version_change: bool = False) -> pd.DataFrame | None:
     """Run (or resume) a search into ``out``; return the trial table (None if stopped early).
 
     ``evaluator``: a prepared ``make_evaluator`` result to reuse (tests share one compile).
+    ``allow_version_change``: resume a search begun with other code versions (``results.open_run_dir``).
+    The run directory is locked while this runs.
     """
+    try:
+        return _run_tune(config, out, base, progress, validate, stop_after_batches, heatmap_y, log, evaluator,
+                         allow_version_change)
+    finally:
+        results.release_run_dir(out)
+
+
+def _run_tune(config, out, base, progress, validate, stop_after_batches, heatmap_y, log, evaluator,
+              allow_version_change):
     from ariojax.sweep import file_digest
 
     base = PlannerParams() if base is None else base
@@ -464,7 +476,7 @@ def run_tune(config: TuneConfig, out: str | Path, base: PlannerParams | None = N
     evaluate, setup, chunk = evaluator or make_evaluator(config, base, validate=validate, log=log)
     batch = _batch_size(config, len(setup.family), chunk)
     manifest["batch"] = batch
-    results.open_run_dir(out, manifest)
+    results.open_run_dir(out, manifest, allow_version_change=allow_version_change, log=log)
     weights = config.weights
 
     def evaluate_rows(params, numbers):
@@ -665,25 +677,28 @@ def resolve_space_path(name: str | Path | None) -> Path:
 
 def add_tune_arguments(p) -> None:
     """The options of ``ariojax tune`` (registered by ``ariojax.cli``)."""
+    from ariojax.cliargs import positive_float, positive_int, seed
     p.add_argument("families", nargs="+", help="family TOML files (or names of shipped families)")
-    p.add_argument("--n", type=int, default=16, help="scenes per family (every trial sees the same ones)")
-    p.add_argument("--trials", type=int, default=None, help="trials to finish (grid: default the whole grid)")
+    p.add_argument("--n", type=positive_int, default=16, help="scenes per family (every trial sees the same ones)")
+    p.add_argument("--trials", type=positive_int, default=None, help="trials to finish (grid: default the whole grid)")
     p.add_argument("--out", type=Path, required=True, help="output directory (resumable)")
     p.add_argument("--space", default=None, help="search-space TOML (default: the shipped default_space)")
     p.add_argument("--strategy", choices=STRATEGIES, default="optuna")
     p.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna sampler")
-    p.add_argument("--batch", type=int, default=None, help="trials per batched evaluation (ask/tell batch)")
+    p.add_argument("--batch", type=positive_int, default=None, help="trials per batched evaluation (ask/tell batch)")
     p.add_argument("--objective", default=None,
                    help="scalar objective weights, e.g. success=1,collision=-1,time=-0.01 (default: multi-objective)")
     p.add_argument("--params", type=Path, default=None, help="base PlannerParams (TOML); the space overrides it")
     p.add_argument("--resolution", default="80x60", help="depth resolution WxH")
-    p.add_argument("--horizon", type=float, default=None, help="episode length override, s")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--chunk", type=int, default=None, help="episodes per compiled call (default: sized to the device)")
+    p.add_argument("--horizon", type=positive_float, default=None, help="episode length override, s")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--chunk", type=positive_int, default=None, help="episodes per compiled call (default: sized to the device)")
     p.add_argument("--heatmap-y", default=None, help="threshold on the heatmap's y axis (default: the space's first "
                                                      "dimension other than gamma)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-validate", action="store_true", help="skip the host-side scene checks")
+    p.add_argument("--allow-version-change", action="store_true",
+                   help="resume a search begun with other code versions (the manifest records both)")
 
 
 def run_tune_command(args) -> int:
@@ -701,7 +716,8 @@ def run_tune_command(args) -> int:
                      width=w, height=h, horizon_s=args.horizon, chunk=args.chunk)
     ss.load_space(cfg.space)  # fail on a bad space before anything compiles
     df = run_tune(cfg, args.out, load_params(args.params), progress=not args.no_progress,
-                  validate=not args.no_validate, heatmap_y=args.heatmap_y)
+                  validate=not args.no_validate, heatmap_y=args.heatmap_y,
+                  allow_version_change=args.allow_version_change)
     if df is None:
         return 1
     print(f"trials:      {args.out / 'trials.parquet'}")

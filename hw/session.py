@@ -16,9 +16,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ariojax import cliargs as ca
 from ariojax.params import PlannerParams, load_params
 
-EXIT_CODES = {"done": 0, "fault": 2, "interrupted": 130}
+EXIT_CODES = {"done": ca.EXIT_OK, "fault": ca.EXIT_FAULT, "interrupted": ca.EXIT_INTERRUPTED}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,9 +43,11 @@ def load_robot_scenario(path: str | Path, robot, seed: int = 0) -> RobotScenario
     (``ariojax.sim.episode.load_any_scenario``: a family is sampled once with ``seed``, as ``ariojax run``)."""
     from ariojax.scenario import resolve_family_path
     from ariojax.sim.episode import load_any_scenario
+    from hw.pext_server import validate_pose
     path = resolve_family_path(path)
     sc = load_any_scenario(path, robot, seed)
-    p_ext = np.asarray(sc.scene.p_ext, np.float64) if bool(sc.scene.has_p_ext) else None
+    p_ext = validate_pose(np.asarray(sc.scene.p_ext, np.float64).tolist(), robot, f"{path}: [p_ext] pose") \
+        if bool(sc.scene.has_p_ext) else None
     with open(path, "rb") as f:
         kind = "family" if "family" in tomllib.load(f) else "fixed"
     return RobotScenario(sc.spec, sc.scene, sc.params, float(sc.config.horizon_s), sc.width, sc.height, p_ext,
@@ -75,10 +78,15 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", metavar="DIR", help="write the session log (MCAP) to DIR/session.mcap")
     p.add_argument("--params", metavar="P.toml", help="PlannerParams overrides ([planner] table)")
     p.add_argument("--p-ext", metavar="x,y,z,rx,ry,rz", help="external gripper pose command in B0 (m, rotvec rad)")
-    p.add_argument("--pext-port", type=int, metavar="PORT",
-                   help="accept P_ext poses as JSON lines on 127.0.0.1:PORT while running (0: any free port)")
-    p.add_argument("--duration", type=float, help="session length, s (default: the scenario's horizon; "
-                                                  "realsense 60 s)")
+    pext = p.add_mutually_exclusive_group()
+    pext.add_argument("--pext-socket", nargs="?", const="", default=None, metavar="PATH",
+                      help="accept P_ext poses as JSON lines on a Unix socket only this user can use (default "
+                           "path: a fresh private directory, printed at start)")
+    pext.add_argument("--pext-port", type=ca.port, metavar="PORT",
+                      help="accept P_ext poses on 127.0.0.1:PORT instead (0: any free port); clients must send the "
+                           "token printed at start (a file readable by this user only) as their first line")
+    p.add_argument("--duration", type=ca.positive_float, help="session length, s > 0 (default: the scenario's "
+                                                             "horizon; realsense 60 s)")
     rt = p.add_mutually_exclusive_group()
     rt.add_argument("--realtime", dest="realtime", action="store_true", default=None,
                     help="step the simulation in real time (compute costs simulated time)")
@@ -87,24 +95,41 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--perception", choices=("camshift", "ground_truth"), default=None,
                    help="target perception: host CamShift (default; the only one for realsense) or the "
                         "simulator's ground-truth segmentation")
-    p.add_argument("--width", type=int, help="depth image width (default: the scenario's; realsense 320)")
-    p.add_argument("--height", type=int, help="depth image height (default: the scenario's; realsense 240)")
-    p.add_argument("--seed", type=int, default=0, help="scene sample of a family file and sensor noise seed")
-    p.add_argument("--stop-after-grasp", type=float, default=None, metavar="S",
+    p.add_argument("--width", type=ca.positive_int, help="depth image width (default: the scenario's; realsense 320)")
+    p.add_argument("--height", type=ca.positive_int, help="depth image height (default: the scenario's; realsense 240)")
+    p.add_argument("--seed", type=ca.seed, default=0, help="scene sample of a family file and sensor noise seed")
+    p.add_argument("--stop-after-grasp", type=ca.nonneg_float, default=None, metavar="S",
                    help="end the session S seconds after the gripper closes (default 3 for sim)")
-    p.add_argument("--color-every", type=int, default=None, metavar="N",
+    p.add_argument("--color-every", type=ca.nonneg_int, default=None, metavar="N",
                    help="log the colour image every N cycles (0 never; default 1 with CamShift, else 0)")
+
+
+def _pext_server(args, robot):
+    """The P_ext socket the options ask for (None: none), its address printed."""
+    from hw.pext_server import PextServer
+    if args.pext_socket is not None:
+        server = PextServer(robot, path=args.pext_socket or None)
+        print(f"P_ext socket: {server.path} (this user only; JSON lines: {{\"p_ext\": [x, y, z, rx, ry, rz]}})")
+        return server
+    if args.pext_port is not None:
+        server = PextServer(robot, port=args.pext_port)
+        print(f"P_ext socket: {server.address}; send {{\"token\": \"...\"}} first, the token is in "
+              f"{server.token_path}")
+        return server
+    return None
 
 
 def run_robot_command(args: argparse.Namespace) -> int:
     """``ariojax robot``: set up, run the loop, print the summary and latency statistics; exit code."""
     from ariojax.robot import load_camera_params, load_robot_params
     from hw.loop import LoopConfig, run_loop
-    from hw.pext_server import PextServer, parse_p_ext
+    from hw.pext_server import parse_p_ext
     from hw.watchdog import WatchdogConfig
     robot = load_robot_params()
     if args.driver == "replay":
         return _replay_command(args)
+    if args.log is not None and Path(args.log).exists() and not Path(args.log).is_dir():
+        raise ValueError(f"--log {args.log}: exists and is not a directory")
     scenario = load_robot_scenario(args.scenario, robot, args.seed) if args.scenario else None
     if args.driver == "sim" and scenario is None:
         raise ValueError("--scenario: --driver sim needs a scenario file")
@@ -112,45 +137,47 @@ def run_robot_command(args: argparse.Namespace) -> int:
     p_ext = parse_p_ext(args.p_ext, robot) if args.p_ext else (scenario.p_ext if scenario else None)
     perception_name = args.perception or "camshift"
     color_every = args.color_every if args.color_every is not None else (1 if perception_name == "camshift" else 0)
-    server = PextServer(robot, port=args.pext_port) if args.pext_port is not None else None
-    if server is not None:
-        print(f"P_ext socket: 127.0.0.1:{server.port} (JSON lines: {{\"p_ext\": [x, y, z, rx, ry, rz]}})")
+    if args.driver == "realsense":
+        if perception_name != "camshift":
+            raise ValueError("--perception: a real camera has no ground truth; use camshift")
+        if args.realtime is False:
+            raise ValueError("--fast: a real camera runs in real time")
+    server = driver = None
     try:
+        server = _pext_server(args, robot)
         if args.driver == "sim":
             from ariojax.sim.scene import build_world
             from hw.mujoco_driver import MujocoDriver
             width = args.width or scenario.width or 320
             height = args.height or scenario.height or 240
             camera = load_camera_params(width=width, height=height)
+            rgba = np.asarray(scenario.scene.target.rgba)
+            perception = _perception(perception_name, rgba)
             driver = MujocoDriver(build_world(scenario.spec), scenario.scene, camera,
                                   realtime=bool(args.realtime), seed=args.seed)
-            duration = args.duration or scenario.horizon_s
+            duration = args.duration if args.duration is not None else scenario.horizon_s
             stop_after = 3.0 if args.stop_after_grasp is None else args.stop_after_grasp
-            rgba = np.asarray(scenario.scene.target.rgba)
         else:
             from hw.realsense import open_pipeline, realsense_driver
-            if perception_name != "camshift":
-                raise ValueError("--perception: a real camera has no ground truth; use camshift")
-            if args.realtime is False:
-                raise ValueError("--fast: a real camera runs in real time")
+            perception = _perception(perception_name, None)
             cam, camera = open_pipeline(args.width or 320, args.height or 240)
             driver = realsense_driver(cam, robot)
             print("realsense: dry run (no ARIO arm/base interface here): commands are integrated open-loop")
-            duration = args.duration or 60.0
+            duration = args.duration if args.duration is not None else 60.0
             stop_after = args.stop_after_grasp
-            rgba = None
-        perception = _perception(perception_name, rgba)
         cfg = LoopConfig(duration=duration, stop_after_grasp_s=stop_after, color_every=color_every,
                          watchdog=WatchdogConfig())
-        result = run_loop(driver, params, robot, camera, perception, cfg, log_dir=args.log, p_ext=p_ext,
+        owned, driver = driver, None      # run_loop closes it, whatever happens
+        result = run_loop(owned, params, robot, camera, perception, cfg, log_dir=args.log, p_ext=p_ext,
                           pext_server=server, scenario=args.scenario, driver_name=args.driver,
                           session_extra={"seed": args.seed, "realtime": bool(args.realtime)})
-        driver.close()
     finally:
+        if driver is not None:            # set up but never handed to the loop
+            driver.close()
         if server is not None:
             server.close()
     print(summary(result))
-    return EXIT_CODES.get(result.status, 1)
+    return EXIT_CODES.get(result.status, ca.EXIT_ERROR)
 
 
 def _perception(name: str, rgba):
@@ -163,15 +190,20 @@ def _perception(name: str, rgba):
 
 
 def _replay_command(args) -> int:
+    from hw.log import log_path
     from hw.replay import compare_commands, replay
     if not args.replay:
         raise ValueError("--replay: --driver replay needs a recorded session (directory or session.mcap)")
+    if not log_path(args.replay).is_file():
+        raise ValueError(f"--replay {args.replay}: no session log there (expected a directory with session.mcap, "
+                         "or the file)")
     result, driver, session, records = replay(args.replay, args.perception or "logged", args.log)
     same = compare_commands(session, records)
     print(summary(result))
     print(f"replay: {same['equal']} of {same['compared']} recorded commands reproduced bit for bit"
           + ("" if same["first_mismatch"] is None else f"; first mismatch at cycle {same['first_mismatch']}"))
-    return EXIT_CODES.get(result.status, 1) if same["equal"] == same["compared"] else 3
+    return EXIT_CODES.get(result.status, ca.EXIT_ERROR) if same["equal"] == same["compared"] \
+        else ca.EXIT_REPLAY_MISMATCH
 
 
 def summary(result) -> str:

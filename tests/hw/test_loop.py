@@ -1,6 +1,7 @@
 """hw.loop against MujocoDriver: it grasps (static and moving target), keeps the 4 Hz / 3.3 Hz schedule,
 compiles plan_step once before the robot moves, and takes P_ext from the loopback socket."""
 
+import json
 import threading
 import time
 from pathlib import Path
@@ -16,7 +17,8 @@ from hw.faults import Faults, FaultyDriver
 from hw.loop import LoopConfig, compiled_variants, run_loop
 from hw.mujoco_driver import MujocoDriver
 from hw.perceive import ground_truth_perception
-from hw.pext_server import PextServer, send_pose
+from hw import pext_server as ps
+from hw.pext_server import PextServer, send_lines
 from hw.replay import load_session
 from hw.session import load_robot_scenario
 
@@ -105,33 +107,61 @@ def test_compiled_before_the_robot_moves_and_never_again(static_run):
 
 
 def test_p_ext_from_the_socket_is_followed(tmp_path, static_world, robot, camera):
-    """Target out of view: SEARCH follows P_ext (eq 9); poses arrive over 127.0.0.1 while running."""
+    """Target out of view: SEARCH follows P_ext (eq 9); poses arrive on the owner-only Unix socket while
+    running. Every bad input of tests/hw/test_pext_server.py, a connection over the cap and a flood over
+    the rate limit are fired at it mid-session: each is rejected and logged, the session runs on; of two
+    poses in one tick the newest wins."""
+    import test_pext_server as tps  # tests/hw is on sys.path (pytest rootdir-relative import)
     target = make_body("capsule", [0.025, 0.06], rgba=(0.9, 0.1, 0.1, 1.0), pos=(-3.0, 0.0, 0.5))
     scene = make_scene(static_world.spec, robot, target=target, q_arm=[0.0, -1.5, 2.4, -0.6, 0.0])
     drv = MujocoDriver(static_world, scene, camera)
     server = PextServer(robot)
-    pose = [0.50, 0.15, 0.95, 0.0, 0.0, 0.0]
+    first, pose = [0.40, -0.10, 0.90, 0.0, 0.0, 0.0], [0.50, 0.15, 0.95, 0.0, 0.0, 0.0]
     replies = {}
 
     def on_cycle(k, rec):
         if k == 1:
             def client():
-                replies["bad"] = send_pose(server.port, {"p_ext": [0.5, 0.1]})
-                replies["far"] = send_pose(server.port, {"p_ext": [2.5, 0.0, 0.9, 0.0, 0.0, 0.0]})
-                replies["ok"] = send_pose(server.port, {"p_ext": pose})
+                replies["bad"] = [send_lines(server.path, [line]) for line, _, _ in tps.BAD_LINES]
+                held = [ps._connect(server.path, 5.0) for _ in range(ps.MAX_CONNECTIONS)]
+                for c in held:                 # each one served (so counted) before the one too many
+                    c.sendall(b'{"clear": true}\n')
+                    c.recv(4096)
+                replies["cap"] = send_lines(server.path, [b'{"clear": true}\n'])
+                for c in held:
+                    c.close()
+                t_end = time.time() + 5
+                while server.connections and time.time() < t_end:
+                    time.sleep(0.01)
+                replies["flood"] = send_lines(server.path, [b'{"clear": true}\n'] * 30)
+                replies["pair"] = send_lines(server.path, [(json.dumps({"p_ext": p}) + "\n").encode()
+                                                           for p in (first, pose)])
             t = threading.Thread(target=client)
             t.start()
-            t.join(5.0)
+            t.join(10.0)
             time.sleep(0.05)
     try:
         res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(), LoopConfig(duration=4.0),
                        log_dir=tmp_path, pext_server=server, on_cycle=on_cycle)
     finally:
         server.close()
-    assert res.status == "done" and not replies["bad"]["ok"] and not replies["far"]["ok"] and replies["ok"]["ok"]
+    assert res.status == "done" and res.reason == "duration"              # the loop unharmed
+    assert all(not r[0]["ok"] for r in replies["bad"]) and not replies["cap"][0]["ok"]
+    assert [r["ok"] for r in replies["flood"]] == [True] * int(ps.MAX_RATE) + [False]
+    assert [r["ok"] for r in replies["pair"]] == [True, True]
     s = load_session(tmp_path)
-    kinds = [e["kind"] for e in s.events]
-    assert kinds.count("p_ext_rejected") == 2 and kinds.count("p_ext_accepted") == 1
+    ev = [e for e in s.events if e["kind"].startswith("p_ext_")]
+    rejected = [e["detail"] for e in ev if e["kind"] == "p_ext_rejected"]
+    assert len(rejected) == len(tps.BAD_LINES) + 1                         # + the flood's cut-off
+    for (_, message, _), detail in zip(tps.BAD_LINES, rejected):
+        assert message in detail
+    assert "rate limit" in rejected[-1]
+    assert [e["detail"] for e in ev if e["kind"] == "p_ext_refused"] == [
+        f"too many connections (at most {ps.MAX_CONNECTIONS})"]
+    accepted = [e for e in ev if e["kind"] == "p_ext_accepted"]
+    assert [e["data"]["applied"] for e in accepted] == [False, True]     # newest pose of the tick wins
+    assert np.allclose(accepted[1]["data"]["pose"], pose)
+    assert sum(e["data"]["applied"] for e in ev) == 1
     cyc = [c.record for c in s.cycles]
     assert not cyc[0]["has_p_ext"] and not cyc[1]["has_p_ext"]
     assert all(c["has_p_ext"] and np.allclose(c["p_ext"], pose) for c in cyc[2:])

@@ -188,3 +188,45 @@ def test_realtime_clock_catches_up(world, robot, camera):
     assert js.t == pytest.approx(0.8, abs=0.006) and drv.now() == pytest.approx(0.8)
     drv.wait_until(0.7)                          # already past: no sleep
     assert len(slept) == 1
+
+
+def test_deadman_ends_a_held_command_after_its_bound_in_simulated_time(world, robot, camera):
+    """Armed, the simulated actuators execute a command for the bound only (here 0.4 s of a 2 s wait
+    without a new command); unarmed, the same command runs the whole wait."""
+    qdot = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
+    r = float(robot.wheel_radius)
+    moved, driven = {}, {}
+    for armed in (True, False):
+        drv = MujocoDriver(world, _scene(world, robot, obstacle=False), camera)
+        if armed:
+            drv.set_command_timeout(0.4)
+        q0 = drv.read_joints().q[1]
+        drv.send_joint_rates(qdot)
+        drv.send_wheels(np.array([1.0, 1.0]))
+        drv.wait_until(2.0)
+        moved[armed] = drv.read_joints().q[1] - q0
+        driven[armed] = drv.read_odometry().x
+        qdot_now, v, w = drv.commanded
+        if armed:
+            assert not qdot_now.any() and v == 0.0 and w == 0.0 and drv.deadman_trips == 1
+        else:
+            assert qdot_now[1] == 0.3 and drv.deadman_trips == 0
+    assert moved[True] == pytest.approx(0.3 * 0.4, abs=0.03)
+    assert moved[False] == pytest.approx(0.3 * 2.0, abs=0.05)
+    assert driven[True] == pytest.approx(r * 0.4, rel=0.25) and driven[False] == pytest.approx(r * 2.0, rel=0.1)
+
+
+def test_deadman_in_real_time_stops_the_robot_while_the_loop_is_blocked(world, robot, camera):
+    """Real time: the loop sends a command, then blocks for 3 s (wall clock) inside some call; when it
+    comes back, the simulation has executed the command for the bound only, stopped at t + bound."""
+    wall = [50.0]
+    drv = MujocoDriver(world, _scene(world, robot, obstacle=False), camera, realtime=True, sleep=lambda dt: None,
+                       wall=lambda: wall[0])
+    drv.set_command_timeout(0.6)
+    q0 = drv.read_joints().q[1]
+    drv.send_joint_rates(np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0]))
+    wall[0] += 3.0                                # a hung call: nothing reaches the driver for 3 s
+    js = drv.read_joints()
+    assert js.t == pytest.approx(3.0, abs=0.011)
+    assert js.q[1] - q0 == pytest.approx(0.3 * 0.6, abs=0.03)
+    assert drv.deadman_trips == 1 and not drv.commanded[0].any()
