@@ -100,10 +100,34 @@ class PlannerParams:
     escape_hold_s: float = leaf(0.5, 0.0, 10.0, "time an escape action is held once chosen, s")
     # decision / base
     d_g: float = leaf(0.20, 0.05, 0.6, "grasp distance d_g, m")
+    dg_from_camera: float = leaf(0.0, 0.0, 1.0, "1: |D(T, E)| < d_g is measured from the camera (E_D at depth 0), "
+                                 "0: from the gripper centre E")
+    grasp_aim: float = leaf(0.0, 0.0, 1.0, "0: the grasp point is the target point closest to E (the paper); "
+                            "a > 0: on the line of sight through the target's centre, a times its measured "
+                            "width beyond its median depth (0.5: the axis of a round object)")
+    ga_track: float = leaf(0.0, 0.0, 1.0, "1: the grasp point follows the target while it is seen in "
+                           "GRASP_APPROACH; 0: fixed on entering it")
+    ga_max_speed: float = leaf(10.0, 0.0, 10.0, "GRASP_APPROACH starts only while the estimated target speed "
+                               "|T_v| is at most this, m/s (10: no limit)")
+    ga_abort: float = leaf(0.0, 0.0, 1.0, "1: GRASP_APPROACH is abandoned when the target leaves the view or "
+                           "after ga_timeout_s; 0: it is only left by grasping")
+    ga_timeout_s: float = leaf(4.0, 0.1, 60.0, "longest grasp approach before it is abandoned (with ga_abort), s")
+    att_gain: float = leaf(1.0, 0.05, 1.0, "share of the remaining displacement commanded per planner period")
+    vel_ff: float = leaf(0.0, 0.0, 1.0, "feed-forward of the estimated target velocity T_v (eq 2) in the "
+                         "approach commands (1: a moving target is followed without lag)")
+    lat_comp: float = leaf(0.0, 0.0, 1.0, "1: the displacement the previous command still makes during the "
+                           "latency alpha is subtracted before the gain (a one-step predictor)")
     grasp_tol: float = leaf(0.02, 0.001, 0.2, "open-loop grasp approach tolerance, m")
     ga_clear: float = leaf(1.0, 0.0, 2.0, "grasp-approach guard: GRASP_APPROACH is entered only when the "
                            "closest obstacle point of C is at least ga_clear |D(T, E)| from E "
                            "(0 disables the guard)")
+    retreat: float = leaf(0.0, 0.0, 1.0, "after the grasp, 1: lift by lift_height, then back along the recorded "
+                          "approach path, then P_ext if given; 0: P_ext if given, else lift 0.15 m then home")
+    lift_height: float = leaf(0.08, 0.0, 0.5, "lift above the grasp point before the retreat (retreat = 1), m")
+    path_step: float = leaf(0.03, 0.005, 0.5, "spacing of the recorded approach path's waypoints, m")
+    path_tol: float = leaf(0.03, 0.001, 0.2, "a retreat waypoint counts as reached within this distance, m")
+    base_goal: float = leaf(0.0, 0.0, 1.0, "1: the base drives toward the goal (predicted target, P_ext); "
+                            "0: toward E + V_p dt_plan (the paper)")
     workspace_radius: float = leaf(0.55, 0.1, 2.0, "arm workspace radius on the xy-plane, m")
     k_base: float = leaf(1.0, 0.0, 20.0, "base speed per metre beyond the workspace, 1/s")
     # control

@@ -21,6 +21,9 @@ from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import AttractiveState, TargetObs
 
 _STALE_FACTOR = 4.0     # memory older than this many planner periods is not differenced
+TV_MARGIN = 0.01        # the kept T_v is updated only while the target is this far beyond d_min, m
+TV_BLEND = 0.7          # low-pass weight of a new T_v in the kept estimate
+TV_HOLD_S = 2.0         # the kept T_v is dropped (zero) this long after its last update, s
 
 
 def _safe_norm(x, axis=-1, eps=1e-12):
@@ -97,5 +100,16 @@ def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: Attracti
     s_attf = jnp.where(found, s_att + params.alpha * t_v, 0.0)
     v = s_attf / jnp.where(params.dt_plan > 0, params.dt_plan, 1.0)
     v_attf = jnp.concatenate([_clip_norm(v[:3], params.v_max), _clip_norm(v[3:], params.omega_max)])
-    new_state = AttractiveState(s_att=s_att, e_r=e_r, t=t, valid=found)
+    dt = t - state.t
+    # the kept estimate: updated from steps that see the target clear of the camera's blind zone (near it
+    # the visible part of the target shrinks and its measured centre moves), low-passed, bounded
+    usable = (jnp.asarray(state.valid, bool) & found & (dt > 0) & (dt <= _STALE_FACTOR * params.dt_plan)
+              & (jnp.asarray(target.d, jnp.float32) >= camera.d_min + TV_MARGIN))
+    kept = jnp.asarray(state.t_v, jnp.float32)
+    blended = kept + TV_BLEND * (t_v - kept)
+    blended = jnp.concatenate([_clip_norm(blended[:3], params.v_max), _clip_norm(blended[3:], params.omega_max)])
+    fresh = t - jnp.asarray(state.t_v_t, jnp.float32) <= TV_HOLD_S
+    new_state = AttractiveState(s_att=s_att, e_r=e_r, t=t, valid=found,
+                                t_v=jnp.where(usable, blended, jnp.where(fresh, kept, 0.0)),
+                                t_v_t=jnp.where(usable, t, jnp.asarray(state.t_v_t, jnp.float32)))
     return v_attf, s_attf, new_state

@@ -49,6 +49,7 @@ from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_data
 from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerState, TargetObs
 
 LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
+TRACK_MARGIN = 0.01  # ga_track: the target is tracked while its depth is at least d_min + this, m
 
 
 @pytree_dataclass
@@ -72,6 +73,9 @@ class Decision:
     escape_v_p: jnp.ndarray
     grasp_point: jnp.ndarray
     lifted: jnp.ndarray
+    path_p: jnp.ndarray
+    path_n: jnp.ndarray
+    path_i: jnp.ndarray
 
 
 def _sumsq(v) -> jnp.ndarray:
@@ -97,12 +101,16 @@ def clip_twist(v6, params: PlannerParams) -> jnp.ndarray:
     return (parts * scale[:, None]).reshape(6)
 
 
-def twist_toward(p_goal, r_goal, p_e, r_e, params: PlannerParams) -> jnp.ndarray:
-    """Eq (9) on matrices: [(p_goal - p_E)/dt, so3_log(R_goal R_E^T)/dt], clipped; (3,), (3,3), (3,), (3,3) -> (6,)."""
-    dt = jnp.maximum(params.dt_plan, 1e-6)
-    trans = (p_goal - p_e) / dt
-    rot = so3_log(jnp.sum(r_goal[:, None, :] * r_e[None, :, :], axis=-1)) / dt     # R_goal R_E^T
-    return clip_twist(jnp.concatenate([trans, rot]), params)
+def pose_error(p_goal, r_goal, p_e, r_e) -> jnp.ndarray:
+    """[p_goal - p_E, so3_log(R_goal R_E^T)] (6,): the displacement from E's pose to the goal, B0."""
+    return jnp.concatenate([p_goal - p_e, so3_log(jnp.sum(r_goal[:, None, :] * r_e[None, :, :], axis=-1))])
+
+
+def twist_toward(p_goal, r_goal, p_e, r_e, params: PlannerParams, v_prev=None) -> jnp.ndarray:
+    """Eq (9) on matrices: ``servo`` of [p_goal - p_E, so3_log(R_goal R_E^T)] (the paper: divided by dt,
+    clipped); (3,), (3,3), (3,), (3,3) -> (6,)."""
+    v_prev = jnp.zeros(6, p_e.dtype) if v_prev is None else v_prev
+    return servo(pose_error(p_goal, r_goal, p_e, r_e), v_prev, params)
 
 
 def p_ext_velocity(p_ext, e_r, params: PlannerParams) -> jnp.ndarray:
@@ -126,6 +134,17 @@ def home_q(q, robot: RobotParams) -> jnp.ndarray:
     return jnp.asarray(robot.q_home).at[0].set(q[0])
 
 
+def servo(disp, v_prev, params: PlannerParams, v_ff=None) -> jnp.ndarray:
+    """A displacement still to go (6,) in B0 -> twist (6,): att_gain times (disp minus what the command in
+    flight still moves during the latency, lat_comp min(alpha, dt_plan) v_prev) per dt_plan, plus vel_ff
+    times the feed-forward velocity v_ff (6,), clipped. With att_gain = 1, lat_comp = 0 and vel_ff = 0
+    this is the paper's disp / dt_plan."""
+    dt = jnp.maximum(params.dt_plan, 1e-6)
+    lag = params.lat_comp * jnp.minimum(params.alpha, params.dt_plan)
+    ff = 0.0 if v_ff is None else params.vel_ff * v_ff
+    return clip_twist(params.att_gain * (disp - lag * v_prev) / dt + ff, params)
+
+
 def target_distance2(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarray:
     """|D(T, E)|^2: squared distance from the target point (uv, d back-projected) to E, camera frame; () m^2."""
     t_cam = backproject(target.uv[0], target.uv[1], target.d, camera)
@@ -138,14 +157,21 @@ def target_distance(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarr
     return jnp.where(n2 > 0, jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
 
 
-def grasp_point(depth, target: TargetObs, e_cam, p_grip, r_wrist, camera: CameraParams) -> jnp.ndarray:
-    """The target-mask pixel's 3-D point closest to E, in B0 (fallback: the target's uv, d); (3,)."""
+def grasp_point(depth, target: TargetObs, e_cam, p_grip, r_wrist, camera: CameraParams,
+                aim=0.0) -> jnp.ndarray:
+    """The grasp point in B0 (3,). ``aim`` = 0 (the paper): the target-mask pixel's 3-D point closest to E
+    (fallback: the target's uv, d). ``aim`` > 0: the point on the line of sight through the target's centre
+    (uv), ``aim`` times its measured width (wh[1] px at depth d) beyond its median depth d."""
     pts = point_cloud(depth, camera)
     ok = target.mask & valid_depth_mask(depth, camera)
     d2 = jnp.where(ok, jnp.sum((pts - e_cam) ** 2, axis=-1), jnp.inf).reshape(-1)
     best = pts.reshape(-1, 3)[jnp.argmin(d2)]
-    fallback = backproject(target.uv[0], target.uv[1], target.d, camera)
-    x = jnp.where(jnp.any(ok), best, fallback)
+    centre = backproject(target.uv[0], target.uv[1], target.d, camera)
+    nearest = jnp.where(jnp.any(ok), best, centre)
+    width = jnp.maximum(target.wh[1], 0.0) * target.d / camera.fx
+    ray2 = _sumsq(centre)
+    ray = centre / jnp.sqrt(jnp.where(ray2 > 0, ray2, 1.0))
+    x = jnp.where(aim > 0, centre + aim * width * ray, nearest)
     return p_grip + r_wrist @ (x - e_cam)
 
 
@@ -169,21 +195,23 @@ def arm_share(v_p, v_base) -> jnp.ndarray:
     return v_p - jnp.concatenate([v_base, jnp.zeros(4, v_p.dtype)])
 
 
-def next_mode(mode, found, near, local_min, holding, at_grasp) -> jnp.ndarray:
+def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False) -> jnp.ndarray:
     """The phase machine (module docstring); all () -> () int32. ``near``: the target within d_g with
-    the way clear (the GRASP_APPROACH entry test, guard included)."""
+    the way clear (the GRASP_APPROACH entry test, guard included); ``abort_ga``: GRASP_APPROACH is left
+    for the phase the other inputs give."""
     m = jnp.where(found, Mode.APPROACH, Mode.SEARCH)
     m = jnp.where(found & local_min, Mode.ESCAPE, m)
     m = jnp.where(holding, Mode.ESCAPE, m)
     m = jnp.where(found & near, Mode.GRASP_APPROACH, m)
-    m = jnp.where(mode == Mode.GRASP_APPROACH, jnp.where(at_grasp, Mode.GRASPED, Mode.GRASP_APPROACH), m)
+    in_ga = (mode == Mode.GRASP_APPROACH) & ~jnp.asarray(abort_ga, bool)
+    m = jnp.where(in_ga, jnp.where(at_grasp, Mode.GRASPED, Mode.GRASP_APPROACH), m)
     m = jnp.where(mode == Mode.GRASPED, Mode.GRASPED, m)
     return m.astype(jnp.int32)
 
 
 def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, kin: Kinematics, q, t,
            p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams,
-           d_min=NO_OBSTACLE_DIST) -> Decision:
+           d_min=NO_OBSTACLE_DIST, t_v=None) -> Decision:
     """Eqs (7)-(10), the phases and the base motion of one step (module docstring).
 
     target: sanitized TargetObs; depth (H, W); v_attf (6,), s_attf (6,) from eq (3) in B0; v_repf (3,)
@@ -195,13 +223,20 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     found = jnp.asarray(target.found, bool)
     mode = jnp.asarray(state.mode, jnp.int32)
     p_e = kin.p_grip
-    dist2 = target_distance2(target, robot.e_cam, camera)
+    t_v_in = jnp.zeros(6, p_e.dtype) if t_v is None else jnp.asarray(t_v, p_e.dtype)
+    e_ref = robot.e_cam * jnp.stack([1.0, 1.0, 1.0 - params.dg_from_camera]).astype(robot.e_cam.dtype)
+    dist2 = target_distance2(target, e_ref, camera)
     d_min = jnp.asarray(d_min, dist2.dtype)
     clear = d_min * d_min >= params.ga_clear ** 2 * dist2          # the way to the target is clear
-    near = (dist2 < params.d_g ** 2) & clear
+    slow = _sumsq(t_v_in[:3]) <= params.ga_max_speed ** 2                 # a target moving faster is followed
+    near = (dist2 < params.d_g ** 2) & clear & slow
     holding = (mode == Mode.ESCAPE) & (t < state.escape_until)
     at_grasp = _sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
-    new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp)
+    # an abortable grasp approach: left when the target is out of view (no mask pixel at all: not merely
+    # too near for depth) or the approach has taken ga_timeout_s
+    gone = ~jnp.any(jnp.asarray(target.mask, bool))
+    abort_ga = (params.ga_abort > 0.5) & (gone | (t - state.mode_t > params.ga_timeout_s))
+    new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp, abort_ga)
 
     # escape bookkeeping: a new action starts when ESCAPE is entered without a hold running
     start_escape = (new_mode == Mode.ESCAPE) & ~holding
@@ -211,43 +246,85 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
                            jnp.where(escaping, state.escape_action, EscapeAction.NONE)).astype(jnp.int32)
     esc_until = jnp.where(start_escape, t + params.escape_hold_s, state.escape_until)
 
-    # grasp point: fixed on entering GRASP_APPROACH (computed only then)
+    # grasp point: fixed on entering GRASP_APPROACH; with ga_track it follows the target while the target
+    # is seen clear of the camera's blind zone (computed only then)
     enter_ga = (new_mode == Mode.GRASP_APPROACH) & (mode != Mode.GRASP_APPROACH)
-    gp = jax.lax.cond(enter_ga,
-                      lambda: grasp_point(depth, target, robot.e_cam, p_e, kin.r_cam, camera),
-                      lambda: state.grasp_point)
+    seen = found & (target.d >= camera.d_min + TRACK_MARGIN)
+    track = (new_mode == Mode.GRASP_APPROACH) & (mode == Mode.GRASP_APPROACH) & seen & (params.ga_track > 0.5)
+    t_v = jnp.zeros(6, p_e.dtype) if t_v is None else jnp.asarray(t_v, p_e.dtype)
+    t_v_now = t_v
+    t_v = jnp.concatenate([t_v[:3], jnp.zeros(3, p_e.dtype)])
+    drift = jnp.where(mode == Mode.GRASP_APPROACH, params.vel_ff * params.dt_plan, 0.0) * t_v[:3]
+    gp = jax.lax.cond(enter_ga | track,
+                      lambda: grasp_point(depth, target, robot.e_cam, p_e, kin.r_cam, camera, params.grasp_aim),
+                      lambda: state.grasp_point + drift)
 
-    # the external command (eq 9): SEARCH -> P_ext or home; GRASPED -> P_ext or lift, then home. Only
-    # SEARCH (target not found) and the grasp phases use it: computed under lax.cond
+    # the external command (eq 9): SEARCH -> P_ext or home. GRASPED (paper): P_ext, else lift then home;
+    # with ``retreat``: lift first in any case, then back along the recorded path (raised by the lift),
+    # then P_ext if given, else hold at the path's start. Only SEARCH (target not found) and the grasp
+    # phases use it: computed under lax.cond
     grasped_before = mode == Mode.GRASPED
-    lift_p = gp + jnp.array([0.0, 0.0, LIFT_HEIGHT], gp.dtype)
+    lift_h = jnp.where(params.retreat > 0.5, params.lift_height, LIFT_HEIGHT)
+    lift_p = gp + jnp.stack([0.0, 0.0, lift_h]).astype(gp.dtype)
     lifted = state.lifted | (grasped_before & (_sumsq(lift_p - p_e) < params.grasp_tol ** 2))
-    use_lift = (new_mode == Mode.GRASPED) & ~lifted & ~has_p_ext
+    retreat = params.retreat > 0.5
+    use_lift = (new_mode == Mode.GRASPED) & ~lifted & (~has_p_ext | retreat)
+    # retrace: the newest waypoint not yet reached (index path_i counts down; -1: the path is done)
+    n_path = state.path_p.shape[0]
+    up = jnp.stack([0.0, 0.0, lift_h]).astype(gp.dtype)
+    i_path = jnp.where(lifted & ~state.lifted, state.path_n - 1, state.path_i)
+    wp = state.path_p[jnp.clip(i_path, 0, n_path - 1)] + up
+    reached = _sumsq(wp - p_e) < params.path_tol ** 2
+    i_path = jnp.where(lifted & grasped_before & retreat & reached & (i_path >= 0), i_path - 1, i_path)
+    wp = state.path_p[jnp.clip(i_path, 0, n_path - 1)] + up
+    retracing = retreat & lifted & (i_path >= 0)
 
     def external():
         home = jax.lax.cond(has_p_ext, lambda: kin, lambda: home_kinematics(q, robot))
-        goal_p = jnp.where(has_p_ext, p_ext[:3], jnp.where(use_lift, lift_p, home.p_grip))
-        goal_r = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(use_lift, kin.r_grip, home.r_grip))
-        return twist_toward(goal_p, goal_r, p_e, kin.r_grip, params)
+        hold = jnp.where(retreat, state.path_p[0] + up, home.p_grip)        # the retreat's end without P_ext
+        goal_p = jnp.where(use_lift, lift_p, jnp.where(retracing, wp, jnp.where(has_p_ext, p_ext[:3], hold)))
+        r_ext = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(retreat, kin.r_grip, home.r_grip))
+        goal_r = jnp.where(use_lift | retracing, kin.r_grip, r_ext)
+        return goal_p, twist_toward(goal_p, goal_r, p_e, kin.r_grip, params, state.v_prev)
 
-    v_ext = jax.lax.cond(~found | (mode >= Mode.GRASP_APPROACH), external, lambda: jnp.zeros(6, p_e.dtype))
+    goal_ext, v_ext = jax.lax.cond(~found | (mode >= Mode.GRASP_APPROACH), external,
+                                   lambda: (p_e, jnp.zeros(6, p_e.dtype)))
 
     # V_p of the phase, then one clip (eq 10's sum; eqs 7, 8 and the grasp approach are clipped alike)
     dt = jnp.maximum(params.dt_plan, 1e-6)
     rep = jnp.concatenate([v_repf, jnp.zeros(3, v_repf.dtype)])
-    v_ga = jnp.concatenate([(gp - p_e) / dt, jnp.zeros(3, p_e.dtype)])
+    v_ga = servo(jnp.concatenate([gp - p_e, jnp.zeros(3, p_e.dtype)]), state.v_prev, params, t_v)
+    v_att = servo(s_attf, state.v_prev, params, t_v_now)
     v_grasped = jnp.where(grasped_before, v_ext, 0.0)
     v_p = clip_twist(jnp.select([new_mode == Mode.SEARCH, new_mode == Mode.APPROACH, new_mode == Mode.ESCAPE,
                                  new_mode == Mode.GRASP_APPROACH],
-                                [v_ext + rep, v_attf + rep, esc_v_p, v_ga], v_grasped), params)
+                                [v_ext + rep, v_att + rep, esc_v_p, v_ga], v_grasped), params)
 
-    # base motion
-    p_expected = jnp.where(new_mode == Mode.APPROACH, p_e + s_attf[:3], p_e + v_p[:3] * dt)
-    drives = (new_mode == Mode.SEARCH) | (new_mode == Mode.APPROACH) | (new_mode == Mode.GRASPED)
+    # base motion: toward the expected gripper position (paper), or with ``base_goal`` toward the goal
+    # (the predicted target in APPROACH, the external goal in SEARCH / GRASPED)
+    p_paper = jnp.where(new_mode == Mode.APPROACH, p_e + s_attf[:3], p_e + v_p[:3] * dt)
+    p_goal = jnp.where(new_mode == Mode.APPROACH, p_e + s_attf[:3], goal_ext)
+    p_expected = jnp.where(params.base_goal > 0.5, p_goal, p_paper)
+    drives = ((new_mode == Mode.SEARCH) | (new_mode == Mode.APPROACH)
+              | ((new_mode == Mode.GRASPED) & (params.retreat < 0.5)))   # (the retreat drives the arm only)
     v_fwd, v_base = base_motion(p_expected, q, robot, params)
     v_fwd = jnp.where(drives, v_fwd, 0.0)
     v_base = jnp.where(drives, v_base, 0.0)
 
+    # the path for the retreat: E's positions during the approach, a waypoint every path_step (the
+    # newest slot is overwritten once the path is full); shifted by the base's commanded motion
+    shift = jnp.concatenate([state.v_base_prev * dt, jnp.zeros(1, p_e.dtype)])
+    path_p = state.path_p - shift
+    approaching = (new_mode == Mode.APPROACH) | (new_mode == Mode.ESCAPE) | (new_mode == Mode.GRASP_APPROACH)
+    last = path_p[jnp.clip(state.path_n - 1, 0, n_path - 1)]
+    add = approaching & ((state.path_n == 0) | (_sumsq(p_e - last) > params.path_step ** 2))
+    slot = jnp.clip(state.path_n, 0, n_path - 1)
+    path_p = jnp.where(add, path_p.at[slot].set(p_e), path_p)
+    path_n = jnp.where(add, jnp.minimum(state.path_n + 1, n_path), state.path_n).astype(jnp.int32)
+    path_n = jnp.where(new_mode == Mode.GRASPED, state.path_n, path_n)
+    path_p = jnp.where(new_mode == Mode.GRASPED, state.path_p - shift, path_p)
+
     return Decision(mode=new_mode, v_p=v_p, v_arm=arm_share(v_p, v_base), v_fwd=v_fwd, v_base=v_base,
                     gripper=new_mode == Mode.GRASPED, escape_action=esc_action, escape_until=esc_until,
-                    escape_v_p=esc_v_p, grasp_point=gp, lifted=lifted)
+                    escape_v_p=esc_v_p, grasp_point=gp, lifted=lifted, path_p=path_p, path_n=path_n,
+                    path_i=jnp.asarray(i_path, jnp.int32))

@@ -31,8 +31,8 @@ from ariojax.planner.control import joint_rates, wheel_speeds
 from ariojax.planner.decision import decide
 from ariojax.planner.escape import escape
 from ariojax.planner.repulsive import pivot, repulsive_vector
-from ariojax.planner.types import (AttractiveState, Command, EscapeAction, Mode, Observation, PivotState,
-                                   PlannerState, StepInfo, TargetObs)
+from ariojax.planner.types import (PATH_SLOTS, AttractiveState, Command, EscapeAction, Mode, Observation,
+                                   PivotState, PlannerState, StepInfo, TargetObs)
 
 
 def init_state(robot: RobotParams) -> PlannerState:
@@ -44,7 +44,9 @@ def init_state(robot: RobotParams) -> PlannerState:
         pivot=PivotState(v_rep_r=jnp.zeros(3, jnp.float32), t=f32(0.0), valid=jnp.asarray(False)),
         mode=jnp.asarray(Mode.SEARCH, jnp.int32), escape_action=jnp.asarray(EscapeAction.NONE, jnp.int32),
         escape_until=f32(0.0), grasp_point=jnp.zeros(3, jnp.float32), step=jnp.asarray(0, jnp.int32),
-        escape_v_p=jnp.zeros(6, jnp.float32), lifted=jnp.asarray(False))
+        escape_v_p=jnp.zeros(6, jnp.float32), lifted=jnp.asarray(False), v_prev=jnp.zeros(6, jnp.float32),
+        mode_t=f32(0.0), v_base_prev=jnp.zeros(2, jnp.float32), path_p=jnp.zeros((PATH_SLOTS, 3), jnp.float32),
+        path_n=jnp.asarray(0, jnp.int32), path_i=jnp.asarray(-1, jnp.int32))
 
 
 def _all_finite(*xs) -> jnp.ndarray:
@@ -121,7 +123,7 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     v_repf, piv = pivot(r_wrist @ v_rep_cam, t, state.pivot, params)
     esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera)
     dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, q, t, obs.p_ext, obs.has_p_ext,
-                 robot, params, camera, d_min=d_min)
+                 robot, params, camera, d_min=d_min, t_v=att.t_v)
     qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
     wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)
 
@@ -133,7 +135,9 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     new_state = PlannerState(att=att, pivot=piv, mode=dec.mode, escape_action=dec.escape_action,
                              escape_until=dec.escape_until, grasp_point=dec.grasp_point,
                              step=jnp.asarray(state.step, jnp.int32) + 1, escape_v_p=dec.escape_v_p,
-                             lifted=dec.lifted)
+                             lifted=dec.lifted, v_prev=jnp.where(jnp.all(jnp.isfinite(dec.v_p)), dec.v_p, 0.0),
+                             mode_t=jnp.where(dec.mode != state.mode, t, state.mode_t).astype(jnp.float32),
+                             v_base_prev=dec.v_base, path_p=dec.path_p, path_n=dec.path_n, path_i=dec.path_i)
     new_state, bad_state = _finite_tree(new_state)
     info = StepInfo(v_att=v_attf, v_rep=v_repf, v_p=dec.v_p, d_min=d_min, n_obstacle_px=n_px,
                     escape_action=dec.escape_action, local_minimum=jnp.asarray(esc.local_minimum, bool),

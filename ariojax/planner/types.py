@@ -114,13 +114,16 @@ class AttractiveState:
     """Memory of eq (2)'s finite differences.
 
     s_att (6,) previous S_att in B0; e_r (6,) previous gripper pose [p (3,), rotation vector (3,)]
-    in B0; t () time of that step; valid () bool (a previous found-target step exists).
+    in B0; t () time of that step; valid () bool (a previous found-target step exists); t_v (6,) the
+    last usable estimate of eq (2)'s T_v (kept while the target is not seen) and t_v_t () its time.
     """
 
     s_att: Any
     e_r: Any
     t: Any
     valid: Any
+    t_v: Any = dataclasses.field(default_factory=lambda: jnp.zeros(6, jnp.float32))
+    t_v_t: Any = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.float32))
 
 
 @pytree_dataclass
@@ -139,7 +142,11 @@ class PlannerState:
     att AttractiveState; pivot PivotState; mode () int32; escape_action () int32;
     escape_until () s; grasp_point (3,) fixed grasp point in B0; step () int32;
     escape_v_p (6,) the held escape action's potential vector in B0 (eqs 7, 8), replayed until
-    escape_until; lifted () bool (GRASPED: the default lift point was reached, now going home).
+    escape_until; lifted () bool (GRASPED: the default lift point was reached, now going home);
+    v_prev (6,) the previous step's V_p in B0 (the command still in flight, for the latency predictor);
+    mode_t () the time the current mode was entered, s; v_base_prev (2,) the previous step's base velocity
+    command in B0 xy; path_p (P, 3) E's recorded approach path in B0 (path_n () int32 waypoints; shifted by
+    the base's commanded motion), path_i () int32 the retreat's current waypoint (-1: none).
     Build it with ``ariojax.planner.step.init_state``.
     """
 
@@ -152,8 +159,15 @@ class PlannerState:
     step: Any
     escape_v_p: Any = dataclasses.field(default_factory=lambda: jnp.zeros(6, jnp.float32))
     lifted: Any = dataclasses.field(default_factory=lambda: jnp.asarray(False))
+    v_prev: Any = dataclasses.field(default_factory=lambda: jnp.zeros(6, jnp.float32))
+    mode_t: Any = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.float32))
+    v_base_prev: Any = dataclasses.field(default_factory=lambda: jnp.zeros(2, jnp.float32))
+    path_p: Any = dataclasses.field(default_factory=lambda: jnp.zeros((PATH_SLOTS, 3), jnp.float32))
+    path_n: Any = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
+    path_i: Any = dataclasses.field(default_factory=lambda: jnp.asarray(-1, jnp.int32))
 
 
+PATH_SLOTS = 24           # waypoints of the recorded approach path (PlannerState.path_p)
 NO_OBSTACLE_DIST = 100.0  # d_min reported when C \ T holds no obstacle point, m
 
 
