@@ -316,9 +316,13 @@ def _shutdown(driver, log: _SessionLog, t: float, cycle: int, status: str, reaso
     z = zero_command()
     logged = log.try_write(hwlog.TOPIC_EXEC, t, {"t": t, "cycle": cycle, "qdot": z["qdot"], "wheels": z["wheels"],
                                                  "gripper": z["gripper"], "stop": True})
-    trips = getattr(driver, "deadman_trips", None)
+    try:
+        trips = getattr(driver, "deadman_trips", None)
+        trips = None if trips is None else int(trips)
+    except Exception:  # noqa: BLE001 - a report, never a reason to skip the rest of the stop path
+        trips = None
     logged &= log.try_write(hwlog.TOPIC_EVENT, t, {"t": t, "kind": "stop", "detail": reason, "data": {
-        "status": status, "stop_error": stop_error, "deadman_trips": None if trips is None else int(trips)}})
+        "status": status, "stop_error": stop_error, "deadman_trips": trips}})
     close_error = log.close()
     driver_error = None
     try:

@@ -1,16 +1,22 @@
-"""hw.log: MCAP session files round-trip bit-exactly, survive a crashed writer, and read with the stock reader."""
+"""hw.log: MCAP session files round-trip bit-exactly, survive a crashed writer (a child killed with
+SIGKILL mid-session, a disk that fails mid-commit), and read with the stock reader."""
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from hw import log as hwlog
+
+# the persistent compilation cache of the test session (tests/conftest.py): a child loop loads plan_step from it
+JAX_CACHE = Path(os.environ.get("ARIOJAX_TEST_CACHE", Path(__file__).parents[2] / ".pytest_cache" / "jax"))
 
 
 def _special_depth(h=6, w=8):
@@ -130,3 +136,103 @@ def test_stock_mcap_reader_and_foxglove_schemas(tmp_path):
 def test_raw_image_rejects_wrong_channels():
     with pytest.raises(ValueError, match="bgr8"):
         hwlog.raw_image(np.zeros((4, 4), np.uint8), "bgr8", 0.0)
+
+
+def test_a_session_killed_with_sigkill_reads_with_the_stock_readers(tmp_path):
+    """A child process runs the loop (synthetic camera, dry-run actuators, a clock that advances in
+    wait_until) and is killed with SIGKILL while it waits for its 8th tick; the mcap library's own
+    readers read the file to its end, without an error: every cycle before the kill, in order."""
+    from mcap.reader import NonSeekingReader
+    code = textwrap.dedent(f"""
+        import os, sys, time
+        import jax
+        jax.config.update("jax_compilation_cache_dir", {str(JAX_CACHE)!r})
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        import numpy as np
+        from ariojax.params import PlannerParams
+        from ariojax.robot import load_camera_params, load_robot_params
+        from hw.driver import CameraRobotDriver, KinematicRobot
+        from hw.faults import SyntheticCamera
+        from hw.loop import LoopConfig, run_loop
+        from hw.perceive import logged_perception, not_found
+
+        class Clock:
+            t = 0.0
+            def __call__(self):
+                return self.t
+        clock = Clock()
+
+        class Driver(CameraRobotDriver):
+            def wait_until(self, t):
+                if t >= 7 * 0.25:            # everything before is committed: say so, then hang here
+                    print("waiting", flush=True)
+                    time.sleep(600)
+                clock.t = max(clock.t, t)
+
+        robot, camera = load_robot_params(), load_camera_params(width=80, height=60)
+        act = KinematicRobot(np.asarray(robot.q_home), np.asarray(robot.q_min), np.asarray(robot.q_max),
+                             float(robot.wheel_radius), float(robot.track), clock)
+        drv = Driver(SyntheticCamera(camera, clock), act)
+        run_loop(drv, PlannerParams(), robot, camera, logged_perception(lambda: not_found(camera)),
+                 LoopConfig(duration=60.0, color_every=1), log_dir={str(tmp_path)!r},
+                 p_ext=np.array([0.45, 0.2, 0.7, 0.0, 0.0, 0.0]))
+    """)
+    env = dict(os.environ, PYTHONPATH=os.getcwd())
+    child = subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True)
+    try:
+        line = child.stdout.readline()
+        assert line.strip() == "waiting", child.stderr.read()[-3000:]
+        os.kill(child.pid, signal.SIGKILL)
+        assert child.wait(30) == -signal.SIGKILL
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    path = tmp_path / hwlog.SESSION_FILE
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is None                      # no summary (the writer never finished) ...
+        seeking = [(ch.topic, json.loads(m.data)) for _, ch, m in reader.iter_messages()]   # ... and no error
+    with open(path, "rb") as f:
+        streamed = [(ch.topic, json.loads(m.data)) for _, ch, m in NonSeekingReader(f).iter_messages()]
+    assert seeking == streamed
+    cycles = [p["cycle"] for t, p in streamed if t == hwlog.TOPIC_CYCLE]
+    assert cycles == list(range(7))                              # ticks 0-6: every one before the kill
+    assert [p for t, p in streamed if t == hwlog.TOPIC_SESSION][0]["driver"] == ""
+    colors = [p for t, p in streamed if t == hwlog.TOPIC_COLOR]
+    assert len(colors) == 7 and hwlog.decode_image(colors[-1]).shape == (120, 160, 3)
+    execs = [p for t, p in streamed if t == hwlog.TOPIC_EXEC]
+    assert len(execs) == 6 and any(any(e["qdot"]) for e in execs)  # executions at 0, 0.3, ..., 1.5 s
+    c = hwlog.read_log(path)
+    assert not c.complete and c.error is None and len(c.messages) == len(streamed)
+
+
+def test_a_failed_commit_leaves_the_file_as_its_last_commit(tmp_path):
+    """The disk fails half way through a commit's write: the file is put back to the last commit (with
+    its provisional end), so the stock reader reads it without an error, and the writer refuses more."""
+    w = hwlog.SessionWriter(tmp_path, fsync=False)
+    w.write(hwlog.TOPIC_SESSION, 0.0, {"driver": "x"})
+    w.write(hwlog.TOPIC_CYCLE, 0.0, {"cycle": 0})
+    w.flush()
+    real = w._file._pwrite
+    calls = []
+
+    def half(data, offset):   # the first write stops half way (the truncation then frees the space)
+        calls.append(len(data))
+        if len(calls) > 1:
+            return real(data, offset)
+        real(data[: len(data) // 2], offset)
+        raise OSError(28, "No space left on device")
+    w._file._pwrite = half
+    w.write(hwlog.TOPIC_CYCLE, 0.25, {"cycle": 1})
+    with pytest.raises(OSError, match="No space"):
+        w.flush()
+    assert len(calls) == 2            # the failed commit, then the provisional end put back
+    assert w.broken and "No space" in w.broken
+    with pytest.raises(OSError, match="failed earlier"):
+        w.write(hwlog.TOPIC_CYCLE, 0.5, {"cycle": 2})
+    w.abort()
+    with open(tmp_path / hwlog.SESSION_FILE, "rb") as f:
+        got = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages()]
+    assert got == [{"driver": "x"}, {"cycle": 0}]

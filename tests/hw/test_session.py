@@ -70,3 +70,83 @@ def test_colour_model_tracks_the_target_colour():
 def test_cli_input_errors_name_the_option(argv, message):
     with pytest.raises(ValueError, match=message):
         _robot_cmd(argv)
+
+
+def test_a_scenario_files_p_ext_passes_the_reach_check(robot, tmp_path):
+    """The scenario's [p_ext] goes through the socket's own check (hw.pext_server.validate_pose)."""
+    lost = load_robot_scenario("target_lost", robot)
+    assert lost.p_ext is not None and np.allclose(lost.p_ext, [0.39, 0.0, 0.82, 0.0, 0.3, 0.0])
+    text = (REPO / "scenarios" / "target_lost.toml").read_text()
+    bad = tmp_path / "far.toml"
+    bad.write_text(text.replace("pose = [0.39, 0.0, 0.82, 0.0, 0.3, 0.0]", "pose = [3.0, 0.0, 0.82, 0.0, 0.3, 0.0]"))
+    with pytest.raises(ValueError, match=r"far.toml: \[p_ext\] pose: .* beyond the arm's reach"):
+        load_robot_scenario(bad, robot)
+
+
+def _main(argv, monkeypatch):
+    """ariojax.cli.main without its JAX set-up (that would move the test session's compilation cache)."""
+    from ariojax import cli
+    monkeypatch.setattr(cli, "_setup_jax", lambda: None)
+    return cli.main(argv)
+
+
+def _fake_loop_result(status, reason):
+    from hw.loop import LoopResult
+    return LoopResult(status=status, reason=reason, cycles=1, planned=1, skipped=0, timings=np.zeros((1, 5)),
+                      compile_s=0.1, log_path=None, grasped=None, last_mode=0)
+
+
+@pytest.mark.parametrize("status, reason, code", [("done", "duration", 0), ("fault", "stale frame: x", 3),
+                                                  ("interrupted", "interrupt: SIGINT (Ctrl-C)", 130)])
+def test_exit_codes_done_fault_interrupted(status, reason, code, monkeypatch, capsys, tmp_path):
+    """0 done, 3 robot fault (not 2: that is bad input), 130 interrupted; the driver is closed by the loop."""
+    import hw.loop
+    closed = []
+    monkeypatch.setattr(hw.loop, "run_loop", lambda driver, *a, **k: (closed.append(driver.close()),
+                                                                       _fake_loop_result(status, reason))[1])
+    rc = _main(["robot", "--driver", "sim", "--scenario", STATIC, "--perception", "ground_truth", "--width", "80",
+                "--height", "60"], monkeypatch)
+    assert rc == code and f"status: {status} ({reason})" in capsys.readouterr().out and closed
+
+
+@pytest.mark.parametrize("argv, code, message", [
+    (["robot", "--driver", "replay", "--replay", "/no/such/log"], 2, "--replay /no/such/log: no session log"),
+    (["robot", "--driver", "sim", "--scenario", STATIC, "--log", "FILE"], 2, "exists and is not a directory"),
+    (["robot", "--driver", "sim", "--scenario", "/no/such.toml"], 2, "scenario file not found"),
+    (["robot", "--driver", "sim", "--scenario", STATIC, "--pext-socket", "FILE"], 2, "not a socket"),
+    (["sweep", "gap", "--out", "FILE", "--n", "1"], 2, "exists and is not a directory"),
+])
+def test_os_and_input_errors_are_one_line(argv, code, message, monkeypatch, capsys, tmp_path):
+    (tmp_path / "file").write_text("x")
+    argv = [str(tmp_path / "file") if a == "FILE" else a for a in argv]
+    assert _main(argv, monkeypatch) == code
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert _main(["--debug", *argv], monkeypatch) == code              # --debug: the traceback too
+    assert "Traceback (most recent call last)" in capsys.readouterr().err
+
+
+def test_realsense_without_its_sdk_is_one_line(monkeypatch, capsys):
+    import builtins
+    real_import = builtins.__import__
+
+    def no_sdk(name, *a, **k):
+        if name == "pyrealsense2":
+            raise ImportError("No module named 'pyrealsense2'")
+        return real_import(name, *a, **k)
+    monkeypatch.setattr(builtins, "__import__", no_sdk)
+    assert _main(["robot", "--driver", "realsense", "--duration", "1"], monkeypatch) == 2
+    err = capsys.readouterr().err
+    assert "pyrealsense2 is not usable" in err and "Traceback" not in err
+
+
+def test_disk_full_and_interrupt_exit_codes(monkeypatch, capsys):
+    import errno
+    import hw.session
+    for exc, code, text in ((OSError(errno.ENOSPC, "No space left on device"), 1, "No space left"),
+                            (KeyboardInterrupt(), 130, "interrupted"), (OSError(errno.EADDRINUSE, "in use"), 2, "in use")):
+        def boom(args, exc=exc):
+            raise exc
+        monkeypatch.setattr(hw.session, "run_robot_command", boom)
+        assert _main(["robot"], monkeypatch) == code
+        assert text in capsys.readouterr().err
