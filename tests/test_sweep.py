@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -283,3 +284,155 @@ def test_capped_sweep_with_recheck_gives_the_uncapped_rows(baseline, tmp_path, m
     assert "contact_cap_rechecked" not in raw and (raw.contact_cap_substeps > 0).all()
     manifest = json.loads((tmp_path / "raw" / "manifest.json").read_text())
     assert manifest["config"]["recheck"] is False and manifest["config"]["max_contact_points"] == 16
+
+
+# ----------------------------------------------------------------------------- integrity
+
+def _copy_run(baseline, tmp_path, name="copy"):
+    import shutil
+    out = tmp_path / name
+    shutil.copytree(baseline[0], out)
+    return out
+
+
+def test_manifest_records_versions_and_a_resume_across_versions_is_refused(baseline, tmp_path):
+    from ariojax import results
+
+    out = _copy_run(baseline, tmp_path)
+    manifest = json.loads((out / "manifest.json").read_text())
+    v = manifest["versions"]
+    assert set(results.VERSIONED) <= set(v) and v["ariojax"] == "0.1.0" and v["jax"] and v["mujoco"] == "3.17.0"
+    assert v["git"] is None or len(v["git"]["revision"]) == 40      # a checkout records its revision
+    manifest["versions"] = dict(v, jax="0.0.1")                     # a run begun before an upgrade
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(ValueError, match=r"other code versions \(jax: 0\.0\.1 -> .*--allow-version-change"):
+        run_sweep(_cfg(), out, progress=False)
+    logs = []
+    df = run_sweep(_cfg(), out, progress=False, allow_version_change=True, log=logs.append)
+    pd.testing.assert_frame_equal(df.reset_index(drop=True), baseline[1].reset_index(drop=True))
+    resumed = json.loads((out / "manifest.json").read_text())
+    assert len(resumed["resumes"]) == 1 and resumed["resumes"][0]["versions"]["jax"] == v["jax"]
+    assert any("resuming with other code versions" in s for s in logs)
+    del resumed["versions"]                                          # a run directory from before versions
+    (out / "manifest.json").write_text(json.dumps(resumed))
+    with pytest.raises(ValueError, match="not recorded"):
+        run_sweep(_cfg(), out, progress=False)
+
+
+def test_resume_checks_each_chunk_for_schema_rows_and_pages(baseline, tmp_path):
+    """Three chunks that pass the old check (a valid footer): another schema, a corrupt data page, a
+    missing row. The resume check moves each aside (``*.bad``) and redoes it; the rows are the baseline's."""
+    import pyarrow as pa
+
+    out = _copy_run(baseline, tmp_path)
+    chunks = out / "chunks"
+    t = pq.read_table(chunks / "gap-00000.parquet")
+    pq.write_table(t.rename_columns(["success_rate" if c == "success" else c for c in t.column_names]),
+                   chunks / "gap-00000.parquet")
+    path = chunks / "gap-00001.parquet"
+    col = pq.ParquetFile(path).metadata.row_group(0).column(t.column_names.index("min_clearance"))
+    data = bytearray(path.read_bytes())
+    at = col.data_page_offset + col.total_compressed_size - 6          # inside the page's values
+    data[at] ^= 0xFF
+    path.write_bytes(bytes(data))
+    pq.read_metadata(path)                                             # the footer is still valid
+    st = pq.read_table(chunks / "static_target-00000.parquet")
+    pq.write_table(st.slice(0, 1), chunks / "static_target-00000.parquet")
+    assert pa.concat_tables([st.slice(0, 1), st]).num_rows == 3        # (same schema: only the count is wrong)
+    logs = []
+    df = run_sweep(_cfg(), out, progress=False, log=logs.append)
+    pd.testing.assert_frame_equal(df.reset_index(drop=True), baseline[1].reset_index(drop=True))
+    text = "\n".join(logs)
+    assert "gap-00000.parquet: another schema than the run's (missing ['success']; extra ['success_rate'])" in text
+    assert "gap-00001.parquet: unreadable" in text
+    assert "static_target-00000.parquet: 1 rows, expected 2" in text
+    assert sorted(p.name for p in chunks.glob("*.bad")) == ["gap-00000.parquet.bad", "gap-00001.parquet.bad",
+                                                            "static_target-00000.parquet.bad"]
+
+
+def test_chunks_are_fsynced_before_the_rename(tmp_path, monkeypatch):
+    from ariojax import results
+
+    ops = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd):
+        ops.append(("fsync", os.readlink(f"/proc/self/fd/{fd}") if os.path.exists("/proc/self/fd") else fd))
+        real_fsync(fd)
+
+    def replace(a, b):
+        ops.append(("replace", str(a), str(b)))
+        real_replace(a, b)
+    monkeypatch.setattr(results.os, "fsync", fsync)
+    monkeypatch.setattr(results.os, "replace", replace)
+    path = tmp_path / "chunks" / "x-00000.parquet"
+    results.write_chunk(path, {"a": np.arange(3)})
+    assert [o[0] for o in ops] == ["fsync", "replace", "fsync"]
+    if os.path.exists("/proc/self/fd"):
+        assert ops[0][1] == str(path) + ".tmp" and ops[1][1:] == (str(path) + ".tmp", str(path))
+        assert ops[2][1] == str(path.parent)                           # the directory entry too
+
+
+def test_the_run_directory_is_locked(tmp_path):
+    """A second process is refused while one holds the run directory; the lock goes with the holder,
+    also when it is killed with SIGKILL."""
+    import signal
+
+    from ariojax import results
+
+    out = tmp_path / "run"
+    cfg = {"n": 1}
+    probe = textwrap.dedent(f"""
+        from ariojax import results
+        try:
+            results.open_run_dir({str(out)!r}, {cfg!r})
+        except ValueError as e:
+            print("refused:", e)
+        else:
+            print("opened")
+    """)
+
+    def other():
+        return subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120).stdout
+
+    results.open_run_dir(out, cfg)
+    assert other().startswith("refused:") and "in use by another process" in other()
+    results.release_run_dir(out)
+    assert other().strip() == "opened"
+    holder = subprocess.Popen([sys.executable, "-c", probe.replace('print("opened")', 'print("opened", flush=True)\n'
+                                                                   '    import time; time.sleep(600)')],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "opened"
+        with pytest.raises(ValueError, match="in use by another process"):
+            results.open_run_dir(out, cfg)
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait(30)
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+    results.open_run_dir(out, cfg)                                     # released with the killed holder
+    results.release_run_dir(out)
+
+
+def test_family_names_are_limited_before_anything_is_written(tmp_path):
+    from ariojax import results
+
+    text = (Path(FAMS[1]).read_text()).replace('name = "gap"', 'name = "../../x"')
+    fam = tmp_path / "evil.toml"
+    fam.write_text(text)
+    out = tmp_path / "run"
+    with pytest.raises(ValueError, match=r"evil.toml: family name '\.\./\.\./x': only letters, digits"):
+        run_sweep(SweepConfig(families=(str(fam),), n=1, width=8, height=6, horizon_s=1.0), out, progress=False)
+    assert not out.exists()
+    with pytest.raises(ValueError, match="only letters"):
+        results.chunk_file(tmp_path, "a/b", 0)
+
+
+@pytest.mark.parametrize("kw, message", [({"horizon_s": float("nan")}, "--horizon"), ({"horizon_s": 0.0}, "--horizon"),
+                                         ({"horizon_s": float("inf")}, "--horizon"), ({"n": 0}, "--n"),
+                                         ({"seed": -1}, "--seed"), ({"chunk": 0}, "--chunk"),
+                                         ({"width": 0}, "too small")])
+def test_sweep_config_refuses_bad_numbers(kw, message):
+    with pytest.raises(ValueError, match=message):
+        SweepConfig(**{"families": FAMS, "n": 1, **kw})
