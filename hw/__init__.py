@@ -4,6 +4,6 @@ Modules: :mod:`hw.driver` (RobotDriver protocol, Frame / JointState / Odometry, 
 checks), :mod:`hw.mujoco_driver` (MuJoCo C simulator of ``scenarios/ario.xml``), :mod:`hw.replay`
 (plays a recorded session), :mod:`hw.realsense` (Intel RealSense camera through ``pyrealsense2``),
 :mod:`hw.loop` (the single-step loop around the jitted ``plan_step``), :mod:`hw.watchdog`,
-:mod:`hw.log` (MCAP session logs), :mod:`hw.pext_server` (the loopback P_ext socket),
-:mod:`hw.faults` (fault-injection wrappers). See ``docs/robot.md``.
+:mod:`hw.log` (MCAP session logs), :mod:`hw.pext_server` (the owner-only P_ext command socket),
+:mod:`hw.faults` (fault injection: a faulty driver, a failing log, a synthetic camera). See ``docs/robot.md``.
 """

@@ -385,8 +385,6 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
     path; everything after ends in the returned LoopResult.
     """
     log = _SessionLog()
-    t0 = float("nan")
-    k = m = 0
     shut_down = False
     try:
         dt_plan = float(params.dt_plan if cfg.dt_plan is None else cfg.dt_plan)
