@@ -207,6 +207,22 @@ class _Signals:
         self.received: list[str] = []
         self.deferred = False
 
+    @contextlib.contextmanager
+    def hold(self):
+        """Defer signals while the body runs (a log write must not be cut in half); one that arrived
+        meanwhile is raised as KeyboardInterrupt once the body has finished."""
+        if self.deferred:
+            yield
+            return
+        n = len(self.received)
+        self.deferred = True
+        try:
+            yield
+        finally:
+            self.deferred = False
+        if len(self.received) > n:
+            raise KeyboardInterrupt(self.received[-1])
+
 
 @contextlib.contextmanager
 def _interrupts_as_keyboard():
@@ -250,17 +266,19 @@ class _SessionLog:
     def __init__(self, writer: hwlog.SessionWriter | None = None):
         self.writer = writer
         self.error: str | None = None
+        self.hold = contextlib.nullcontext   # the loop's _Signals.hold: no signal cuts a write in half
 
     def _call(self, fn, *args) -> None:
         if self.writer is None:
             return
         if self.error is not None:
             raise _LogFailed(self.error)
-        try:
-            fn(*args)
-        except Exception as e:  # noqa: BLE001 - whatever the writer raises ends the session the same way
-            self.error = f"{type(e).__name__}: {e}"
-            raise _LogFailed(self.error) from e
+        with self.hold():
+            try:
+                fn(*args)
+            except Exception as e:  # noqa: BLE001 - whatever the writer raises ends the session the same way
+                self.error = f"{type(e).__name__}: {e}"
+                raise _LogFailed(self.error) from e
 
     def write(self, topic: str, t: float, payload: dict, seq: int = 0) -> None:
         self._call(lambda: self.writer.write(topic, t, payload, seq))
@@ -419,6 +437,7 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
          compile_s, p_ext, pext_server, p_ext_fn, scenario, driver_name, session_extra, on_cycle,
          sig: _Signals) -> LoopResult:
     """The session proper, from the first ``driver.stop()`` to the stop path (:func:`run_loop`)."""
+    log.hold = sig.hold
 
     def event(t, kind, detail=None, data=None):
         log.write(hwlog.TOPIC_EVENT, t, {"t": t, "kind": kind, "detail": detail, "data": data})

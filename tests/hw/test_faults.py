@@ -362,3 +362,33 @@ def test_the_deadman_stops_the_robot_while_a_driver_call_hangs(robot, camera):
     res = out["res"]
     assert res.status == "fault" and res.reason == "driver exception: RuntimeError: injected hung call at tick 3 released"
     assert drv.calls[-1] == "close"
+
+
+def test_ctrl_c_during_a_log_write_does_not_cut_the_write(monkeypatch, static_world, static_scenario, robot, camera,
+                                                           tmp_path):
+    """SIGINT arrives inside a log write: the write finishes, then the session is interrupted and the log
+    is complete, with its stop record (a KeyboardInterrupt mid-write would leave a half-written record)."""
+    import signal as _signal
+    real = hwlog.SessionWriter
+
+    class Interrupted(real):
+        n = 0
+        cut = None
+
+        def write(self, topic, t, payload, seq=0):
+            Interrupted.n += 1
+            if Interrupted.n == 12:
+                Interrupted.cut = (topic, json.loads(hwlog.encode_json(payload)))
+                _signal.raise_signal(_signal.SIGINT)      # the handler runs here, inside the write
+            super().write(topic, t, payload, seq)
+    monkeypatch.setattr(hwlog, "SessionWriter", Interrupted)
+    inner = MujocoDriver(static_world, static_scenario.scene, camera)
+    drv = FaultyDriver(inner, Faults())
+    res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(), LoopConfig(duration=3.0),
+                   log_dir=tmp_path)
+    assert res.status == "interrupted" and res.reason == "interrupt: SIGINT (Ctrl-C)"
+    _stopped_and_closed(drv, inner)
+    log = hwlog.read_log(tmp_path)
+    assert log.complete and log.error is None and len(log.messages) >= 12
+    assert (log.messages[11].topic, log.messages[11].payload) == Interrupted.cut   # the interrupted write finished
+    assert [m.payload["kind"] for m in log.topic(hwlog.TOPIC_EVENT)][-1] == "stop"
