@@ -246,12 +246,16 @@ class SessionWriter:
         self.path = Path(directory) / SESSION_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = _CommittedFile(self.path, fsync)
-        self._writer = Writer(self._file, chunk_size=int(chunk_bytes), compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="ariojax.hw")
         self._channels: dict[str, int] = {}
         self._closed = False
         self.broken: str | None = None
-        self.flush()
+        try:
+            self._writer = Writer(self._file, chunk_size=int(chunk_bytes), compression=CompressionType.ZSTD)
+            self._writer.start(profile="", library="ariojax.hw")
+            self.flush()
+        except BaseException:
+            self.abort()
+            raise
 
     def _check(self) -> None:
         if self.broken is not None:

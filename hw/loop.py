@@ -90,7 +90,7 @@ class LoopConfig:
             ok = not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating)) and \
                 math.isfinite(float(v)) and (float(v) > lo if lo is not None else float(v) >= 0.0)
             if not ok:
-                raise ValueError(f"LoopConfig.{name}: expected a finite number of seconds "
+                raise ValueError(f"LoopConfig.{name}: expected a finite number "
                                  f"{'> 0' if lo is not None else '>= 0'}, got {v!r}")
         if isinstance(self.color_every, bool) or not isinstance(self.color_every, (int, np.integer)) \
                 or self.color_every < 0:

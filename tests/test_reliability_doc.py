@@ -11,7 +11,7 @@ COUNTED = {  # the counts table's rows -> the sections they add up
     "faults injected into the robot loop": ["Robot loop faults"],
     "faults injected into the session log": ["Session log faults"],
     "faults injected into sweeps and the command server": ["Sweep and server faults"],
-    "bad inputs": ["Bad inputs: the P_ext command socket", "Bad inputs: P_ext from the scenario file, the option and the API",
+    "bad inputs": ["Bad inputs: the P_ext command socket", "Bad inputs: P_ext from the scenario file, the option and the API; the loop's bounds",
                    "Bad inputs: the command line", "Bad inputs: sweeps"],
 }
 

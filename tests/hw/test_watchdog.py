@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from hw import watchdog as wd
 from hw.driver import Frame
@@ -92,3 +93,25 @@ def test_check_finite_names_fields():
     r = wd.check_finite(**{"frame.depth": np.array([[0.5, np.nan]]), "joints.q": np.ones(6),
                            "command.qdot": [0.0, np.inf]})
     assert r == "non-finite: frame.depth, command.qdot"
+
+
+@pytest.mark.parametrize("cls, kw, field", [
+    ("LoopConfig", {"duration": float("nan")}, "duration"), ("LoopConfig", {"duration": 0.0}, "duration"),
+    ("LoopConfig", {"dt_plan": -0.25}, "dt_plan"), ("LoopConfig", {"dt_exec": float("inf")}, "dt_exec"),
+    ("LoopConfig", {"stop_after_grasp_s": -1.0}, "stop_after_grasp_s"), ("LoopConfig", {"color_every": -1}, "color_every"),
+    ("LoopConfig", {"deadman_periods": 0.0}, "deadman_periods"),
+    ("WatchdogConfig", {"stale_periods": float("nan")}, "stale_periods"), ("WatchdogConfig", {"max_missed": 0}, "max_missed"),
+    ("WatchdogConfig", {"frozen_repeats": 1.5}, "frozen_repeats"),
+    ("WatchdogConfig", {"command_deadline_periods": -1.0}, "command_deadline_periods"),
+])
+def test_bad_loop_and_watchdog_bounds_are_refused(cls, kw, field):
+    from hw.loop import LoopConfig
+    with pytest.raises(ValueError, match=rf"{cls}\.{field}: expected"):
+        {"LoopConfig": LoopConfig, "WatchdogConfig": wd.WatchdogConfig}[cls](**kw)
+
+
+def test_command_deadline():
+    cfg = wd.WatchdogConfig()
+    assert wd.check_command_deadline(10.25, 10.0, 0.25, cfg) is None                 # one period: in time
+    r = wd.check_command_deadline(10.3, 10.0, 0.25, cfg)
+    assert r.startswith("command late: ready 0.300 s after its tick (> 0.250 s)")
