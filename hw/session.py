@@ -109,12 +109,13 @@ def _pext_server(args, robot):
     from hw.pext_server import PextServer
     if args.pext_socket is not None:
         server = PextServer(robot, path=args.pext_socket or None)
-        print(f"P_ext socket: {server.path} (this user only; JSON lines: {{\"p_ext\": [x, y, z, rx, ry, rz]}})")
+        print(f"P_ext socket: {server.path} (this user only; JSON lines: {{\"p_ext\": [x, y, z, rx, ry, rz]}})",
+              flush=True)
         return server
     if args.pext_port is not None:
         server = PextServer(robot, port=args.pext_port)
         print(f"P_ext socket: {server.address}; send {{\"token\": \"...\"}} first, the token is in "
-              f"{server.token_path}")
+              f"{server.token_path}", flush=True)
         return server
     return None
 
