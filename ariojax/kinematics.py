@@ -23,7 +23,8 @@ _NEAR_PI_COS = -0.7    # cos(theta) below which so3_log takes the axis from the 
 
 @pytree_dataclass
 class Kinematics:
-    """Gripper and camera poses in B0: p_grip (3,), r_grip (3, 3), p_cam (3,), r_cam (3, 3).
+    """Gripper and camera poses in B0: p_grip (3,), r_grip (3, 3), p_cam (3,), r_cam (3, 3); p_joints (6, 3)
+    the joint origins (``joint_frames``).
 
     ``r_cam`` is R_wrist: it rotates camera optical-frame vectors into B0.
     """
@@ -32,6 +33,7 @@ class Kinematics:
     r_grip: Any
     p_cam: Any
     r_cam: Any
+    p_joints: Any = None
 
 
 def hat(w) -> jnp.ndarray:
@@ -113,9 +115,9 @@ def joint_frames(q, robot: RobotParams):
 
 def forward_kinematics(q, robot: RobotParams) -> Kinematics:
     """Gripper-centre E and optical camera poses in B0 for q (6,)."""
-    _, _, p, rot = joint_frames(q, robot)
+    ps, _, p, rot = joint_frames(q, robot)
     return Kinematics(p_grip=p + rot @ robot.grip_pos, r_grip=rot @ quat_to_mat(robot.grip_quat),
-                      p_cam=p + rot @ robot.cam_pos, r_cam=rot @ quat_to_mat(robot.cam_quat))
+                      p_cam=p + rot @ robot.cam_pos, r_cam=rot @ quat_to_mat(robot.cam_quat), p_joints=ps)
 
 
 def gripper_pose(q, robot: RobotParams) -> jnp.ndarray:

@@ -89,6 +89,14 @@ class PlannerParams:
     c_ax: float = leaf(0.08, 0.01, 1.0, "semi-axis of ellipsoid C along camera x, m")
     c_ay: float = leaf(0.08, 0.01, 1.0, "semi-axis of ellipsoid C along camera y, m")
     c_az: float = leaf(0.20, 0.01, 2.0, "semi-axis of ellipsoid C along camera z, m")
+    rep_closest_q: float = leaf(0.0, 0.0, 1.0, "eq (6)'s closest point: 0 Euclidean (|o - e|), 1 C-normalised "
+                                "(smallest sum(((o - e)_i / a_i)^2))")
+    rep_hold: float = leaf(0.0, 0.0, 1.0, "share of V_att's part toward an obstacle that the repulsion cancels "
+                           "(in proportion to |V_repf|, fully at V_m / 2)")
+    arm_rep: float = leaf(0.0, 0.0, 1.0, "gain (0: off) of the repulsion of remembered obstacle points near the "
+                          "arm's links (upper arm, forearm, wrist), applied at E")
+    arm_radius: float = leaf(0.035, 0.0, 0.2, "radius of the arm's links for arm_rep, m")
+    arm_margin: float = leaf(0.04, 0.001, 0.5, "clearance below which a link is repelled (arm_rep), m")
     pivot_blend: float = leaf(1.0, 0.0, 1.0, "pivot rotation blend (0 disables the pivot)")
     # Sec. III-C escape
     lm_angle: float = leaf(0.35, 0.01, 1.57, "local-minimum test: max angle of V_repf to -z, rad")
@@ -97,7 +105,22 @@ class PlannerParams:
     d_e: float = leaf(0.12, 0.01, 1.0, "threshold d_e on the top distance, m")
     gap_margin: float = leaf(0.01, 0.0, 0.2, "clearance added to the gripper width for a gap, m")
     gap_window: float = leaf(0.5, 0.05, 1.0, "half-size of the gap window, fraction of width")
+    lm_test: float = leaf(0.0, 0.0, 1.0, "local-minimum test: 0 the paper's (V_repf near -z, opposing V_attf); "
+                          "1 the corridor from E to the target is blocked (support surface excluded)")
+    lm_min_area: float = leaf(2e-4, 0.0, 1.0, "lm_test = 1: blocked corridor area that is a local minimum, m^2")
+    c_gx: float = leaf(0.065, 0.005, 0.5, "gripper footprint half width along the jaw axis (camera x), with "
+                       "margin, m")
+    c_gy: float = leaf(0.035, 0.005, 0.5, "gripper footprint half thickness (camera y), with margin, m")
+    v_escape: float = leaf(2.0, 0.01, 2.0, "speed limit of the UP / LEFT / RIGHT escape, m/s (also <= v_max)")
+    gap_level: float = leaf(0.0, 0.0, 1.0, "lm_test = 1: a ROTATE escape also levels the approach axis (the arm "
+                            "then crosses the gap near the gripper's height)")
+    rot_pass: float = leaf(0.02, -0.5, 1.0, "lm_test = 1: the gap's orientation is held until the camera (the "
+                           "back of the palm) is this far past the nearest blocking point, horizontally along "
+                           "the approach (the obstacle's thickness), m")
     escape_hold_s: float = leaf(0.5, 0.0, 10.0, "time an escape action is held once chosen, s")
+    mem_on: float = leaf(0.0, 0.0, 1.0, "1: obstacle points the camera can no longer show (too near, out of view, "
+                         "or the view blocked after the grasp) are remembered for repulsion and the corridor")
+    mem_hold_s: float = leaf(3.0, 0.0, 60.0, "a remembered obstacle point is kept at most this long, s")
     # decision / base
     d_g: float = leaf(0.20, 0.05, 0.6, "grasp distance d_g, m")
     dg_from_camera: float = leaf(0.0, 0.0, 1.0, "1: |D(T, E)| < d_g is measured from the camera (E_D at depth 0), "

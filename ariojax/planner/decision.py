@@ -49,6 +49,8 @@ from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_data
 from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerState, TargetObs
 
 LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
+GRASP_ROT_TOL = 0.1  # rad: with lm_test = 1 the jaws close within this of the grasp orientation
+ROT_TOL = 0.05      # rad: a ROTATE escape (lm_test = 1) is done when the wrist is this near the gap's angle
 TRACK_MARGIN = 0.01  # ga_track: the target is tracked while its depth is at least d_min + this, m
 
 
@@ -76,6 +78,12 @@ class Decision:
     path_p: jnp.ndarray
     path_n: jnp.ndarray
     path_i: jnp.ndarray
+    hold_r: jnp.ndarray
+    hold_on: jnp.ndarray
+    pass_p: jnp.ndarray
+    pass_u: jnp.ndarray
+    grasp_r: jnp.ndarray
+    gap_n: jnp.ndarray
 
 
 def _sumsq(v) -> jnp.ndarray:
@@ -116,6 +124,17 @@ def twist_toward(p_goal, r_goal, p_e, r_e, params: PlannerParams, v_prev=None) -
 def p_ext_velocity(p_ext, e_r, params: PlannerParams) -> jnp.ndarray:
     """Eq (9): V_atf = (P_ext - E_R)/dt_plan, rotation from so3_log(R_ext R_E^T), clipped; (6,), (6,) -> (6,)."""
     return twist_toward(p_ext[:3], so3_exp(p_ext[3:]), e_r[:3], so3_exp(e_r[3:]), params)
+
+
+def hold_back(v_att, v_repf, params: PlannerParams) -> jnp.ndarray:
+    """V_att (6,) without rep_hold times its part toward the obstacle (against V_repf (3,)), in proportion
+    to the repulsion's strength (fully at |V_repf| >= V_m / 2); the rest of V_att is kept."""
+    n2 = _sumsq(v_repf)
+    n = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
+    unit = jnp.where(n2 > 0, v_repf / n, 0.0)
+    toward = jnp.minimum(jnp.dot(v_att[:3], unit), 0.0)
+    w = params.rep_hold * jnp.clip(2.0 * jnp.where(n2 > 0, n, 0.0) / params.v_max, 0.0, 1.0)
+    return v_att - jnp.concatenate([w * toward * unit, jnp.zeros(3, v_att.dtype)])
 
 
 def potential_vector(v_atf, v_repf, params: PlannerParams) -> jnp.ndarray:
@@ -211,7 +230,7 @@ def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False) -
 
 def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, kin: Kinematics, q, t,
            p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams,
-           d_min=NO_OBSTACLE_DIST, t_v=None) -> Decision:
+           d_min=NO_OBSTACLE_DIST, t_v=None, v_link=None) -> Decision:
     """Eqs (7)-(10), the phases and the base motion of one step (module docstring).
 
     target: sanitized TargetObs; depth (H, W); v_attf (6,), s_attf (6,) from eq (3) in B0; v_repf (3,)
@@ -227,15 +246,25 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     e_ref = robot.e_cam * jnp.stack([1.0, 1.0, 1.0 - params.dg_from_camera]).astype(robot.e_cam.dtype)
     dist2 = target_distance2(target, e_ref, camera)
     d_min = jnp.asarray(d_min, dist2.dtype)
+    corridor = params.lm_test > 0.5
+    blocked = jnp.asarray(esc.blocked, bool)
     clear = d_min * d_min >= params.ga_clear ** 2 * dist2          # the way to the target is clear
+    clear = jnp.where(corridor, ~blocked, clear)                   # lm_test = 1: the corridor is clear
     slow = _sumsq(t_v_in[:3]) <= params.ga_max_speed ** 2                 # a target moving faster is followed
     near = (dist2 < params.d_g ** 2) & clear & slow
-    holding = (mode == Mode.ESCAPE) & (t < state.escape_until)
+    # an escape is held for escape_hold_s (the paper); with lm_test = 1 at most that long, and only while it
+    # is still needed: ROTATE until the wrist has turned onto the gap, the others while the corridor is blocked
+    rot_err2 = _sumsq(so3_log(so3_exp(state.hold_r) @ kin.r_grip.T))
+    needed = jnp.where(state.escape_action == EscapeAction.ROTATE, rot_err2 > ROT_TOL ** 2, blocked)
+    holding = (mode == Mode.ESCAPE) & (t < state.escape_until) & (~corridor | needed)
     at_grasp = _sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
+    # lm_test = 1: the jaws close only once the wrist has turned to the grasp orientation (off the gap's)
+    ga_rot_err2 = _sumsq(so3_log(so3_exp(state.grasp_r) @ kin.r_grip.T))
+    at_grasp = at_grasp & (~corridor | (~state.hold_on & (ga_rot_err2 < GRASP_ROT_TOL ** 2)))
     # an abortable grasp approach: left when the target is out of view (no mask pixel at all: not merely
-    # too near for depth) or the approach has taken ga_timeout_s
+    # too near for depth), when the corridor to it is blocked (lm_test = 1) or after ga_timeout_s
     gone = ~jnp.any(jnp.asarray(target.mask, bool))
-    abort_ga = (params.ga_abort > 0.5) & (gone | (t - state.mode_t > params.ga_timeout_s))
+    abort_ga = (params.ga_abort > 0.5) & (gone | (corridor & blocked) | (t - state.mode_t > params.ga_timeout_s))
     new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp, abort_ga)
 
     # escape bookkeeping: a new action starts when ESCAPE is entered without a hold running
@@ -245,6 +274,30 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     esc_action = jnp.where(start_escape, esc.action,
                            jnp.where(escaping, state.escape_action, EscapeAction.NONE)).astype(jnp.int32)
     esc_until = jnp.where(start_escape, t + params.escape_hold_s, state.escape_until)
+    # lm_test = 1: a ROTATE turns the wrist onto the gap (about the optical axis by phi_gap) and that
+    # orientation is held through the gap, until E is rot_pass beyond the nearest blocking point's depth
+    start_rot = start_escape & (esc.action == EscapeAction.ROTATE) & corridor
+    r_axis = kin.r_cam[:, 2]
+    r_turn = so3_exp(r_axis * esc.phi_gap)
+    # gap_level: the approach axis is also levelled, so the arm (in a vertical plane through the shoulder)
+    # crosses the gap near the gripper's height
+    flat = r_axis - r_axis[2] * jnp.array([0.0, 0.0, 1.0], r_axis.dtype)
+    flat = flat / jnp.sqrt(jnp.maximum(_sumsq(flat), 1e-12))
+    tilt_axis = jnp.cross(r_axis, flat)
+    tilt_s = jnp.sqrt(jnp.maximum(_sumsq(tilt_axis), 1e-12))
+    tilt = jnp.arctan2(tilt_s, jnp.dot(r_axis, flat))
+    r_level = so3_exp(jnp.where(tilt_s > 1e-6, tilt_axis / tilt_s, 0.0) * tilt * params.gap_level)
+    hold_r = jnp.where(start_rot, so3_log(r_level @ r_turn @ kin.r_grip), state.hold_r)
+    # the gap's normal in B0 (across its long axis), remembered for the lift
+    c_phi, s_phi = jnp.cos(esc.phi_gap), jnp.sin(esc.phi_gap)
+    gap_n = jnp.where(start_rot, kin.r_cam @ jnp.stack([-s_phi, c_phi, 0.0]).astype(p_e.dtype), state.gap_n)
+    pass_p = jnp.where(start_rot, kin.p_cam + r_axis * esc.z_block, state.pass_p)
+    pass_u = jnp.where(start_rot, r_axis, state.pass_u)
+    flat_u = pass_u - pass_u[2] * jnp.array([0.0, 0.0, 1.0], pass_u.dtype)
+    flat_u = flat_u / jnp.sqrt(jnp.maximum(_sumsq(flat_u), 1e-12))
+    passed = jnp.dot(kin.p_cam - pass_p, flat_u) > params.rot_pass      # (the camera sits at the palm's back)
+    hold_on = jnp.where(start_rot, True, state.hold_on & ~passed & (new_mode != Mode.SEARCH)
+                        & (new_mode != Mode.GRASPED))
 
     # grasp point: fixed on entering GRASP_APPROACH; with ga_track it follows the target while the target
     # is seen clear of the camera's blind zone (computed only then)
@@ -265,13 +318,18 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     # phases use it: computed under lax.cond
     grasped_before = mode == Mode.GRASPED
     lift_h = jnp.where(params.retreat > 0.5, params.lift_height, LIFT_HEIGHT)
-    lift_p = gp + jnp.stack([0.0, 0.0, lift_h]).astype(gp.dtype)
+    # with ``retreat``, a lift after passing a gap stays in the gap's plane (up without the part across
+    # the gap; straight up when that leaves less than half of it)
+    up = jnp.array([0.0, 0.0, 1.0], gp.dtype)
+    along = up - jnp.dot(up, gap_n) * gap_n
+    lift_dir = jnp.where((params.retreat > 0.5) & (along[2] > 0.5), along / jnp.maximum(along[2], 1e-6), up)
+    lift_p = gp + lift_h * lift_dir
     lifted = state.lifted | (grasped_before & (_sumsq(lift_p - p_e) < params.grasp_tol ** 2))
     retreat = params.retreat > 0.5
     use_lift = (new_mode == Mode.GRASPED) & ~lifted & (~has_p_ext | retreat)
     # retrace: the newest waypoint not yet reached (index path_i counts down; -1: the path is done)
     n_path = state.path_p.shape[0]
-    up = jnp.stack([0.0, 0.0, lift_h]).astype(gp.dtype)
+    up = lift_h * lift_dir
     i_path = jnp.where(lifted & ~state.lifted, state.path_n - 1, state.path_i)
     wp = state.path_p[jnp.clip(i_path, 0, n_path - 1)] + up
     reached = _sumsq(wp - p_e) < params.path_tol ** 2
@@ -293,12 +351,26 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     # V_p of the phase, then one clip (eq 10's sum; eqs 7, 8 and the grasp approach are clipped alike)
     dt = jnp.maximum(params.dt_plan, 1e-6)
     rep = jnp.concatenate([v_repf, jnp.zeros(3, v_repf.dtype)])
-    v_ga = servo(jnp.concatenate([gp - p_e, jnp.zeros(3, p_e.dtype)]), state.v_prev, params, t_v)
-    v_att = servo(s_attf, state.v_prev, params, t_v_now)
-    v_grasped = jnp.where(grasped_before, v_ext, 0.0)
+    # orientation: held on the gap while hold_on; the grasp approach turns to the orientation the target
+    # asked for when it was last seen (lm_test = 1), else holds it (the paper)
+    rot_hold = so3_log(so3_exp(hold_r) @ kin.r_grip.T)
+    seen_rot = found & (target.d >= camera.d_min + TRACK_MARGIN)
+    grasp_r = jnp.where((enter_ga | track) & seen_rot, so3_log(so3_exp(s_attf[3:]) @ kin.r_grip),
+                        jnp.where(enter_ga, so3_log(kin.r_grip), state.grasp_r))
+    rot_ga = jnp.where(corridor, so3_log(so3_exp(grasp_r) @ kin.r_grip.T), 0.0)
+    rot_ga = jnp.where(hold_on, rot_hold, rot_ga)
+    v_ga = servo(jnp.concatenate([gp - p_e, rot_ga]), state.v_prev, params, t_v)
+    s_att_held = jnp.concatenate([s_attf[:3], jnp.where(hold_on, rot_hold, s_attf[3:])])
+    v_att = servo(s_att_held, state.v_prev, params, t_v_now * jnp.where(hold_on, jnp.array([1.0, 1, 1, 0, 0, 0]),
+                                                                         1.0))
+    v_rot = servo(jnp.concatenate([jnp.zeros(3, p_e.dtype), rot_hold]), state.v_prev, params)
+    esc_v_p = jnp.where(escaping & corridor & (esc_action == EscapeAction.ROTATE), v_rot, esc_v_p)
+    v_grasped = jnp.where(grasped_before, v_ext + rep * params.mem_on, 0.0)   # (the remembered obstacles)
+    v_att = hold_back(v_att, v_repf, params)
+    link = jnp.zeros(6, p_e.dtype) if v_link is None else jnp.concatenate([v_link, jnp.zeros(3, p_e.dtype)])
     v_p = clip_twist(jnp.select([new_mode == Mode.SEARCH, new_mode == Mode.APPROACH, new_mode == Mode.ESCAPE,
                                  new_mode == Mode.GRASP_APPROACH],
-                                [v_ext + rep, v_att + rep, esc_v_p, v_ga], v_grasped), params)
+                                [v_ext + rep, v_att + rep, esc_v_p, v_ga], v_grasped) + link, params)
 
     # base motion: toward the expected gripper position (paper), or with ``base_goal`` toward the goal
     # (the predicted target in APPROACH, the external goal in SEARCH / GRASPED)
@@ -327,4 +399,5 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     return Decision(mode=new_mode, v_p=v_p, v_arm=arm_share(v_p, v_base), v_fwd=v_fwd, v_base=v_base,
                     gripper=new_mode == Mode.GRASPED, escape_action=esc_action, escape_until=esc_until,
                     escape_v_p=esc_v_p, grasp_point=gp, lifted=lifted, path_p=path_p, path_n=path_n,
-                    path_i=jnp.asarray(i_path, jnp.int32))
+                    path_i=jnp.asarray(i_path, jnp.int32), hold_r=hold_r, hold_on=hold_on, pass_p=pass_p,
+                    pass_u=pass_u, grasp_r=grasp_r, gap_n=gap_n)

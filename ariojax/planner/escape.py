@@ -52,16 +52,20 @@ Fixed shapes, no Python branching on traced values, never NaN; vmappable over in
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 
 from ariojax.camera import e_depth_space, sanitize_depth
+from ariojax.planner.corridor import (corridor_area, corridor_stride, points_in_corridor, support_height,
+                                     support_mask)
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.types import EscapeAction, TargetObs
 
 DEPTH_MARGIN = 0.02  # m: a pixel is "in front of the target" when nearer than target depth minus this
+ROTATE_MIN = 0.17    # rad: with lm_test = 1, a gap this close to the jaw axis is not worth a rotation
 
 
 @pytree_dataclass
@@ -83,7 +87,9 @@ class Gap:
 @pytree_dataclass
 class EscapeResult:
     """Table I outcome: local_minimum () bool; action () int32 (EscapeAction); v_p (6,) in B0
-    (eqs 7, 8); phi_gap () rad; w_gap () m; d_top, d_left, d_right () m; gap_found () bool."""
+    (eqs 7, 8); phi_gap () rad; w_gap () m; d_top, d_left, d_right () m; gap_found () bool;
+    blocked () bool the corridor to the target is blocked (lm_test = 1); z_block () m the depth of the
+    nearest blocking point (camera frame; d_max when none)."""
 
     local_minimum: Any
     action: Any
@@ -94,6 +100,8 @@ class EscapeResult:
     d_left: Any
     d_right: Any
     gap_found: Any
+    blocked: Any = False
+    z_block: Any = 0.0
 
 
 # ----------------------------------------------------------------------------- small helpers
@@ -333,8 +341,10 @@ def gap_analysis(obstacle, window, cc_iters: int, block: int = 1) -> Gap:
     return largest_gap(gap_candidates(obstacle, window), cc_iters, block)
 
 
-def largest_gap(cand, cc_iters: int, block: int = 1) -> Gap:
-    """Largest 4-connected region of the (H, W) bool gap candidates and its moments (Gap)."""
+def gap_region(cand, cc_iters: int, block: int = 1, at_uv=None, prefer=True) -> jnp.ndarray:
+    """Largest 4-connected region (H, W) bool of the (H, W) bool gap candidates; with ``at_uv`` (2,) and
+    ``prefer`` () bool: the region holding that pixel's cell when it is a free cell (the gap the target is
+    seen through)."""
     h, w = cand.shape
     hc, wc = -(-h // block), -(-w // block)
     cand_p = jnp.pad(cand, ((0, hc * block - h), (0, wc * block - w)))
@@ -349,9 +359,50 @@ def largest_gap(cand, cc_iters: int, block: int = 1) -> Gap:
     cell_label = jnp.where(free_cell, lab, dil)
     area = jax.ops.segment_sum(count.reshape(-1), cell_label.reshape(-1), num_segments=nc + 1)[:nc]
     best = jnp.argmax(area).astype(jnp.int32)
+    if at_uv is not None:
+        cu = jnp.clip(jnp.floor(jnp.asarray(at_uv[0], jnp.float32) / block).astype(jnp.int32), 0, wc - 1)
+        cv = jnp.clip(jnp.floor(jnp.asarray(at_uv[1], jnp.float32) / block).astype(jnp.int32), 0, hc - 1)
+        here = cell_label[cv, cu]
+        best = jnp.where(jnp.asarray(prefer, bool) & (here < nc), here, best).astype(jnp.int32)
     pix_label = jnp.broadcast_to(cell_label[:, None, :, None], (hc, block, wc, block))
     region = cand & (pix_label.reshape(hc * block, wc * block)[:h, :w] == best)
+    return region
+
+
+def largest_gap(cand, cc_iters: int, block: int = 1, at_uv=None, prefer=True) -> Gap:
+    """The moments (Gap) of ``gap_region``."""
+    h, w = cand.shape
+    region = gap_region(cand, cc_iters, block, at_uv, prefer)
     return moments_to_gap(region_moments(region), (w - 1) / 2.0, (h - 1) / 2.0)
+
+
+def wall_gap(obstacle, region) -> Gap:
+    """The gap's orientation from its walls, for a gap the image cuts short (lm_test = 1).
+
+    Wall pixels: obstacle pixels with a 4-neighbour in the (H, W) bool ``region``. Their structure tensor
+    J = sum g g^T (g the obstacle mask's central-difference gradient) has the walls' normal as its major
+    eigenvector; phi_gap is the walls' direction (the normal turned by pi/2, wrapped to (-pi/2, pi/2]) and
+    w_px = sqrt(12 s_n^2) from the region's spread s_n^2 along the normal (its central moments). The
+    moments m00, m10, m01, mu20, mu11, mu02 are the region's; found needs wall pixels."""
+    h, w = region.shape
+    g = moments_to_gap(region_moments(region), (w - 1) / 2.0, (h - 1) / 2.0)
+    m = jnp.pad(jnp.asarray(obstacle, jnp.float32), 1)
+    r = jnp.pad(jnp.asarray(region, bool), 1)
+    touches = (r[:-2, 1:-1] | r[2:, 1:-1] | r[1:-1, :-2] | r[1:-1, 2:])
+    wall = jnp.asarray(obstacle, bool) & touches
+    gx = 0.5 * (m[1:-1, 2:] - m[1:-1, :-2])
+    gy = 0.5 * (m[2:, 1:-1] - m[:-2, 1:-1])
+    wf = jnp.where(wall, 1.0, 0.0)
+    jxx, jxy, jyy = jnp.sum(wf * gx * gx), jnp.sum(wf * gx * gy), jnp.sum(wf * gy * gy)
+    normal = 0.5 * jnp.arctan2(2.0 * jxy, jxx - jyy)
+    phi = normal + 0.5 * jnp.pi
+    phi = jnp.where(phi > 0.5 * jnp.pi, phi - jnp.pi, phi)
+    c, s_ = jnp.cos(normal), jnp.sin(normal)
+    spread = _safe_div(g.mu20 * c * c + 2.0 * g.mu11 * c * s_ + g.mu02 * s_ * s_, g.m00)
+    w_px = jnp.sqrt(jnp.maximum(12.0 * spread, 0.0))
+    ok = g.found & (jnp.sum(wf) > 0) & (jxx + jyy > 0)
+    return Gap(found=ok, m00=g.m00, m10=g.m10, m01=g.m01, mu20=g.mu20, mu11=g.mu11, mu02=g.mu02,
+               phi_gap=jnp.where(ok, phi, 0.0), w_px=jnp.where(ok, w_px, 0.0))
 
 
 # ----------------------------------------------------------------------------- Table I
@@ -375,9 +426,17 @@ def obstacle_extent(depth, obstacle, window, e_cam, camera: CameraParams, profil
 
 
 def table_i_action(gap_found, w_gap, d_top, d_left, d_right, gripper_width,
-                   params: PlannerParams) -> jnp.ndarray:
-    """Table I choice () int32: ROTATE if the gap fits the gripper, else UP / LEFT / RIGHT (never down)."""
-    rotate = gap_found & (w_gap > gripper_width + params.gap_margin)
+                   params: PlannerParams, l_gap=None, phi_gap=None) -> jnp.ndarray:
+    """Table I choice () int32: ROTATE if the gap fits the gripper, else UP / LEFT / RIGHT (never down).
+
+    lm_test = 0 (the paper): the gap fits when w_gap > gripper_width + gap_margin. lm_test = 1: when the
+    gripper's footprint turned onto the gap fits (w_gap > 2 c_gy, l_gap > 2 c_gx) and turning changes
+    something (|phi_gap| > ROTATE_MIN)."""
+    paper_fit = w_gap > gripper_width + params.gap_margin
+    l_gap = w_gap if l_gap is None else l_gap
+    phi_gap = jnp.pi / 2 if phi_gap is None else phi_gap
+    footprint_fit = (w_gap > 2.0 * params.c_gy) & (l_gap > 2.0 * params.c_gx) & (jnp.abs(phi_gap) > ROTATE_MIN)
+    rotate = gap_found & jnp.where(params.lm_test > 0.5, footprint_fit, paper_fit)
     up = (d_top < params.d_e) | ((d_left > params.d_side) & (d_right > params.d_side))
     side = jnp.where(d_left <= d_right, EscapeAction.LEFT, EscapeAction.RIGHT)
     return jnp.where(rotate, EscapeAction.ROTATE, jnp.where(up, EscapeAction.UP, side)).astype(jnp.int32)
@@ -388,14 +447,15 @@ def escape_velocity(action, phi_gap, d_top, d_left, d_right, r_wrist, params: Pl
     r = jnp.asarray(r_wrist, jnp.float32)
     zero = jnp.zeros((), jnp.float32)
     omega = _clip_norm(r @ jnp.stack([zero, zero, phi_gap]) / params.dt_plan, params.omega_max)
+    clear = jnp.where(params.lm_test > 0.5, 1.0, 0.0)     # lm_test = 1: past the edge by the footprint
     disp_cam = jnp.stack([
         jnp.zeros(3, jnp.float32),
         jnp.zeros(3, jnp.float32),  # ROTATE: no translation
-        jnp.stack([zero, -d_top, zero]),
-        jnp.stack([-d_left, zero, zero]),
-        jnp.stack([d_right, zero, zero]),
+        jnp.stack([zero, -(d_top + clear * params.c_gy), zero]),
+        jnp.stack([-(d_left + clear * params.c_gx), zero, zero]),
+        jnp.stack([d_right + clear * params.c_gx, zero, zero]),
     ])[jnp.clip(action, 0, 4)]
-    vel = _clip_norm(r @ disp_cam / params.dt_plan, params.v_max)
+    vel = _clip_norm(r @ disp_cam / params.dt_plan, jnp.minimum(params.v_max, params.v_escape))
     is_rot = action == EscapeAction.ROTATE
     return jnp.concatenate([jnp.where(is_rot, 0.0, vel), jnp.where(is_rot, omega, 0.0)])
 
@@ -404,40 +464,90 @@ def _no_escape() -> EscapeResult:
     z = jnp.zeros((), jnp.float32)
     return EscapeResult(local_minimum=jnp.asarray(False), action=jnp.asarray(EscapeAction.NONE, jnp.int32),
                         v_p=jnp.zeros(6, jnp.float32), phi_gap=z, w_gap=z, d_top=z, d_left=z, d_right=z,
-                        gap_found=jnp.asarray(False))
+                        gap_found=jnp.asarray(False), blocked=jnp.asarray(False), z_block=z)
 
 
 def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width,
-           params: PlannerParams, camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> EscapeResult:
-    """Sec. III-C / Table I: local-minimum test, then (lax.cond) gap analysis and eqs (7), (8)."""
+           params: PlannerParams, camera: CameraParams, depth_margin: float = DEPTH_MARGIN,
+           p_cam=None, support=None, mem_points=None, mem_ok=None) -> EscapeResult:
+    """Sec. III-C / Table I: local-minimum test, then (lax.cond) gap analysis and eqs (7), (8).
+
+    lm_test = 0 (the paper): V_repf near -z and opposing V_attf with lm_min_px pixels of C in front of
+    the target. lm_test = 1: the corridor from E to the target is blocked (``corridor.corridor_area`` >=
+    lm_min_area, support pixels excluded; ``p_cam`` (3,) the camera position in B0 is needed for the
+    support's heights; ``support`` (z_s, found) when already computed by ``corridor.support_height``;
+    ``mem_points`` (K, 3) camera frame and ``mem_ok`` (K,): remembered obstacle points that block the
+    corridor too, ``corridor.points_in_corridor``); the gap analysis then excludes the support too and
+    takes the gap the target is seen through.
+    """
+    depth = jnp.asarray(depth, jnp.float32)
+    r_wrist = jnp.asarray(r_wrist, jnp.float32)
+    p_cam = jnp.zeros(3, jnp.float32) if p_cam is None else jnp.asarray(p_cam, jnp.float32)
+    corridor_on = params.lm_test > 0.5
+    z_s, s_found = support_height(depth, target, r_wrist, p_cam, camera) if support is None else support
+    s_found = s_found & corridor_on
+    stride = corridor_stride(camera)
+    support_sub = support_mask(depth, z_s, s_found, r_wrist, p_cam, camera, stride)
+    area, z_block = corridor_area(depth, target, e_cam, support_sub, params, camera)
+    blocked = corridor_on & jnp.asarray(target.found, bool) & (area >= params.lm_min_area)
+    if mem_points is not None:
+        hit = points_in_corridor(mem_points, mem_ok, target, e_cam, params, camera)
+        z_block = jnp.minimum(z_block, jnp.min(jnp.where(hit, jnp.maximum(mem_points[:, 2], 0.0), camera.d_max)))
+        blocked = blocked | (corridor_on & jnp.any(hit))
+
     # the vector conditions first (an infinite count passes the pixel test): the image pass that
     # counts the front pixels runs only when they hold (lax.cond; a select under vmap)
-    vectors_ok = _local_minimum_test(jnp.inf, target, v_repf_b, v_attf_b, r_wrist, params)
+    vectors_ok = _local_minimum_test(jnp.inf, target, v_repf_b, v_attf_b, r_wrist, params) & ~corridor_on
     n_front = jax.lax.cond(vectors_ok, lambda: front_obstacle_px(depth, target, e_cam, params, camera, depth_margin),
                            lambda: jnp.zeros((), jnp.float32))
-    lm = vectors_ok & (n_front >= params.lm_min_px)
+    lm = (vectors_ok & (n_front >= params.lm_min_px)) | blocked
 
     def analyse(ops):
         d, obstacle = ops
         window = gap_window(target.uv, params, camera)
         profiles = obstacle_profiles(obstacle, window)
         cand = gap_candidates(obstacle, window, profiles)
-        gap = largest_gap(cand, params.cc_iters, cc_block(params, camera))
+        region = gap_region(cand, params.cc_iters, cc_block(params, camera), at_uv=target.uv, prefer=corridor_on)
+        h, w = region.shape
+        gap_m = moments_to_gap(region_moments(region), (w - 1) / 2.0, (h - 1) / 2.0)
+        gap_w = wall_gap(obstacle & window, region)
+        gap = jax.tree.map(lambda a, b: jnp.where(corridor_on, a, b), gap_w, gap_m)
         z_obs, d_top, d_left, d_right = obstacle_extent(d, obstacle, window, e_cam, camera, profiles)
-        w_gap = gap.w_px * z_obs / jnp.sqrt(camera.fx * camera.fy)
-        action = table_i_action(gap.found, w_gap, d_top, d_left, d_right, gripper_width, params)
+        scale = z_obs / jnp.sqrt(camera.fx * camera.fy)
+        w_gap = gap.w_px * scale
+        l_gap = gap_length_px(gap) * scale
+        action = table_i_action(gap.found, w_gap, d_top, d_left, d_right, gripper_width, params, l_gap,
+                                gap.phi_gap)
         v_p = escape_velocity(action, gap.phi_gap, d_top, d_left, d_right, r_wrist, params)
         return EscapeResult(local_minimum=jnp.asarray(True), action=action, v_p=v_p.astype(jnp.float32),
                             phi_gap=gap.phi_gap.astype(jnp.float32), w_gap=w_gap.astype(jnp.float32),
                             d_top=d_top.astype(jnp.float32), d_left=d_left.astype(jnp.float32),
-                            d_right=d_right.astype(jnp.float32), gap_found=gap.found)
+                            d_right=d_right.astype(jnp.float32), gap_found=gap.found,
+                            blocked=blocked, z_block=z_block.astype(jnp.float32))
 
     def masks_then_analyse(depth):
         d_san, valid = sanitize_depth(depth, camera)
         obstacle = _obstacle(d_san, valid, target, depth_margin)
+        obstacle = obstacle & ~support_mask(depth, z_s, s_found, r_wrist, p_cam, camera)
         # a second cond on the same (true) predicate: its operands are materialised once; without
         # it XLA re-derives the obstacle mask from the depth inside every consumer (~3x slower).
         # Obstacle pixels are valid, so the raw depth serves for their mean depth.
-        return jax.lax.cond(lm, analyse, lambda _: _no_escape(), (depth, obstacle))
+        return jax.lax.cond(lm, analyse, lambda _: _none(), (depth, obstacle))
 
-    return jax.lax.cond(lm, masks_then_analyse, lambda _: _no_escape(), jnp.asarray(depth, jnp.float32))
+    def _none():
+        return replace_result(_no_escape(), blocked=blocked, z_block=z_block.astype(jnp.float32))
+
+    return jax.lax.cond(lm, masks_then_analyse, lambda _: _none(), depth)
+
+
+def replace_result(r: EscapeResult, **changes) -> EscapeResult:
+    """EscapeResult with fields replaced."""
+    return dataclasses.replace(r, **changes)
+
+
+def gap_length_px(gap: Gap) -> jnp.ndarray:
+    """Length of the gap along phi_gap, px: sqrt(12 s^2) from the region's spread s^2 along that direction
+    (sqrt(12 lambda_max / m00) when phi_gap is the major axis; exact for a rectangle)."""
+    c, s = jnp.cos(gap.phi_gap), jnp.sin(gap.phi_gap)
+    spread = _safe_div(gap.mu20 * c * c + 2.0 * gap.mu11 * c * s + gap.mu02 * s * s, gap.m00)
+    return jnp.sqrt(jnp.maximum(12.0 * spread, 0.0))

@@ -153,21 +153,29 @@ def _min_rows(x):
     return x[0]
 
 
-def _dist2(d, inside, e, k_u, k_v):
-    """|o - e|^2 (H', W') where inside, +inf elsewhere."""
+def _dist2(d, inside, e, k_u, k_v, scale):
+    """The closeness metric sum((scale_i r_i)^2) (H', W') where inside, +inf elsewhere (``scale`` (3,): ones
+    for |o - e|^2, 1 / a for the C-normalised form q)."""
     rx, ry, rz = _offsets(d, e, k_u, k_v)
+    rx, ry, rz = rx * scale[0], ry * scale[1], rz * scale[2]
     return jnp.where(inside, rx * rx + ry * ry + rz * rz, jnp.inf)
 
 
-def _closest_pixel(d, inside, e, k_u, k_v):
-    """(|o - e|^2 (), column (), row ()) of the closest point: the first column holding the minimum, its
-    first row (column-major order)."""
-    col = jnp.argmin(_min_rows(_dist2(d, inside, e, k_u, k_v)))
+def _closest_pixel(d, inside, e, k_u, k_v, scale):
+    """(metric (), column (), row ()) of the closest point by ``_dist2``'s metric: the first column holding
+    the minimum, its first row (column-major order)."""
+    col = jnp.argmin(_min_rows(_dist2(d, inside, e, k_u, k_v, scale)))
     d_col, in_col = (lax.dynamic_index_in_dim(x, col, axis=1, keepdims=True) for x in (d, inside))
     k_col = lax.dynamic_index_in_dim(k_u, col, keepdims=True)
-    dist2_col = _dist2(d_col, in_col, e, k_col, k_v)[:, 0]               # (H,), recomputed
+    dist2_col = _dist2(d_col, in_col, e, k_col, k_v, scale)[:, 0]               # (H,), recomputed
     row = jnp.argmin(dist2_col)
     return dist2_col[row], col.astype(jnp.int32), row.astype(jnp.int32)
+
+
+def closest_scale(params) -> jnp.ndarray:
+    """(3,) the metric's scales: 1 / a (rep_closest_q = 1: C-normalised, smallest q) or ones (Euclidean)."""
+    q = jnp.asarray(params.rep_closest_q, jnp.float32) > 0.5
+    return jnp.where(q, 1.0 / _axes(params), jnp.ones(3, jnp.float32))
 
 
 def _partials(depth, obstacle, params, e, k_u, k_v):
@@ -186,7 +194,8 @@ def _partials(depth, obstacle, params, e, k_u, k_v):
     per_row = jnp.concatenate([wd @ jnp.stack([k_u, ones], axis=1),                # (H', 4): per row
                                (w @ ones)[:, None], (inside.astype(jnp.float32) @ ones)[:, None]], axis=1)
     sums = jnp.stack([jnp.ones_like(k_v), k_v]) @ per_row                       # (2, 4)
-    d2_min, col, row = _closest_pixel(jnp.maximum(jnp.where(inside, depth, e[2]), e[2]), inside, e, k_u, k_v)
+    d2_min, col, row = _closest_pixel(jnp.maximum(jnp.where(inside, depth, e[2]), e[2]), inside, e, k_u, k_v,
+                                      closest_scale(params))
     return sums, d2_min, col, row
 
 
@@ -195,8 +204,21 @@ def _obstacle_mask(depth, target_mask, camera: CameraParams, found=True):
     return _valid(depth, camera) & ~(jnp.asarray(target_mask, bool) & found)
 
 
-def _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v):
-    """Eq (6) from the sums and the closest pixel -> (v_rep_cam (3,), d_min (), n_px () int32)."""
+class Terms(NamedTuple):
+    """Eq (6)'s ingredients over a set of obstacle points (pixels, remembered points, or both).
+
+    total (3,) sum over the points of mag(E, O) (e - o) / (V_m |e - o|), camera frame; r_min (3,) o - e of
+    the closest point (``closest_scale``'s metric; zeros when none); m_min () its metric (+inf when none);
+    n () the number of points (float32).
+    """
+    total: jnp.ndarray
+    r_min: jnp.ndarray
+    m_min: jnp.ndarray
+    n: jnp.ndarray
+
+
+def _pixel_terms(sums, d2_min, col, row, depth, params, e, k_u, k_v) -> Terms:
+    """Terms of the pixels from the sums and the closest pixel."""
     sum_wd_ku, sum_wd, sum_w, n_px = sums[0, 0], sums[0, 1], sums[0, 2], sums[0, 3]
     total = -jnp.stack([sum_wd_ku - e[0] * sum_w,                    # eq (6) numerator / V_m:
                         sums[1, 1] - e[1] * sum_w,                   # sum of mag (e - o) / |e - o|
@@ -205,23 +227,97 @@ def _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v):
     d_o = jnp.maximum(jnp.where(found, depth[row, col], e[2]), e[2])  # its (occluded) depth; finite even
     #                                   when nothing is found and pixel (row, col) holds NaN (gradients)
     r_min = jnp.where(found, jnp.stack([d_o * k_u[col] - e[0], d_o * k_v[row] - e[1], d_o - e[2]]), 0.0)
-    q_min = jnp.sum((r_min / _axes(params)) ** 2)
-    norm, norm_safe = _safe_norm(total)
-    defined = found & (norm > _EPS_SUM * n_px)                          # per point |w r| <= 1
-    v_rep = jnp.where(defined, total / norm_safe * _mag_of_q(q_min, params), 0.0)
-    positive = found & (d2_min > 0)
-    d_min = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2_min, 1.0)), jnp.where(found, 0.0, NO_OBSTACLE_DIST))
-    return v_rep, d_min.astype(jnp.float32), n_px.astype(jnp.int32)
+    return Terms(total=total, r_min=r_min, m_min=jnp.where(found, d2_min, jnp.inf), n=n_px)
 
 
-def repulsive_vector_dense(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam, found=True):
-    """Eqs (4)-(6) over every pixel in one pass -> (v_rep_cam (3,), d_min (), n_px () int32)."""
+def point_terms(points, ok, params, e_cam) -> Terms:
+    """Terms of 3-D obstacle points (K, 3) in the camera frame (``ok`` (K,) bool), by the pixels' rules:
+    Flacco's occlusion rule (a point nearer than E along z is taken at E's depth), C membership q < 1,
+    eq (5)'s weight, the closest point by ``closest_scale``'s metric."""
+    e = jnp.asarray(e_cam, jnp.float32)
+    o = jnp.asarray(points, jnp.float32)
+    o = o.at[:, 2].set(jnp.maximum(o[:, 2], e[2]))
+    r = o - e
+    a = _axes(params)
+    q = jnp.sum((r / a) ** 2, axis=-1)
+    inside = jnp.asarray(ok, bool) & (q < 1.0)
+    dist2 = jnp.sum(r * r, axis=-1)
+    dist = jnp.sqrt(jnp.where(dist2 > 0, dist2, 1.0))
+    s = jnp.sqrt(jnp.where(inside, q, 1.0) + _TINY)
+    growth = jnp.exp(jnp.minimum((2.0 * s - 1.0) * params.gamma, _MAX_EXP))
+    w = jnp.where(inside, 1.0 / ((1.0 + growth) * dist), 0.0)
+    metric = jnp.where(inside, jnp.sum((r * closest_scale(params)) ** 2, axis=-1), jnp.inf)
+    k = jnp.argmin(metric)
+    any_in = jnp.any(inside)
+    return Terms(total=-jnp.sum(w[:, None] * r, axis=0), r_min=jnp.where(any_in, r[k], 0.0),
+                 m_min=jnp.where(any_in, metric[k], jnp.inf), n=jnp.sum(jnp.where(inside, 1.0, 0.0)))
+
+
+def combine(a: Terms, b: Terms) -> Terms:
+    """The Terms of the union of two point sets (the closest point of either; ties: ``a``'s)."""
+    first = a.m_min <= b.m_min
+    return Terms(total=a.total + b.total, r_min=jnp.where(first, a.r_min, b.r_min),
+                 m_min=jnp.minimum(a.m_min, b.m_min), n=a.n + b.n)
+
+
+def link_repulsion(points, ok, starts, ends, params) -> jnp.ndarray:
+    """The arm's repulsion (3,) in B0 from remembered obstacle points (K, 3) (``ok`` (K,)) near the arm's
+    link segments (S, 3) -> (S, 3), applied at E: for each point the clearance c to the nearest segment
+    (minus ``arm_radius``); within ``arm_margin`` it pushes along the segment's normal away from it with
+    eq (5)'s profile over c / arm_margin (V_m at contact). As eq (6): the direction of the pushes' sum, the
+    magnitude of the strongest."""
+    pts = jnp.asarray(points, jnp.float32)
+    a = jnp.asarray(starts, jnp.float32)[None]
+    d = jnp.asarray(ends, jnp.float32)[None] - a
+    rel = pts[:, None, :] - a                                              # (K, S, 3)
+    len2 = jnp.maximum(jnp.sum(d * d, axis=-1), 1e-12)
+    s = jnp.clip(jnp.sum(rel * d, axis=-1) / len2, 0.0, 1.0)
+    away = -(rel - s[..., None] * d)                                       # from the point to the segment
+    dist = jnp.sqrt(jnp.maximum(jnp.sum(away * away, axis=-1), 1e-12))
+    c = dist - params.arm_radius
+    margin = jnp.maximum(params.arm_margin, 1e-6)
+    ratio = jnp.maximum(c, 0.0) / margin
+    mag = params.v_max / (1.0 + jnp.exp(jnp.minimum((2.0 * ratio - 1.0) * params.gamma, _MAX_EXP)))
+    near = jnp.asarray(ok, bool)[:, None] & (c < margin)
+    push = jnp.where(near[..., None], mag[..., None] * away / dist[..., None], 0.0)
+    total = jnp.sum(push, axis=(0, 1))
+    n, n_safe = _safe_norm(total)
+    strongest = jnp.max(jnp.where(near, mag, 0.0))
+    return jnp.where(n > 0, total / n_safe * strongest, 0.0) * params.arm_rep
+
+
+def finish(terms: Terms, params) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """Eq (6) from Terms -> (v_rep_cam (3,), d_min () = |o - e| of the closest point, n_px () int32)."""
+    found = terms.n > 0
+    q_min = jnp.sum((terms.r_min / _axes(params)) ** 2)
+    norm, norm_safe = _safe_norm(terms.total)
+    defined = found & (norm > _EPS_SUM * terms.n)                          # per point |w r| <= 1
+    v_rep = jnp.where(defined, terms.total / norm_safe * _mag_of_q(q_min, params), 0.0)
+    d2 = jnp.sum(terms.r_min * terms.r_min)
+    positive = found & (d2 > 0)
+    d_min = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2, 1.0)), jnp.where(found, 0.0, NO_OBSTACLE_DIST))
+    return v_rep, d_min.astype(jnp.float32), terms.n.astype(jnp.int32)
+
+
+def _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v):
+    """Eq (6) from the sums and the closest pixel -> (v_rep_cam (3,), d_min (), n_px () int32)."""
+    return finish(_pixel_terms(sums, d2_min, col, row, depth, params, e, k_u, k_v), params)
+
+
+def repulsive_terms_dense(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam,
+                          found=True) -> Terms:
+    """The pixels' Terms over every pixel in one pass."""
     depth = jnp.asarray(depth, jnp.float32)
     e = jnp.asarray(e_cam, jnp.float32)
     k_u, k_v = _pixel_coefficients(camera, *depth.shape)
     obstacle = _obstacle_mask(depth, target_mask, camera, found)
     sums, d2_min, col, row = _partials(depth, obstacle, params, e, k_u, k_v)
-    return _assemble(sums, d2_min, col, row, depth, params, e, k_u, k_v)
+    return _pixel_terms(sums, d2_min, col, row, depth, params, e, k_u, k_v)
+
+
+def repulsive_vector_dense(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam, found=True):
+    """Eqs (4)-(6) over every pixel in one pass -> (v_rep_cam (3,), d_min (), n_px () int32)."""
+    return finish(repulsive_terms_dense(depth, target_mask, params, camera, e_cam, found), params)
 
 
 def tile_grid(height: int, width: int) -> tuple[int, int, int, int]:
@@ -279,10 +375,10 @@ def _culled(depth, target_mask, found, params: PlannerParams, camera: CameraPara
         init = (next_tile(jnp.int32(-1)), jnp.zeros((2, 4), jnp.float32), jnp.float32(jnp.inf),
                 jnp.int32(w), jnp.int32(h))
         _, sums, best, bc, br = lax.while_loop(lambda c: c[0] < end, body, init)
-        return _assemble(sums, best, jnp.minimum(bc, w - 1), jnp.minimum(br, h - 1), depth, params, e, k_u, k_v)
+        return _pixel_terms(sums, best, jnp.minimum(bc, w - 1), jnp.minimum(br, h - 1), depth, params, e, k_u, k_v)
 
     many = jnp.sum(active) > int(MAX_TILE_FRACTION * nh * nw)
-    return lax.cond(many, lambda: repulsive_vector_dense(depth, target_mask, params, camera, e, found), tiles)
+    return lax.cond(many, lambda: repulsive_terms_dense(depth, target_mask, params, camera, e, found), tiles)
 
 
 class _Ellipsoid(NamedTuple):
@@ -292,6 +388,7 @@ class _Ellipsoid(NamedTuple):
     c_ax: jnp.ndarray
     c_ay: jnp.ndarray
     c_az: jnp.ndarray
+    rep_closest_q: jnp.ndarray
 
 
 class _Pinhole(NamedTuple):
@@ -313,12 +410,12 @@ def _batched(axis_size, in_batched, depth, target_mask, found, params, camera, e
     del axis_size
     in_axes = jax.tree.map(lambda b: 0 if b else None, in_batched)
     out = jax.vmap(_dense, in_axes=tuple(in_axes))(depth, target_mask, found, params, camera, e_cam)
-    return out, (True, True, True)
+    return out, Terms(True, True, True, True)
 
 
 def _dense(depth, target_mask, found, params, camera, e_cam):
-    """``repulsive_vector_dense`` in ``_culled``'s argument order."""
-    return repulsive_vector_dense(depth, target_mask, params, camera, e_cam, found)
+    """``repulsive_terms_dense`` in ``_culled``'s argument order."""
+    return repulsive_terms_dense(depth, target_mask, params, camera, e_cam, found)
 
 
 def _dense_fwd(depth, target_mask, found, params, camera, e_cam):
@@ -334,6 +431,13 @@ _repulsive = jax.custom_vjp(_culled_vmappable)
 _repulsive.defvjp(_dense_fwd, _dense_bwd)
 
 
+def repulsive_terms(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam, found=True) -> Terms:
+    """The pixels' Terms over C minus T (see ``repulsive_vector``)."""
+    pick = lambda kind, tree: kind(*(jnp.asarray(getattr(tree, f), jnp.float32) for f in kind._fields))  # noqa: E731
+    return _repulsive(jnp.asarray(depth, jnp.float32), jnp.asarray(target_mask, bool), jnp.asarray(found, bool),
+                      pick(_Ellipsoid, params), pick(_Pinhole, camera), jnp.asarray(e_cam, jnp.float32))
+
+
 def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraParams, e_cam, found=True):
     """Eqs (4)-(6) over C minus T -> (v_rep_cam (3,), d_min (), n_px () int32); depth (H, W) m, mask (H, W),
     T the mask of a found target (``found`` () bool; by default the mask is excluded as given).
@@ -342,9 +446,7 @@ def repulsive_vector(depth, target_mask, params: PlannerParams, camera: CameraPa
     in one pass when more than MAX_TILE_FRACTION do); under ``vmap``: ``repulsive_vector_dense``;
     gradients: those of ``repulsive_vector_dense``. The same numbers up to float summation order.
     """
-    pick = lambda kind, tree: kind(*(jnp.asarray(getattr(tree, f), jnp.float32) for f in kind._fields))  # noqa: E731
-    return _repulsive(jnp.asarray(depth, jnp.float32), jnp.asarray(target_mask, bool), jnp.asarray(found, bool),
-                      pick(_Ellipsoid, params), pick(_Pinhole, camera), jnp.asarray(e_cam, jnp.float32))
+    return finish(repulsive_terms(depth, target_mask, params, camera, e_cam, found), params)
 
 
 def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):

@@ -30,7 +30,11 @@ from ariojax.planner.attractive import attractive_vector
 from ariojax.planner.control import joint_rates, wheel_speeds
 from ariojax.planner.decision import decide
 from ariojax.planner.escape import escape
-from ariojax.planner.repulsive import pivot, repulsive_vector
+from ariojax.camera import valid_depth_mask
+from ariojax.planner.corridor import support_height
+from ariojax.planner.memory import empty_memory, hidden as memory_hidden, to_camera as memory_to_camera
+from ariojax.planner.memory import update as update_memory
+from ariojax.planner.repulsive import Terms, combine, finish, link_repulsion, pivot, point_terms, repulsive_terms
 from ariojax.planner.types import (PATH_SLOTS, AttractiveState, Command, EscapeAction, Mode, Observation,
                                    PivotState, PlannerState, StepInfo, TargetObs)
 
@@ -46,7 +50,9 @@ def init_state(robot: RobotParams) -> PlannerState:
         escape_until=f32(0.0), grasp_point=jnp.zeros(3, jnp.float32), step=jnp.asarray(0, jnp.int32),
         escape_v_p=jnp.zeros(6, jnp.float32), lifted=jnp.asarray(False), v_prev=jnp.zeros(6, jnp.float32),
         mode_t=f32(0.0), v_base_prev=jnp.zeros(2, jnp.float32), path_p=jnp.zeros((PATH_SLOTS, 3), jnp.float32),
-        path_n=jnp.asarray(0, jnp.int32), path_i=jnp.asarray(-1, jnp.int32))
+        path_n=jnp.asarray(0, jnp.int32), path_i=jnp.asarray(-1, jnp.int32), hold_r=jnp.zeros(3, jnp.float32),
+        hold_on=jnp.asarray(False), pass_p=jnp.zeros(3, jnp.float32), pass_u=jnp.zeros(3, jnp.float32),
+        grasp_r=jnp.zeros(3, jnp.float32), mem=empty_memory(), gap_n=jnp.zeros(3, jnp.float32))
 
 
 def _all_finite(*xs) -> jnp.ndarray:
@@ -117,13 +123,31 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     jac = jacobian(q, robot)
 
     v_attf, s_attf, att = attractive_vector(target, robot.e_cam, r_wrist, e_r, t, state.att, params, camera)
+    # the support surface (lm_test = 1) and the obstacle memory (mem_on = 1): the memory takes this frame
+    # unless the target is held (the camera is blocked then: the memory is all the planner has)
+    live = state.mode != Mode.GRASPED
+    support = support_height(obs.depth, target, r_wrist, kin.p_cam, camera)
+    z_sup = jnp.where(support[1] & (params.lm_test > 0.5), support[0], -jnp.inf)
+    obstacle = valid_depth_mask(obs.depth, camera) & ~(jnp.asarray(target.mask, bool) & target.found)
+    shift = jnp.concatenate([state.v_base_prev * params.dt_plan, jnp.zeros(1, jnp.float32)])
+    mem = update_memory(state.mem, obs.depth, obstacle, z_sup, r_wrist, kin.p_cam, t, live, shift, params, camera)
+    mem_cam = memory_to_camera(mem, r_wrist, kin.p_cam)
+    mem_hidden = jnp.where(live, memory_hidden(mem, mem_cam, obs.depth, camera), mem.ok)
     # repulsion excludes the mask of a found target only; the escape and the grasp point use the mask
-    # only for a found target (the raw mask and ``found`` passed: no gated mask image is materialised)
-    v_rep_cam, d_min, n_px = repulsive_vector(obs.depth, target.mask, params, camera, robot.e_cam, target.found)
+    # only for a found target (the raw mask and ``found`` passed: no gated mask image is materialised);
+    # remembered points the frame cannot show are added; with the target held only the memory counts
+    px = repulsive_terms(obs.depth, target.mask, params, camera, robot.e_cam, target.found)
+    px = jax.tree.map(lambda x, z: jnp.where(live, x, z), px,
+                      Terms(total=jnp.zeros(3), r_min=jnp.zeros(3), m_min=jnp.asarray(jnp.inf), n=jnp.asarray(0.0)))
+    terms = combine(px, point_terms(mem_cam, mem_hidden, params, robot.e_cam))
+    v_rep_cam, d_min, n_px = finish(terms, params)
     v_repf, piv = pivot(r_wrist @ v_rep_cam, t, state.pivot, params)
-    esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera)
+    joints = kin.p_joints
+    v_link = link_repulsion(mem.p, mem.ok, joints[2:5], joints[3:6], params)
+    esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera,
+                 p_cam=kin.p_cam, support=support, mem_points=mem_cam, mem_ok=mem_hidden & ~mem.sup)
     dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, q, t, obs.p_ext, obs.has_p_ext,
-                 robot, params, camera, d_min=d_min, t_v=att.t_v)
+                 robot, params, camera, d_min=d_min, t_v=att.t_v, v_link=v_link)
     qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
     wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)
 
@@ -137,7 +161,9 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
                              step=jnp.asarray(state.step, jnp.int32) + 1, escape_v_p=dec.escape_v_p,
                              lifted=dec.lifted, v_prev=jnp.where(jnp.all(jnp.isfinite(dec.v_p)), dec.v_p, 0.0),
                              mode_t=jnp.where(dec.mode != state.mode, t, state.mode_t).astype(jnp.float32),
-                             v_base_prev=dec.v_base, path_p=dec.path_p, path_n=dec.path_n, path_i=dec.path_i)
+                             v_base_prev=dec.v_base, path_p=dec.path_p, path_n=dec.path_n, path_i=dec.path_i,
+                             hold_r=dec.hold_r, hold_on=dec.hold_on, pass_p=dec.pass_p, pass_u=dec.pass_u,
+                             grasp_r=dec.grasp_r, mem=mem, gap_n=dec.gap_n)
     new_state, bad_state = _finite_tree(new_state)
     info = StepInfo(v_att=v_attf, v_rep=v_repf, v_p=dec.v_p, d_min=d_min, n_obstacle_px=n_px,
                     escape_action=dec.escape_action, local_minimum=jnp.asarray(esc.local_minimum, bool),

@@ -146,7 +146,11 @@ class PlannerState:
     v_prev (6,) the previous step's V_p in B0 (the command still in flight, for the latency predictor);
     mode_t () the time the current mode was entered, s; v_base_prev (2,) the previous step's base velocity
     command in B0 xy; path_p (P, 3) E's recorded approach path in B0 (path_n () int32 waypoints; shifted by
-    the base's commanded motion), path_i () int32 the retreat's current waypoint (-1: none).
+    the base's commanded motion), path_i () int32 the retreat's current waypoint (-1: none); hold_r (3,)
+    the gripper orientation (rotation vector, B0) a ROTATE escape turns to and holds while hold_on () bool,
+    until E passes the plane through pass_p (3,) normal to pass_u (3,); grasp_r (3,) the orientation the
+    grasp approach turns to (rotation vector, B0); mem the obstacle memory (``memory.ObstacleMemory``);
+    gap_n (3,) the normal (B0) of the last gap a ROTATE escape turned onto (zeros: none).
     Build it with ``ariojax.planner.step.init_state``.
     """
 
@@ -165,6 +169,13 @@ class PlannerState:
     path_p: Any = dataclasses.field(default_factory=lambda: jnp.zeros((PATH_SLOTS, 3), jnp.float32))
     path_n: Any = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
     path_i: Any = dataclasses.field(default_factory=lambda: jnp.asarray(-1, jnp.int32))
+    hold_r: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
+    hold_on: Any = dataclasses.field(default_factory=lambda: jnp.asarray(False))
+    pass_p: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
+    pass_u: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
+    grasp_r: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
+    mem: Any = dataclasses.field(default_factory=lambda: _empty_memory())
+    gap_n: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
 
 
 PATH_SLOTS = 24           # waypoints of the recorded approach path (PlannerState.path_p)
@@ -186,3 +197,8 @@ def make_observation(depth, target: TargetObs, q, t, p_ext=None) -> Observation:
     return Observation(depth=jnp.asarray(depth, jnp.float32), target=target,
                        q=jnp.asarray(q, jnp.float32), t=jnp.asarray(t, jnp.float32), p_ext=p,
                        has_p_ext=jnp.asarray(has))
+
+
+def _empty_memory():
+    from ariojax.planner.memory import empty_memory   # (memory imports this module's neighbours)
+    return empty_memory()
