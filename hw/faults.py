@@ -197,13 +197,13 @@ class FailingLog(hwlog.SessionWriter):
     def _full():
         return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
-    def write(self, topic: str, t: float, payload: dict, seq: int = 0) -> None:
+    def write(self, topic: str, t: float, payload) -> None:
         i = self._count
         self._count += 1
         if (self.failed and self._sticky) or self._fails(i, topic, payload):
             self.failed = True
             raise self._full()
-        super().write(topic, t, payload, seq)
+        super().write(topic, t, payload)
         self.written.append((topic, payload))
 
     def flush(self) -> None:

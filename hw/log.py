@@ -1,45 +1,60 @@
-"""Session logs in MCAP with JSON-schema channels (viewable in Foxglove), crash-safe.
+"""Session logs: MCAP written through the Foxglove SDK (``foxglove-sdk``), crash-safe, and the same
+channels live on Foxglove's WebSocket protocol.
 
-Layout of one session file ``<dir>/session.mcap`` (message encoding ``json``, schema encoding
-``jsonschema``; log_time = driver time in ns; a message's ``sequence`` = the planner cycle index):
+Layout of one session file ``<dir>/session.mcap`` (log_time = driver time in ns). The project's own
+records are JSON channels (message encoding ``json``, schema encoding ``jsonschema``, :data:`SCHEMAS`);
+images, calibration, transforms, the target, markers and the planner's mode are the SDK's typed
+channels (Protobuf, the ``foxglove.*`` schemas; topics and frames in ``ariojax.viz``):
 
-==========================  ==================  =================================================
-topic                       schema              content
-==========================  ==================  =================================================
-``/ariojax/session``        ariojax.Session     once, first: loop config, PlannerParams (TOML),
-                                                CameraParams, driver name, scenario path
-``/ariojax/cycle``          ariojax.Cycle       every planner tick: frame stamps, q, odometry,
-                                                target obs (without mask), p_ext, StepInfo,
-                                                Command, timings, watchdog outcome
-``/ariojax/exec``           ariojax.Exec        every command sent to the actuators (and stops)
-``/ariojax/event``          ariojax.Event       P_ext accepted/rejected, dropped frames, the stop
-``/camera/depth``           foxglove.RawImage   every planned cycle: 32FC1 little-endian, base64
-                                                (bit-exact round trip)
-``/camera/color``           foxglove.RawImage   bgr8, every ``color_every`` cycles (0 = never)
-``/perception/target_mask`` foxglove.RawImage   mono8 (0 / 255), every planned cycle
-==========================  ==================  =================================================
+==========================  ==========================  ===========================================
+topic                       schema                      content
+==========================  ==========================  ===========================================
+``/ariojax/session``        ariojax.Session (JSON)      once, first: loop config, PlannerParams,
+                                                        RobotParams, CameraParams, driver, scenario
+``/ariojax/cycle``          ariojax.Cycle (JSON)        every planner tick: frame stamps, q, odometry,
+                                                        target obs (without mask), p_ext, StepInfo,
+                                                        Command, timings, watchdog outcome
+``/ariojax/exec``           ariojax.Exec (JSON)         every command sent to the actuators (and stops)
+``/ariojax/event``          ariojax.Event (JSON)        P_ext accepted/rejected, dropped frames, the stop
+``/camera/depth``           foxglove.RawImage           every planned cycle: 32FC1 metres (bit-exact)
+``/camera/color``           foxglove.RawImage           bgr8, every ``color_every`` cycles (0 = never)
+``/perception/target_mask`` foxglove.RawImage           mono8 (0 / 255), every planned cycle
+``/camera/calibration``     foxglove.CameraCalibration  depth intrinsics, every planned cycle
+``/camera/color/calibration`` foxglove.CameraCalibration  colour intrinsics (when colour is logged)
+``/tf``                     foxglove.FrameTransforms    world, B0, the arm's bodies, gripper, camera
+``/target/pose``            foxglove.PoseInFrame        the perceived target in the camera frame
+``/planner/markers``        foxglove.SceneUpdate        ellipsoid C around E; arrows V_att, V_rep, V_p
+``/sim/scene``              foxglove.SceneUpdate        table, target, obstacles (simulator drivers)
+``/planner/log``            foxglove.Log                mode and escape action, on each change
+==========================  ==========================  ===========================================
+
+A planner cycle's messages share its log time (the tick's time): the images, the visuals and the
+cycle record of one tick are joined on it (:func:`hw.replay.load_session`).
 
 Crash safety. Chunks are small (``CHUNK_BYTES`` of messages before compression), and the writer
 closes the chunk in progress and commits it at every :meth:`SessionWriter.flush` (the loop flushes
-after every cycle and every command sent): one positioned write puts the new chunks on disk
-followed by a provisional end of file (DataEnd, a Footer without summary, the closing magic), then
-the file is fsynced; the next commit writes over that provisional end. So a session killed between
-two commits (SIGKILL, power loss after the fsync) leaves a well-formed MCAP file without a summary,
-which the ``mcap`` library's own readers (``make_reader(f).iter_messages()``, ``NonSeekingReader``)
-read to its end: every message up to the last commit. Only a kill during a commit's write can
-leave a damaged tail; then readers get every chunk before it. :meth:`SessionWriter.close` writes
-the summary over the provisional end. :func:`read_log` reads any of these files (complete = a
-summary was written), and truncated ones: every complete record before the damage.
-Non-finite floats are written as ``null`` (strict JSON) and their field paths listed under
-``"nonfinite"`` in the same message.
+after every cycle and every command sent): the SDK's MCAP writer writes into :class:`_CommittedFile`,
+which holds the bytes until a commit; one positioned write puts the new chunks on disk followed by a
+provisional end of file (DataEnd, a Footer without summary, the closing magic), then the file is
+fsynced; the next commit writes over that provisional end. So a session killed between two commits
+(SIGKILL, power loss after the fsync) leaves a well-formed MCAP file without a summary, which the
+``mcap`` library's own readers (``make_reader(f).iter_messages()``, ``NonSeekingReader``) read to its
+end: every message up to the last commit. Only a kill during a commit's write can leave a damaged
+tail; then readers get every chunk before it. :meth:`SessionWriter.close` writes the summary over the
+provisional end. :func:`read_log` reads any of these files (complete = a summary was written), and
+truncated ones: every complete record before the damage, each decoded by its schema.
+Non-finite floats in JSON records are written as ``null`` (strict JSON) and their field paths listed
+under ``"nonfinite"`` in the same message.
+
+Live: :class:`LivePublisher` (no file) or a SessionWriter given a :class:`ariojax.viz.LiveServer`'s
+channels logs every message to the WebSocket clients as well (``ariojax robot --live``).
 """
 
 from __future__ import annotations
 
-import base64
 import dataclasses
+import io
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -48,7 +63,10 @@ import numpy as np
 from mcap.data_stream import RecordBuilder
 from mcap.records import Channel, DataEnd, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
+from mcap.writer import MCAP0_MAGIC
+
+from ariojax import viz
+from ariojax.viz import as_dict, decode_image, encode_json, raw_image, time_ns  # noqa: F401 (the log's API)
 
 SESSION_FILE = "session.mcap"
 CHUNK_BYTES = 64 * 1024   # a chunk is closed once its messages exceed this (before compression)
@@ -57,40 +75,31 @@ TOPIC_SESSION = "/ariojax/session"
 TOPIC_CYCLE = "/ariojax/cycle"
 TOPIC_EXEC = "/ariojax/exec"
 TOPIC_EVENT = "/ariojax/event"
-TOPIC_DEPTH = "/camera/depth"
-TOPIC_COLOR = "/camera/color"
-TOPIC_MASK = "/perception/target_mask"
+TOPIC_DEPTH = viz.TOPIC_DEPTH
+TOPIC_COLOR = viz.TOPIC_COLOR
+TOPIC_MASK = viz.TOPIC_MASK
+TOPIC_CALIBRATION = viz.TOPIC_CALIBRATION
+TOPIC_COLOR_CALIBRATION = viz.TOPIC_COLOR_CALIBRATION
+TOPIC_TF = viz.TOPIC_TF
+TOPIC_TARGET = viz.TOPIC_TARGET
+TOPIC_MARKERS = viz.TOPIC_MARKERS
+TOPIC_SCENE = viz.TOPIC_SCENE
+TOPIC_PLANNER_LOG = viz.TOPIC_PLANNER_LOG
 
-_TIME = {"type": "object", "title": "time", "properties": {
-    "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0}}}
 _VEC = {"type": "array", "items": {"type": ["number", "null"]}}
-
-RAW_IMAGE_SCHEMA = {
-    "title": "foxglove.RawImage", "description": "A raw image", "$comment": "Foxglove schema, JSON encoding",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME,
-        "frame_id": {"type": "string"},
-        "width": {"type": "integer", "minimum": 0},
-        "height": {"type": "integer", "minimum": 0},
-        "encoding": {"type": "string"},
-        "step": {"type": "integer", "minimum": 0},
-        "data": {"type": "string", "contentEncoding": "base64"},
-    },
-}
 
 
 def _obj(title: str, description: str, **props) -> dict:
     return {"title": title, "description": description, "type": "object", "properties": props}
 
 
-SCHEMAS: dict[str, dict] = {
+SCHEMAS: dict[str, dict] = {   # the JSON channels (the foxglove.* ones come with the SDK)
     TOPIC_SESSION: _obj("ariojax.Session", "Session header: configuration of the on-robot loop",
                         driver={"type": "string"}, scenario={"type": ["string", "null"]},
-                        config={"type": "object"}, params_toml={"type": "string"},
-                        camera={"type": "object"}, started_unix={"type": "number"}),
+                        config={"type": "object"}, params={"type": "object"}, robot={"type": "object"},
+                        camera={"type": "object"}, perception={"type": "object"}, started_unix={"type": "number"}),
     TOPIC_CYCLE: _obj("ariojax.Cycle", "One planner tick: inputs, StepInfo, Command, timings",
-                      cycle={"type": "integer"}, t_tick={"type": "number"}, now={"type": "number"},
+                      cycle={"type": "integer"}, t_tick={"type": "number"}, now={"type": ["number", "null"]},
                       t={"type": ["number", "null"]}, planned={"type": "boolean"},
                       frame={"type": ["object", "null"]}, q=_VEC, odom=_VEC,
                       target={"type": ["object", "null"]}, p_ext=_VEC, has_p_ext={"type": "boolean"},
@@ -106,68 +115,47 @@ SCHEMAS: dict[str, dict] = {
     TOPIC_EVENT: _obj("ariojax.Event", "Something the loop noticed: P_ext, dropped frame, stop",
                       t={"type": "number"}, kind={"type": "string"}, detail={"type": ["string", "null"]},
                       data={"type": ["object", "null"]}),
-    TOPIC_DEPTH: RAW_IMAGE_SCHEMA, TOPIC_COLOR: RAW_IMAGE_SCHEMA, TOPIC_MASK: RAW_IMAGE_SCHEMA,
 }
 
-_ENCODINGS = {"32FC1": (np.dtype("<f4"), 1), "bgr8": (np.dtype(np.uint8), 3), "mono8": (np.dtype(np.uint8), 1)}
+
+def live_server(host: str = "127.0.0.1", port: int = 8765) -> viz.LiveServer:
+    """A Foxglove WebSocket server with a session's channels (pass to ``hw.loop.run_loop(live=...)``)."""
+    return viz.LiveServer(SCHEMAS, host=host, port=port)
 
 
-# ----------------------------------------------------------------------------- JSON helpers
+class CycleVisuals:
+    """The Foxglove view of one planned cycle: calibration, transforms, the target, the markers (C, V_att,
+    V_rep, V_p), the simulator's bodies and, when it changed, the planner's mode and escape action."""
 
-def _jsonable(x: Any, path: str, bad: list[str]) -> Any:
-    """Plain-JSON copy of ``x``: arrays -> lists, numpy scalars -> Python, non-finite -> None."""
-    if isinstance(x, dict):
-        return {k: _jsonable(v, f"{path}.{k}" if path else k, bad) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v, f"{path}[{i}]", bad) for i, v in enumerate(x)]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist(), path, bad)
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        f = float(x)
-        if not math.isfinite(f):
-            bad.append(path)
-            return None
-        return f
-    return x
+    def __init__(self, robot, camera, params, color: bool):
+        self.robot, self.camera, self.params, self.color = robot, camera, params, bool(color)
+        self._last: tuple[int, int] | None = None
 
+    def warm_up(self) -> None:
+        """Compile the kinematic chain (before the robot moves)."""
+        viz.link_frames(np.asarray(self.robot.q_home, np.float32), self.robot)
 
-def encode_json(payload: dict) -> bytes:
-    """Strict-JSON bytes of a payload; non-finite numbers become null and are listed in ``nonfinite``."""
-    bad: list[str] = []
-    clean = _jsonable(payload, "", bad)
-    if bad:
-        clean["nonfinite"] = sorted(set(clean.get("nonfinite", [])) | set(bad))
-    return json.dumps(clean, allow_nan=False, separators=(",", ":")).encode()
-
-
-def time_ns(t: float) -> int:
-    """Driver time in s -> MCAP log time in ns (clamped at 0)."""
-    return max(0, int(round(float(t) * 1e9)))
-
-
-def raw_image(image: np.ndarray, encoding: str, t: float, frame_id: str = "wrist_cam") -> dict:
-    """A foxglove.RawImage message dict of an (H, W) or (H, W, C) array."""
-    dtype, channels = _ENCODINGS[encoding]
-    a = np.ascontiguousarray(image, dtype=dtype)
-    h, w = a.shape[:2]
-    if a.size != h * w * channels:
-        raise ValueError(f"raw_image: {encoding} expects {channels} channel(s), got shape {a.shape}")
-    ns = time_ns(t)
-    return {"timestamp": {"sec": ns // 10**9, "nsec": ns % 10**9}, "frame_id": frame_id,
-            "width": w, "height": h, "encoding": encoding, "step": w * channels * dtype.itemsize,
-            "data": base64.b64encode(a.tobytes()).decode("ascii")}
-
-
-def decode_image(msg: dict) -> np.ndarray:
-    """foxglove.RawImage dict -> array (H, W) or (H, W, 3), bit-exact."""
-    dtype, channels = _ENCODINGS[msg["encoding"]]
-    a = np.frombuffer(base64.b64decode(msg["data"]), dtype=dtype)
-    shape = (msg["height"], msg["width"]) if channels == 1 else (msg["height"], msg["width"], channels)
-    return a.reshape(shape).astype(dtype.newbyteorder("="), copy=True)
+    def messages(self, t: float, record: dict, objects=None) -> list[tuple[str, Any]]:
+        """(topic, message) of a planned cycle record (hw.loop's), ``objects``: ``viz.scene_objects`` or None."""
+        out: list[tuple[str, Any]] = [(TOPIC_CALIBRATION, viz.calibration(self.camera, t))]
+        if self.color:
+            out.append((TOPIC_COLOR_CALIBRATION, viz.calibration(self.camera, t, color=True)))
+        q = np.asarray(record["q"], np.float64)
+        frames = viz.link_frames(q, self.robot)
+        out.append((TOPIC_TF, viz.frame_transforms(t, record["odom"][:2], q, self.robot, frames)))
+        tp = viz.target_in_camera(record.get("target"), self.camera)
+        if tp is not None:
+            out.append((TOPIC_TARGET, viz.pose_in_frame(t, viz.FRAME_CAMERA, *tp)))
+        info = record["info"]
+        out.append((TOPIC_MARKERS, viz.planner_markers(t, self.params, np.asarray(self.robot.e_cam), frames[0][6],
+                                                       info["v_att"], info["v_rep"], info["v_p"])))
+        if objects is not None:
+            out.append((TOPIC_SCENE, viz.scene_update(t, objects)))
+        key = (int(record["command"]["mode"]), int(np.asarray(info["escape_action"])))
+        if key != self._last:
+            out.append((TOPIC_PLANNER_LOG, viz.mode_log(t, *key)))
+            self._last = key
+        return out
 
 
 # ----------------------------------------------------------------------------- writer
@@ -184,10 +172,10 @@ _END = _provisional_end()
 
 
 class _CommittedFile:
-    """The stream the MCAP writer writes into: bytes are held in memory until :meth:`commit`, which
+    """The stream the SDK's MCAP writer writes into: bytes are held in memory until :meth:`commit`, which
     writes them at the end of the committed data, followed by the provisional end (or, for the
     final commit, nothing: the writer's own summary and footer are in the data), in one positioned
-    write, then truncates any stale bytes and fsyncs."""
+    write, then truncates any stale bytes and fsyncs. After :meth:`discard` writes are dropped."""
 
     def __init__(self, path: Path, fsync: bool):
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -195,16 +183,29 @@ class _CommittedFile:
         self._committed = 0
         self._end_len = 0        # bytes of provisional end on disk after the committed data
         self._fsync = fsync
+        self._discard = False
 
     def write(self, data) -> int:
-        self._pending += data
+        if not self._discard:
+            self._pending += data
         return len(data)
 
     def tell(self) -> int:
         return self._committed + len(self._pending)
 
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        """Only where the stream already is (the SDK's writer with ``disable_seeking`` asks just that)."""
+        here = self.tell()
+        if (whence == io.SEEK_CUR and offset == 0) or (whence == io.SEEK_SET and offset == here):
+            return here
+        raise io.UnsupportedOperation(f"session log: seek to {offset} (whence {whence}) from {here}")
+
     def flush(self) -> None:   # the MCAP writer's flush: commits are explicit
         pass
+
+    def discard(self) -> None:
+        self._discard = True
+        self._pending.clear()
 
     def _pwrite(self, data: bytes, offset: int) -> None:
         view = memoryview(data)
@@ -235,23 +236,57 @@ class _CommittedFile:
         os.close(self._fd)
 
 
-class SessionWriter:
-    """Writes one session's MCAP file; every :meth:`flush` commits what was written (crash-safe, module docstring).
+class LivePublisher:
+    """A session writer without a file: every message goes to a :class:`ariojax.viz.LiveServer`'s channels
+    only (``ariojax robot --live`` without ``--log``); the same calls as :class:`SessionWriter`."""
 
-    A failed flush puts the file back to its last commit, so it stays readable; the writer is then
+    path = None
+
+    def __init__(self, channels: viz.SessionChannels):
+        self.channels = channels
+
+    def write(self, topic: str, t: float, payload) -> None:
+        self.channels.log(topic, t, payload)
+
+    def image(self, topic: str, t: float, image: np.ndarray, encoding: str) -> None:
+        self.write(topic, t, raw_image(image, encoding, t))
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def abort(self) -> None:
+        pass
+
+
+class SessionWriter:
+    """Writes one session's MCAP file through the Foxglove SDK; every :meth:`flush` commits what was
+    written (crash-safe, module docstring).
+
+    ``channels``: a live server's :class:`ariojax.viz.SessionChannels` to log to (the file then records
+    what the WebSocket clients get); default: channels of a context of the writer's own. A failed
+    flush puts the file back to its last commit, so it stays readable; the writer is then
     :attr:`broken` and every later call raises. :meth:`abort` closes the file without a summary.
     """
 
-    def __init__(self, directory: str | Path, fsync: bool = True, chunk_bytes: int = CHUNK_BYTES):
+    def __init__(self, directory: str | Path, fsync: bool = True, chunk_bytes: int = CHUNK_BYTES,
+                 channels: viz.SessionChannels | None = None):
+        import foxglove
+        from foxglove.mcap import MCAPCompression, MCAPWriteOptions
         self.path = Path(directory) / SESSION_FILE
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._own_channels = channels is None
+        self.channels = viz.SessionChannels(SCHEMAS) if channels is None else channels
         self._file = _CommittedFile(self.path, fsync)
-        self._channels: dict[str, int] = {}
+        self._writer = None
         self._closed = False
         self.broken: str | None = None
         try:
-            self._writer = Writer(self._file, chunk_size=int(chunk_bytes), compression=CompressionType.ZSTD)
-            self._writer.start(profile="", library="ariojax.hw")
+            opts = MCAPWriteOptions(compression=MCAPCompression.Zstd, chunk_size=int(chunk_bytes), profile="",
+                                    disable_seeking=True, compression_threads=0)
+            self._writer = foxglove.open_mcap(self._file, context=self.channels.context, writer_options=opts)
             self.flush()
         except BaseException:
             self.abort()
@@ -261,25 +296,14 @@ class SessionWriter:
         if self.broken is not None:
             raise OSError(f"session log {self.path} failed earlier: {self.broken}")
 
-    def _channel(self, topic: str) -> int:
-        if topic not in self._channels:
-            schema = SCHEMAS[topic]
-            sid = self._writer.register_schema(name=schema["title"], encoding="jsonschema",
-                                               data=json.dumps(schema).encode())
-            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json",
-                                                                  schema_id=sid)
-        return self._channels[topic]
-
-    def write(self, topic: str, t: float, payload: dict, seq: int = 0) -> None:
-        """One JSON message on ``topic`` at driver time ``t`` (s), sequence ``seq``."""
+    def write(self, topic: str, t: float, payload) -> None:
+        """One message on ``topic`` at driver time ``t`` (s): a dict (JSON channels) or a foxglove message."""
         self._check()
-        ns = time_ns(t)
-        self._writer.add_message(self._channel(topic), log_time=ns, publish_time=ns,
-                                 data=encode_json(payload), sequence=int(seq))
+        self.channels.log(topic, t, payload)
 
-    def image(self, topic: str, t: float, image: np.ndarray, encoding: str, seq: int = 0) -> None:
-        """One foxglove.RawImage on ``topic``."""
-        self.write(topic, t, raw_image(image, encoding, t), seq)
+    def image(self, topic: str, t: float, image: np.ndarray, encoding: str) -> None:
+        """One foxglove RawImage on ``topic``."""
+        self.write(topic, t, raw_image(image, encoding, t))
 
     def flush(self) -> None:
         """Close the current chunk and commit everything written so far (fsynced when enabled)."""
@@ -306,7 +330,7 @@ class SessionWriter:
             return
         self._check()
         try:
-            self._writer.finish()
+            self._writer.close()
             self._file.commit(final=True)
         except BaseException as e:
             self._fail(e)
@@ -314,28 +338,40 @@ class SessionWriter:
             raise
         self._file.close()
         self._closed = True
+        if self._own_channels:
+            self.channels.close()
 
     def abort(self) -> None:
         """Close the file as it is: no summary, readable up to the last commit (idempotent)."""
         if self._closed:
             return
         self._closed = True
+        self._file.discard()
+        try:
+            if self._writer is not None:
+                self._writer.close()   # detaches the sink from the channels; what it writes is dropped
+        except Exception:  # noqa: BLE001 - the file is closed as it is whatever the writer says
+            pass
         try:
             self._file.close()
         except OSError:
             pass
+        if self._own_channels:
+            self.channels.close()
 
 
 # ----------------------------------------------------------------------------- reader
 
 @dataclasses.dataclass(frozen=True)
 class LogMessage:
-    """A decoded message: topic, log time (ns), sequence, payload dict."""
+    """A decoded message: topic, log time (ns), sequence (the channel's count), schema name, payload
+    (a dict for JSON channels, the decoded Protobuf message for the foxglove schemas)."""
 
     topic: str
     log_time: int
     sequence: int
-    payload: dict
+    payload: Any
+    schema: str = ""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -359,23 +395,32 @@ def log_path(path: str | Path) -> Path:
 
 
 def read_log(path: str | Path) -> LogContents:
-    """Every complete message of a session file, also when the writer crashed mid-file."""
+    """Every complete message of a session file, each decoded by its schema (``ariojax.viz.decoder_factories``),
+    also when the writer crashed mid-file."""
     path = log_path(path)
-    channels: dict[int, str] = {}
+    factories = viz.decoder_factories()
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, tuple[str, Any, str]] = {}
     out: list[LogMessage] = []
     complete, error = False, None
     with open(path, "rb") as f:
         try:
             for rec in StreamReader(f, validate_crcs=True).records:
-                if isinstance(rec, Channel):
-                    channels[rec.id] = rec.topic
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    schema = schemas.get(rec.schema_id)
+                    decode = next((d for d in (fac.decoder_for(rec.message_encoding, schema) for fac in factories)
+                                   if d is not None), None)
+                    if decode is None:
+                        raise ValueError(f"channel {rec.topic}: no decoder for message encoding "
+                                         f"{rec.message_encoding!r}")
+                    channels[rec.id] = (rec.topic, decode, schema.name if schema is not None else "")
                 elif isinstance(rec, Message):
-                    out.append(LogMessage(channels[rec.channel_id], rec.log_time, rec.sequence,
-                                          json.loads(rec.data)))
+                    topic, decode, name = channels[rec.channel_id]
+                    out.append(LogMessage(topic, rec.log_time, rec.sequence, decode(rec.data), name))
                 elif isinstance(rec, Footer):
                     complete = rec.summary_start != 0
-                elif isinstance(rec, Schema):
-                    pass
         except Exception as e:  # truncated or damaged tail: keep what came before
             error = f"{type(e).__name__}: {e}"
     return LogContents(tuple(out), complete, error)

@@ -263,7 +263,7 @@ class _SessionLog:
     :attr:`error`; after it nothing more is written. :meth:`write` / :meth:`flush` raise
     :class:`_LogFailed` (the loop's fault); :meth:`try_write` and :meth:`close` never raise (the stop path)."""
 
-    def __init__(self, writer: hwlog.SessionWriter | None = None):
+    def __init__(self, writer: hwlog.SessionWriter | hwlog.LivePublisher | None = None):
         self.writer = writer
         self.error: str | None = None
         self.hold = contextlib.nullcontext   # the loop's _Signals.hold: no signal cuts a write in half
@@ -280,16 +280,16 @@ class _SessionLog:
                 self.error = f"{type(e).__name__}: {e}"
                 raise _LogFailed(self.error) from e
 
-    def write(self, topic: str, t: float, payload: dict, seq: int = 0) -> None:
-        self._call(lambda: self.writer.write(topic, t, payload, seq))
+    def write(self, topic: str, t: float, payload) -> None:
+        self._call(lambda: self.writer.write(topic, t, payload))
 
     def flush(self) -> None:
         self._call(lambda: self.writer.flush())
 
-    def try_write(self, topic: str, t: float, payload: dict, seq: int = 0) -> bool:
+    def try_write(self, topic: str, t: float, payload: dict) -> bool:
         """Write and flush one message; False (nothing raised) when it could not be written."""
         try:
-            self.write(topic, t, payload, seq)
+            self.write(topic, t, payload)
             self.flush()
             return self.writer is not None
         except Exception:  # noqa: BLE001
@@ -389,13 +389,15 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
              p_ext: np.ndarray | None = None, pext_server: PextServer | None = None,
              p_ext_fn: Callable[[], np.ndarray | None] | None = None, scenario=None,
              driver_name: str = "", session_extra: dict | None = None,
-             on_cycle: Callable[[int, dict], None] | None = None) -> LoopResult:
+             on_cycle: Callable[[int, dict], None] | None = None, live=None) -> LoopResult:
     """Run the loop until the duration, the grasp hold, the end of a recording, a fault or Ctrl-C.
 
     P_ext per cycle: ``p_ext_fn()`` when given (replay), else the newest pose accepted by
     ``pext_server``, else ``p_ext`` (scenario file / ``--p-ext``; checked by
     ``hw.pext_server.validate_pose`` like the socket's), else none (the planner's home pose).
-    ``on_cycle(k, record)`` is called after each logged planner tick (tests, progress).
+    ``on_cycle(k, record)`` is called after each logged planner tick (tests, progress). ``live``: an
+    ``ariojax.viz.LiveServer`` (``hw.log.live_server``) that gets every message of the session as the
+    log does (with or without ``log_dir``), for Foxglove's WebSocket clients.
 
     The loop owns the driver from the call on: it ends with the stop path (module docstring) and
     ``driver.close()`` whatever happens. Errors before the first tick (a bad P_ext, a driver without
@@ -418,12 +420,19 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
         step, compile_s = compile_step(params, robot, camera)
         if perception.warm_up is not None:
             perception.warm_up(camera)
+        visuals = None
+        if log_dir is not None or live is not None:
+            visuals = hwlog.CycleVisuals(robot, camera, params, color=cfg.color_every > 0)
+            visuals.warm_up()
         if log_dir is not None:
-            log = _SessionLog(hwlog.SessionWriter(log_dir, fsync=cfg.fsync))
+            kw = {} if live is None else {"channels": live.channels}
+            log = _SessionLog(hwlog.SessionWriter(log_dir, fsync=cfg.fsync, **kw))
+        elif live is not None:
+            log = _SessionLog(hwlog.LivePublisher(live.channels))
         with _interrupts_as_keyboard() as sig:
             result = _run(driver, params, robot, camera, perception, cfg, log, dt_plan, dt_exec, deadman_s, step,
                           compile_s, p_ext, pext_server, p_ext_fn, scenario, driver_name, session_extra, on_cycle,
-                          sig)
+                          sig, visuals)
             shut_down = True   # _run ended with the stop path
         return result
     finally:
@@ -435,9 +444,11 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
 
 def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_plan, dt_exec, deadman_s, step,
          compile_s, p_ext, pext_server, p_ext_fn, scenario, driver_name, session_extra, on_cycle,
-         sig: _Signals) -> LoopResult:
+         sig: _Signals, visuals: hwlog.CycleVisuals | None = None) -> LoopResult:
     """The session proper, from the first ``driver.stop()`` to the stop path (:func:`run_loop`)."""
     log.hold = sig.hold
+    scene_objects = getattr(driver, "scene_objects", None)   # a simulator's bodies, for the 3D view
+    scene_objects = scene_objects if callable(scene_objects) else None
 
     def event(t, kind, detail=None, data=None):
         log.write(hwlog.TOPIC_EVENT, t, {"t": t, "kind": kind, "detail": detail, "data": data})
@@ -599,17 +610,21 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
                 cycles += 1
                 l0 = time.perf_counter()
                 if res.depth is not None:
-                    log.write(hwlog.TOPIC_DEPTH, t_plan, hwlog.raw_image(res.depth, "32FC1", t_plan), k)
+                    log.write(hwlog.TOPIC_DEPTH, t_plan, hwlog.raw_image(res.depth, "32FC1", t_plan))
                 if res.mask is not None:
                     log.write(hwlog.TOPIC_MASK, t_plan, hwlog.raw_image(res.mask.astype(np.uint8) * 255,
-                                                                        "mono8", t_plan), k)
+                                                                        "mono8", t_plan))
                 if res.color is not None and cfg.color_every > 0 and k % cfg.color_every == 0:
-                    log.write(hwlog.TOPIC_COLOR, t_plan, hwlog.raw_image(res.color, "bgr8", t_plan), k)
+                    log.write(hwlog.TOPIC_COLOR, t_plan, hwlog.raw_image(res.color, "bgr8", t_plan))
                 if not res.planned and res.reason is None:
                     event(t_plan, "frame_dropped", "no new frame: previous command held")
                 if res.dropped is not None:
                     event(t_plan, "command_dropped", res.dropped, {"cycle": k, "t_ready": res.record["t_ready"]})
-                log.write(hwlog.TOPIC_CYCLE, t_plan, res.record, k)
+                log.write(hwlog.TOPIC_CYCLE, t_plan, res.record)
+                if visuals is not None and res.planned and log.writer is not None:
+                    objects = scene_objects() if scene_objects is not None else None
+                    for topic, msg in visuals.messages(t_plan, res.record, objects):
+                        log.write(topic, t_plan, msg)
                 res.record["timing"]["log_ms"] = 1e3 * (time.perf_counter() - l0)
                 if res.planned:
                     planned += 1

@@ -325,6 +325,13 @@ class MujocoDriver:
                 "base": [x, y, float(self.d.qpos[self.idx.chain_qpos[0]])], "attached": self.attached,
                 "grasped": self.grasped, "sim_time": float(self.d.time)}
 
+    def scene_objects(self) -> list:
+        """Table, target and active obstacles as they are now (``ariojax.viz.SceneObject``: shape, size, world
+        pose, colour), for the session's 3D view."""
+        from ariojax.viz import scene_objects
+        mujoco.mj_kinematics(self.m, self.d)
+        return scene_objects(self.m, self.d, self.world)
+
     def target_position(self) -> np.ndarray:
         """The target's world position (3,)."""
         return np.asarray(self.d.mocap_pos[self.world.target_mocap]).copy()

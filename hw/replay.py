@@ -53,11 +53,12 @@ def load_session(path: str | Path) -> Session:
     headers = contents.topic(hwlog.TOPIC_SESSION)
     if not headers:
         raise ValueError(f"{hwlog.log_path(path)}: no session header: not an ariojax session log")
-    images = {t: {m.sequence: hwlog.decode_image(m.payload) for m in contents.topic(t)}
+    # a tick's images share its cycle record's log time (the tick's time)
+    images = {t: {m.log_time: hwlog.decode_image(m.payload) for m in contents.topic(t)}
               for t in (hwlog.TOPIC_DEPTH, hwlog.TOPIC_COLOR, hwlog.TOPIC_MASK)}
-    cycles = tuple(RecordedCycle(m.payload, images[hwlog.TOPIC_DEPTH].get(m.sequence),
-                                 images[hwlog.TOPIC_COLOR].get(m.sequence),
-                                 images[hwlog.TOPIC_MASK].get(m.sequence))
+    cycles = tuple(RecordedCycle(m.payload, images[hwlog.TOPIC_DEPTH].get(m.log_time),
+                                 images[hwlog.TOPIC_COLOR].get(m.log_time),
+                                 images[hwlog.TOPIC_MASK].get(m.log_time))
                    for m in contents.topic(hwlog.TOPIC_CYCLE))
     return Session(headers[0].payload, cycles, tuple(m.payload for m in contents.topic(hwlog.TOPIC_EXEC)),
                    tuple(m.payload for m in contents.topic(hwlog.TOPIC_EVENT)), contents.complete, contents.error)

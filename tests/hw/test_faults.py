@@ -47,8 +47,8 @@ def _check_safe_stop(res, drv, inner, log, reason_prefix, fault_tick, status="fa
     assert [c["cycle"] for c in cycles] == list(range(fault_tick + 1))
     assert cycles[-1]["reason"] == res.reason
     assert all(c["planned"] and c["command"] is not None for c in cycles[:min(fault_tick, 3)])
-    depth_seqs = {m.sequence for m in log.topic(hwlog.TOPIC_DEPTH)}
-    assert {c["cycle"] for c in cycles if c["planned"]} <= depth_seqs
+    depth_times = {m.log_time for m in log.topic(hwlog.TOPIC_DEPTH)}   # a tick's messages share its log time
+    assert {m.log_time for m in log.topic(hwlog.TOPIC_CYCLE) if m.payload["planned"]} <= depth_times
     stops = [m.payload for m in log.topic(hwlog.TOPIC_EVENT) if m.payload["kind"] == "stop"]
     assert len(stops) == 1 and stops[0]["detail"] == res.reason
     last_exec = log.topic(hwlog.TOPIC_EXEC)[-1].payload
@@ -159,7 +159,7 @@ def test_log_survives_a_crash_mid_session(static_world, static_scenario, robot, 
         assert not c.complete
         assert [m.payload["cycle"] for m in c.topic(hwlog.TOPIC_CYCLE)] == list(range(k))
         assert len(c.topic(hwlog.TOPIC_SESSION)) == 1
-        assert {m.sequence for m in c.topic(hwlog.TOPIC_DEPTH)} == set(range(k))
+        assert {m.log_time for m in c.topic(hwlog.TOPIC_DEPTH)} == {m.log_time for m in c.topic(hwlog.TOPIC_CYCLE)}
 
 
 # ----------------------------------------------------------------------------- the stop path
@@ -204,6 +204,8 @@ def test_log_failing_mid_session_stops_the_robot(monkeypatch, capsys, static_wor
     on): the loop stops the robot, closes everything, says why on stderr, and the file keeps every
     commit before the failure (not the failing cycle's images), readable by the stock reader."""
     from mcap.reader import make_reader
+
+    from ariojax.viz import decoder_factories
     res, drv, inner, log, err = _log_failure_run(monkeypatch, capsys, static_world, static_scenario, robot, camera,
                                                  tmp_path, lambda i, topic, p: i >= 10 and topic == hwlog.TOPIC_CYCLE)
     assert res.status == "fault" and res.reason.startswith("log error:"), res.reason
@@ -211,7 +213,8 @@ def test_log_failing_mid_session_stops_the_robot(monkeypatch, capsys, static_wor
     _stopped_and_closed(drv, inner)
     assert "the session log failed: OSError" in err and "the stop was not logged" in err
     with open(tmp_path / hwlog.SESSION_FILE, "rb") as f:
-        msgs = [(ch.topic, json.loads(m.data)) for _, ch, m in make_reader(f).iter_messages()]
+        msgs = [(ch.topic, d) for _, ch, _, d in make_reader(f, decoder_factories=decoder_factories())
+                .iter_decoded_messages()]
     assert [t for t, _ in msgs] == [t for t, _ in log.written][:len(msgs)]
     assert log.written[len(msgs)][0] == hwlog.TOPIC_DEPTH              # the failing cycle's images: not kept
     cycles = [p["cycle"] for t, p in msgs if t == hwlog.TOPIC_CYCLE]
@@ -375,12 +378,13 @@ def test_ctrl_c_during_a_log_write_does_not_cut_the_write(monkeypatch, static_wo
         n = 0
         cut = None
 
-        def write(self, topic, t, payload, seq=0):
+        def write(self, topic, t, payload):
             Interrupted.n += 1
             if Interrupted.n == 12:
-                Interrupted.cut = (topic, json.loads(hwlog.encode_json(payload)))
+                Interrupted.cut = (topic, json.loads(hwlog.encode_json(payload)) if isinstance(payload, dict)
+                                   else hwlog.as_dict(payload))
                 _signal.raise_signal(_signal.SIGINT)      # the handler runs here, inside the write
-            super().write(topic, t, payload, seq)
+            super().write(topic, t, payload)
     monkeypatch.setattr(hwlog, "SessionWriter", Interrupted)
     inner = MujocoDriver(static_world, static_scenario.scene, camera)
     drv = FaultyDriver(inner, Faults())
@@ -390,5 +394,5 @@ def test_ctrl_c_during_a_log_write_does_not_cut_the_write(monkeypatch, static_wo
     _stopped_and_closed(drv, inner)
     log = hwlog.read_log(tmp_path)
     assert log.complete and log.error is None and len(log.messages) >= 12
-    assert (log.messages[11].topic, log.messages[11].payload) == Interrupted.cut   # the interrupted write finished
+    assert (log.messages[11].topic, hwlog.as_dict(log.messages[11].payload)) == Interrupted.cut   # it finished
     assert [m.payload["kind"] for m in log.topic(hwlog.TOPIC_EVENT)][-1] == "stop"

@@ -1,5 +1,6 @@
-"""hw.log: MCAP session files round-trip bit-exactly, survive a crashed writer (a child killed with
-SIGKILL mid-session, a disk that fails mid-commit), and read with the stock reader."""
+"""hw.log: MCAP session files (written through the Foxglove SDK) round-trip bit-exactly, survive a
+crashed writer (a child killed with SIGKILL mid-session, a disk that fails mid-commit), and read with
+the stock reader, every message decoded by its schema."""
 
 import json
 import os
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from ariojax import viz
 from hw import log as hwlog
 
 # the persistent compilation cache of the test session (tests/conftest.py): a child loop loads plan_step from it
@@ -33,9 +35,9 @@ def test_images_round_trip_bit_exact(tmp_path):
     mask = np.zeros((6, 8), np.uint8)
     mask[2:4, 3:6] = 255
     w = hwlog.SessionWriter(tmp_path, fsync=False)
-    w.image(hwlog.TOPIC_DEPTH, 1.25, depth, "32FC1", seq=3)
-    w.image(hwlog.TOPIC_COLOR, 1.25, color, "bgr8", seq=3)
-    w.image(hwlog.TOPIC_MASK, 1.25, mask, "mono8", seq=3)
+    w.image(hwlog.TOPIC_DEPTH, 1.25, depth, "32FC1")
+    w.image(hwlog.TOPIC_COLOR, 1.25, color, "bgr8")
+    w.image(hwlog.TOPIC_MASK, 1.25, mask, "mono8")
     w.close()
     c = hwlog.read_log(tmp_path)
     assert c.complete and c.error is None
@@ -45,9 +47,10 @@ def test_images_round_trip_bit_exact(tmp_path):
     assert np.array_equal(hwlog.decode_image(got[hwlog.TOPIC_COLOR].payload), color)
     assert np.array_equal(hwlog.decode_image(got[hwlog.TOPIC_MASK].payload), mask)
     p = got[hwlog.TOPIC_DEPTH].payload
-    assert (p["width"], p["height"], p["encoding"], p["step"]) == (8, 6, "32FC1", 32)
-    assert p["timestamp"] == {"sec": 1, "nsec": 250_000_000}
-    assert got[hwlog.TOPIC_DEPTH].sequence == 3 and got[hwlog.TOPIC_DEPTH].log_time == 1_250_000_000
+    assert got[hwlog.TOPIC_DEPTH].schema == "foxglove.RawImage"
+    assert (p.width, p.height, p.encoding, p.step, p.frame_id) == (8, 6, "32FC1", 32, "wrist_cam")
+    assert (p.timestamp.seconds, p.timestamp.nanos) == (1, 250_000_000)
+    assert got[hwlog.TOPIC_DEPTH].log_time == 1_250_000_000
 
 
 def test_json_floats_exact_and_nonfinite_listed(tmp_path):
@@ -72,11 +75,11 @@ def _write_cycles_then_die(path, n, die):
         w = hwlog.SessionWriter({str(path)!r})
         w.write(hwlog.TOPIC_SESSION, 0.0, {{"driver": "test"}})
         for k in range({n}):
-            w.write(hwlog.TOPIC_CYCLE, 0.25 * k, {{"cycle": k}}, seq=k)
-            w.image(hwlog.TOPIC_DEPTH, 0.25 * k, np.full((6, 8), k, np.float32), "32FC1", seq=k)
+            w.write(hwlog.TOPIC_CYCLE, 0.25 * k, {{"cycle": k}})
+            w.image(hwlog.TOPIC_DEPTH, 0.25 * k, np.full((6, 8), k, np.float32), "32FC1")
             w.flush()
         if {die}:
-            w.write(hwlog.TOPIC_CYCLE, 99.0, {{"cycle": -1}}, seq=99)  # unflushed: may be lost
+            w.write(hwlog.TOPIC_CYCLE, 99.0, {{"cycle": -1}})  # unflushed: may be lost
             os._exit(3)
         w.close()
     """)
@@ -112,25 +115,24 @@ def test_truncated_file_reads_up_to_the_damage(tmp_path):
 
 
 def test_stock_mcap_reader_and_foxglove_schemas(tmp_path):
+    """The SDK's schemas: the images are foxglove.RawImage in Protobuf, the project's records JSON with their
+    JSON schema; the stock reader decodes both (``viz.decoder_factories``)."""
     w = hwlog.SessionWriter(tmp_path, fsync=False)
     w.write(hwlog.TOPIC_SESSION, 0.0, {"driver": "x"})
     w.image(hwlog.TOPIC_DEPTH, 0.0, np.ones((2, 3), np.float32), "32FC1")
     w.write(hwlog.TOPIC_CYCLE, 0.0, {"cycle": 0})
     w.close()
     with open(tmp_path / hwlog.SESSION_FILE, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=viz.decoder_factories())
         summary = reader.get_summary()
         assert summary.statistics.message_count == 3
-        seen = {}
-        for schema, channel, message in reader.iter_messages():
-            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
-            seen[channel.topic] = (json.loads(schema.data), json.loads(message.data))
-    schema, msg = seen[hwlog.TOPIC_DEPTH]
-    assert schema["title"] == "foxglove.RawImage"
-    assert set(schema["properties"]) == {"timestamp", "frame_id", "width", "height", "encoding", "step", "data"}
-    assert schema["properties"]["data"]["contentEncoding"] == "base64"
-    assert set(msg) == set(schema["properties"])
-    assert seen[hwlog.TOPIC_CYCLE][0]["title"] == "ariojax.Cycle"
+        seen = {ch.topic: (schema, ch, dec) for schema, ch, _, dec in reader.iter_decoded_messages()}
+    schema, ch, img = seen[hwlog.TOPIC_DEPTH]
+    assert (schema.name, schema.encoding, ch.message_encoding) == ("foxglove.RawImage", "protobuf", "protobuf")
+    assert np.array_equal(hwlog.decode_image(img), np.ones((2, 3), np.float32))
+    schema, ch, cyc = seen[hwlog.TOPIC_CYCLE]
+    assert (schema.name, schema.encoding, ch.message_encoding) == ("ariojax.Cycle", "jsonschema", "json")
+    assert json.loads(schema.data)["title"] == "ariojax.Cycle" and cyc == {"cycle": 0}
 
 
 def test_raw_image_rejects_wrong_channels():
@@ -191,19 +193,22 @@ def test_a_session_killed_with_sigkill_reads_with_the_stock_readers(tmp_path):
             child.wait()
     path = tmp_path / hwlog.SESSION_FILE
     with open(path, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=viz.decoder_factories())
         assert reader.get_summary() is None                      # no summary (the writer never finished) ...
-        seeking = [(ch.topic, json.loads(m.data)) for _, ch, m in reader.iter_messages()]   # ... and no error
+        seeking = [(ch.topic, viz.as_dict(d)) for _, ch, _, d in reader.iter_decoded_messages()]   # ... no error
     with open(path, "rb") as f:
-        streamed = [(ch.topic, json.loads(m.data)) for _, ch, m in NonSeekingReader(f).iter_messages()]
+        streamed = [(ch.topic, viz.as_dict(d)) for _, ch, _, d in
+                    NonSeekingReader(f, decoder_factories=viz.decoder_factories()).iter_decoded_messages()]
     assert seeking == streamed
     cycles = [p["cycle"] for t, p in streamed if t == hwlog.TOPIC_CYCLE]
     assert cycles == list(range(7))                              # ticks 0-6: every one before the kill
     assert [p for t, p in streamed if t == hwlog.TOPIC_SESSION][0]["driver"] == ""
     colors = [p for t, p in streamed if t == hwlog.TOPIC_COLOR]
-    assert len(colors) == 7 and hwlog.decode_image(colors[-1]).shape == (120, 160, 3)
+    assert len(colors) == 7 and (colors[-1]["height"], colors[-1]["width"], colors[-1]["encoding"]) == (120, 160, "bgr8")
     execs = [p for t, p in streamed if t == hwlog.TOPIC_EXEC]
     assert len(execs) == 6 and any(any(e["qdot"]) for e in execs)  # executions at 0, 0.3, ..., 1.5 s
+    assert {t for t, _ in streamed} >= {hwlog.TOPIC_TF, hwlog.TOPIC_CALIBRATION, hwlog.TOPIC_MARKERS,
+                                        hwlog.TOPIC_PLANNER_LOG, hwlog.TOPIC_DEPTH}   # the Foxglove view too
     c = hwlog.read_log(path)
     assert not c.complete and c.error is None and len(c.messages) == len(streamed)
 
@@ -234,5 +239,5 @@ def test_a_failed_commit_leaves_the_file_as_its_last_commit(tmp_path):
         w.write(hwlog.TOPIC_CYCLE, 0.5, {"cycle": 2})
     w.abort()
     with open(tmp_path / hwlog.SESSION_FILE, "rb") as f:
-        got = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages()]
+        got = [d for _, _, _, d in make_reader(f, decoder_factories=viz.decoder_factories()).iter_decoded_messages()]
     assert got == [{"driver": "x"}, {"cycle": 0}]
