@@ -160,6 +160,10 @@ class SessionChannels:
         data = encode_json(payload) if isinstance(payload, dict) else payload
         ch.log(data, log_time=time_ns(t))
 
+    def subscribed(self) -> bool:
+        """Whether every channel has a sink (an MCAP writer, a WebSocket client subscribed to it)."""
+        return all(ch.has_sinks() for ch in self._channels.values())
+
     def close(self) -> None:
         for ch in self._channels.values():
             ch.close()

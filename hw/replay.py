@@ -177,11 +177,12 @@ def loop_config(header: dict):
     return LoopConfig(**c)
 
 
-def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | None = None):
+def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | None = None, live=None):
     """Replay a recorded session through the loop -> (LoopResult, ReplayDriver, Session, replayed cycle records).
 
     perception 'logged' feeds the recorded targets; 'camshift' re-runs the recorded CamShift
     tracker on the recorded colour images (the session must have logged colour every cycle).
+    ``live``: an ``ariojax.viz.LiveServer`` that serves the replayed session (``hw.loop.run_loop``).
     """
     from hw.loop import run_loop
     from hw.perceive import camshift_perception, color_model_from_info, logged_perception
@@ -202,7 +203,7 @@ def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | N
     result = run_loop(driver, params, robot, camera, stage, loop_config(session.header), log_dir=log_dir,
                       p_ext_fn=driver.recorded_p_ext, scenario=session.header.get("scenario"),
                       driver_name="replay", session_extra={"replay_of": str(hwlog.log_path(path))},
-                      on_cycle=lambda k, rec: records.append(rec))
+                      on_cycle=lambda k, rec: records.append(rec), live=live)
     return result, driver, session, records
 
 

@@ -102,6 +102,30 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
                    help="end the session S seconds after the gripper closes (default 3 for sim)")
     p.add_argument("--color-every", type=ca.nonneg_int, default=None, metavar="N",
                    help="log the colour image every N cycles (0 never; default 1 with CamShift, else 0)")
+    add_live_arguments(p)
+
+
+def add_live_arguments(p: argparse.ArgumentParser) -> None:
+    """``--live``, ``--live-host``, ``--live-port`` (``ariojax robot`` and ``ariojax run``)."""
+    p.add_argument("--live", action="store_true",
+                   help="serve the session's channels on Foxglove's WebSocket protocol while it runs "
+                        "(open ws://HOST:PORT in Foxglove; docs/robot.md)")
+    p.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
+                   help="address the --live server binds (default 127.0.0.1: this machine only)")
+    p.add_argument("--live-port", type=ca.port, default=8765, metavar="PORT", help="--live port (default 8765; 0: any "
+                                                                                  "free port)")
+
+
+def start_live(args, json_schemas=None):
+    """The --live server the options ask for (None without --live), its address printed."""
+    if not getattr(args, "live", False):
+        return None
+    from ariojax.viz import LiveServer
+    from hw.log import SCHEMAS
+    server = LiveServer(SCHEMAS if json_schemas is None else json_schemas, host=args.live_host, port=args.live_port)
+    print(f"Foxglove live: {server.url} (in Foxglove: Open connection -> Foxglove WebSocket; layout "
+          "docs/foxglove_layout.json)", flush=True)
+    return server
 
 
 def _pext_server(args, robot):
@@ -143,9 +167,10 @@ def run_robot_command(args: argparse.Namespace) -> int:
             raise ValueError("--perception: a real camera has no ground truth; use camshift")
         if args.realtime is False:
             raise ValueError("--fast: a real camera runs in real time")
-    server = driver = None
+    server = driver = live = None
     try:
         server = _pext_server(args, robot)
+        live = start_live(args)
         if args.driver == "sim":
             from ariojax.sim.scene import build_world
             from hw.mujoco_driver import MujocoDriver
@@ -171,12 +196,14 @@ def run_robot_command(args: argparse.Namespace) -> int:
         owned, driver = driver, None      # run_loop closes it, whatever happens
         result = run_loop(owned, params, robot, camera, perception, cfg, log_dir=args.log, p_ext=p_ext,
                           pext_server=server, scenario=args.scenario, driver_name=args.driver,
-                          session_extra={"seed": args.seed, "realtime": bool(args.realtime)})
+                          session_extra={"seed": args.seed, "realtime": bool(args.realtime)}, live=live)
     finally:
         if driver is not None:            # set up but never handed to the loop
             driver.close()
         if server is not None:
             server.close()
+        if live is not None:
+            live.close()
     print(summary(result))
     return EXIT_CODES.get(result.status, ca.EXIT_ERROR)
 
@@ -198,7 +225,12 @@ def _replay_command(args) -> int:
     if not log_path(args.replay).is_file():
         raise ValueError(f"--replay {args.replay}: no session log there (expected a directory with session.mcap, "
                          "or the file)")
-    result, driver, session, records = replay(args.replay, args.perception or "logged", args.log)
+    live = start_live(args)
+    try:
+        result, driver, session, records = replay(args.replay, args.perception or "logged", args.log, live=live)
+    finally:
+        if live is not None:
+            live.close()
     same = compare_commands(session, records)
     print(summary(result))
     print(f"replay: {same['equal']} of {same['compared']} recorded commands reproduced bit for bit"
