@@ -123,11 +123,20 @@ def cmd_robot(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``ariojax run SCENARIO.toml --out DIR``: one closed-loop episode in the MJX world (ariojax.sim):
-    prints the metrics, writes metrics.json, trajectory.npz, trajectory.png and, with --video,
-    episode.gif (wrist depth | wrist RGB | external view)."""
-    from ariojax.sim.episode import run_episode
-    result = run_episode(args.scenario, args.out, seed=args.seed, params_path=args.params, video=args.video,
-                         width=args.width, height=args.height, horizon_s=args.horizon)
+    prints the metrics, writes metrics.json, trajectory.npz, trajectory.png, episode.mcap (the Foxglove
+    view of every tick) and, with --video, episode.gif (wrist depth | wrist RGB | external view);
+    --live serves the episode on Foxglove's WebSocket protocol."""
+    from ariojax.sim.episode import EPISODE_SCHEMAS, run_episode
+    from hw.session import start_live
+
+    live = start_live(args, EPISODE_SCHEMAS)
+    try:
+        result = run_episode(args.scenario, args.out, seed=args.seed, params_path=args.params, video=args.video,
+                             width=args.width, height=args.height, horizon_s=args.horizon,
+                             frames=not args.no_frames, live=live, live_speed=args.live_speed)
+    finally:
+        if live is not None:
+            live.close()
     print(f"success: {result['metrics']['success']}")
     return 0
 
@@ -142,6 +151,12 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=ca.positive_int, default=None, help="depth image width (default: the scenario's)")
     p.add_argument("--height", type=ca.positive_int, default=None, help="depth image height (default: the scenario's)")
     p.add_argument("--horizon", type=ca.positive_float, default=None, help="episode length, s (default: the scenario's)")
+    p.add_argument("--no-frames", action="store_true",
+                   help="do not record the wrist camera's frames (episode.mcap then has no images)")
+    from hw.session import add_live_arguments
+    add_live_arguments(p)
+    p.add_argument("--live-speed", type=ca.positive_float, default=1.0, metavar="X",
+                   help="--live: play the episode back at X times real time (default 1)")
 
 
 def build_parser() -> argparse.ArgumentParser:

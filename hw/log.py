@@ -266,16 +266,17 @@ class SessionWriter:
     written (crash-safe, module docstring).
 
     ``channels``: a live server's :class:`ariojax.viz.SessionChannels` to log to (the file then records
-    what the WebSocket clients get); default: channels of a context of the writer's own. A failed
+    what the WebSocket clients get; also another set of JSON channels, as ``ariojax run``'s episodes
+    use); default: the session's channels in a context of the writer's own. A failed
     flush puts the file back to its last commit, so it stays readable; the writer is then
     :attr:`broken` and every later call raises. :meth:`abort` closes the file without a summary.
     """
 
     def __init__(self, directory: str | Path, fsync: bool = True, chunk_bytes: int = CHUNK_BYTES,
-                 channels: viz.SessionChannels | None = None):
+                 channels: viz.SessionChannels | None = None, filename: str = SESSION_FILE):
         import foxglove
         from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-        self.path = Path(directory) / SESSION_FILE
+        self.path = Path(directory) / filename
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._own_channels = channels is None
         self.channels = viz.SessionChannels(SCHEMAS) if channels is None else channels

@@ -4,7 +4,17 @@
 or a family file with a ``[family]`` table, sampled once with the seed), validates it, compiles the
 rollout (JAX's persistent compilation cache under ~/.cache/ariojax/jax), runs it, and writes
 ``metrics.json`` (metrics, timings, settings), ``trajectory.npz`` (the recorded ticks),
-``trajectory.png`` (``plot``) and, with ``video``, ``episode.gif`` (``video``).
+``trajectory.png`` (``plot``), ``episode.mcap`` (the Foxglove view of every tick, :func:`publish_episode`)
+and, with ``video``, ``episode.gif`` (``video``). With a live server (``ariojax run --live``) the same
+channels are served on Foxglove's WebSocket protocol as the episode is played back in (scaled) real
+time: the rollout itself is one compiled call, so its ticks are published once it returns.
+
+The episode channels are ``ariojax.viz``'s Foxglove topics (the wrist camera's measured depth and RGB
+when frames are recorded, calibration, ``/tf`` from the recorded joints, the simulator's bodies, the
+target's pose (its body, world frame), the markers of C and V_att, V_rep, V_p, the mode log) and two
+JSON channels: ``/ariojax/episode`` (once: scenario, seed, resolution, parameters) and ``/ariojax/tick``
+(every tick: mode and escape action, V_att, V_rep, V_p, d_min, found, the gripper command, attached,
+and the joint-rate command where the trajectory records one).
 """
 
 from __future__ import annotations
@@ -20,6 +30,12 @@ import numpy as np
 from ariojax.params import read_toml
 
 CACHE_DIR = Path.home() / ".cache" / "ariojax" / "jax"
+
+
+def episode_live_server(host: str = "127.0.0.1", port: int = 8765):
+    """A Foxglove WebSocket server with the episode channels (``ariojax run --live``)."""
+    from ariojax.viz import LiveServer
+    return LiveServer(EPISODE_SCHEMAS, host=host, port=port)
 
 
 def enable_compilation_cache(path: Path = CACHE_DIR) -> Path:
@@ -66,6 +82,110 @@ def load_any_scenario(path: str | Path, robot, seed: int = 0, width: int | None 
     return dataclasses.replace(sc, config=cfg, width=width or sc.width, height=height or sc.height)
 
 
+_VEC = {"type": "array", "items": {"type": ["number", "null"]}}
+TOPIC_EPISODE = "/ariojax/episode"
+TOPIC_TICK = "/ariojax/tick"
+EPISODE_FILE = "episode.mcap"
+EPISODE_SCHEMAS = {
+    TOPIC_EPISODE: {"title": "ariojax.Episode", "description": "One MJX episode: scenario, seed, settings",
+                    "type": "object", "properties": {
+                        "scenario": {"type": "string"}, "seed": {"type": "integer"},
+                        "resolution": {"type": "string"}, "horizon_s": {"type": "number"},
+                        "params_toml": {"type": "string"}, "frames": {"type": "boolean"}}},
+    TOPIC_TICK: {"title": "ariojax.Tick", "description": "One planner tick of an MJX episode", "type": "object",
+                 "properties": {
+                     "t": {"type": "number"}, "mode": {"type": "integer"}, "mode_name": {"type": "string"},
+                     "escape_action": {"type": "integer"}, "escape_action_name": {"type": "string"},
+                     "v_att": _VEC, "v_rep": _VEC, "v_p": _VEC, "d_min": {"type": ["number", "null"]},
+                     "found": {"type": "boolean"}, "attached": {"type": "boolean"}, "base": _VEC,
+                     "p_grip": _VEC, "p_target": _VEC, "command": {"type": "object", "description":
+                                                                   "gripper close, V_p; qdot/wheels if recorded"}}},
+}
+
+
+def publish_episode(channels, traj, world, scene, robot, camera, params, header: dict, speed: float | None = None,
+                    sleep=time.sleep, clock=time.monotonic) -> int:
+    """Log every recorded tick of ``traj`` (host arrays) on ``channels`` (``viz.SessionChannels`` with
+    EPISODE_SCHEMAS): the header, then per tick the messages of the module docstring; ``speed``: play
+    back at ``speed`` x real time (None: as fast as possible). Returns the number of ticks."""
+    import mujoco
+
+    from ariojax import viz
+    from ariojax.sim.scene import compile_scene
+
+    tr = {k: np.asarray(v) for k, v in vars(traj).items()}
+    n = int(tr["t"].shape[0])
+    frames = tr["depth"].ndim == 3 and tr["depth"].shape[1] > 0
+    idx = world.index
+    qs = tr["qpos"][:, idx.chain_qpos]
+    xy = tr["qpos"][:, idx.base_xy_qpos]
+    links = viz.link_frames(qs, robot)
+    model = compile_scene(world, scene)
+    data = mujoco.MjData(model)
+    channels.log(TOPIC_EPISODE, 0.0, dict(header, frames=bool(frames)))
+    last, t_wall0 = None, clock()
+    for i in range(n):
+        t = float(tr["t"][i])
+        if speed is not None:
+            ahead = t_wall0 + t / speed - clock()
+            if ahead > 0:
+                sleep(ahead)
+        data.qpos[:] = tr["qpos"][i]
+        data.mocap_pos[:] = tr["mocap_pos"][i]
+        data.mocap_quat[:] = tr["mocap_quat"][i]
+        mujoco.mj_kinematics(model, data)
+        objects = viz.scene_objects(model, data, world)
+        frame = (links[0][i], links[1][i])
+        mode, act = int(tr["mode"][i]), int(tr["escape_action"][i])
+        command = {"gripper": bool(tr["close"][i]), "v_p": tr["v_p"][i]}
+        for name in ("qdot", "wheels"):   # joint-level commands, where the trajectory records them
+            if name in tr:
+                command[name] = tr[name][i]
+        channels.log(TOPIC_TICK, t, {
+            "t": t, "mode": mode, "escape_action": act, **viz.mode_names(mode, act), "v_att": tr["v_att"][i],
+            "v_rep": tr["v_rep"][i], "v_p": tr["v_p"][i], "d_min": tr["d_min"][i], "found": bool(tr["found"][i]),
+            "attached": bool(tr["attached"][i]), "base": tr["base"][i], "p_grip": tr["p_grip"][i],
+            "p_target": tr["p_target"][i], "command": command})
+        if frames:
+            channels.log(viz.TOPIC_DEPTH, t, viz.raw_image(tr["depth"][i], "32FC1", t))
+            channels.log(viz.TOPIC_COLOR, t, viz.raw_image(tr["rgb"][i], "rgb8", t))
+        channels.log(viz.TOPIC_CALIBRATION, t, viz.calibration(camera, t))
+        channels.log(viz.TOPIC_COLOR_CALIBRATION, t, viz.calibration(camera, t, color=True))
+        channels.log(viz.TOPIC_TF, t, viz.frame_transforms(t, xy[i], qs[i], robot, frame))
+        target = next((o for o in objects if o.name == "target"), None)
+        if target is not None:
+            channels.log(viz.TOPIC_TARGET, t, viz.pose_in_frame(t, viz.FRAME_WORLD, target.pos, target.rot))
+        channels.log(viz.TOPIC_MARKERS, t, viz.planner_markers(t, params, np.asarray(robot.e_cam), frame[0][6],
+                                                               tr["v_att"][i], tr["v_rep"][i], tr["v_p"][i]))
+        channels.log(viz.TOPIC_SCENE, t, viz.scene_update(t, objects))
+        if (mode, act) != last:
+            channels.log(viz.TOPIC_PLANNER_LOG, t, viz.mode_log(t, mode, act))
+            last = (mode, act)
+    return n
+
+
+def write_episode_log(out: Path, traj, world, scene, robot, camera, params, header: dict, live=None,
+                      speed: float | None = None) -> Path:
+    """``out/episode.mcap`` of an episode (:func:`publish_episode`), through the crash-safe session writer
+    of ``hw.log``; with ``live`` (an ``ariojax.viz.LiveServer`` of EPISODE_SCHEMAS) its clients get the same
+    messages, played back at ``speed`` x real time."""
+    from ariojax import viz
+    from hw.log import SessionWriter
+
+    channels = viz.SessionChannels(EPISODE_SCHEMAS) if live is None else live.channels
+    writer = SessionWriter(out, fsync=False, channels=channels, filename=EPISODE_FILE)
+    try:
+        publish_episode(channels, traj, world, scene, robot, camera, params, header, speed=speed)
+    except BaseException:
+        writer.abort()
+        raise
+    finally:
+        if live is None:
+            channels.close()
+    writer.close()
+    return writer.path
+
+
 def metrics_table(metrics: dict) -> str:
     """A short two-column text table of the metrics."""
     keys = ["success", "t_grasp", "ever_attached", "gripper_contact", "robot_contact", "table_contact",
@@ -81,8 +201,13 @@ def metrics_table(metrics: dict) -> str:
 
 def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = None,
                 params_path: str | Path | None = None, video: bool = False, width: int | None = None,
-                height: int | None = None, horizon_s: float | None = None, log=print) -> dict:
-    """Run one episode and write its outputs (module docstring); returns the metrics.json dict."""
+                height: int | None = None, horizon_s: float | None = None, log=print, frames: bool = True,
+                live=None, live_speed: float | None = 1.0) -> dict:
+    """Run one episode and write its outputs (module docstring); returns the metrics.json dict.
+
+    ``frames``: record the wrist camera's frames (the MCAP's images; always with ``video``); ``live``: an
+    ``ariojax.viz.LiveServer`` with EPISODE_SCHEMAS (:func:`episode_live_server`) that serves the
+    episode at ``live_speed`` x real time (None: at once)."""
     import dataclasses
 
     from ariojax.params import load_params, params_to_toml
@@ -100,7 +225,7 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     sc = load_any_scenario(scenario_path, robot, 0 if seed is None else seed, width, height, horizon_s)
     seed = sc.seed if seed is None else seed
     params = load_params(params_path, base=sc.params)
-    config = dataclasses.replace(sc.config, record_frames=bool(video), dt_plan=float(params.dt_plan))
+    config = dataclasses.replace(sc.config, record_frames=bool(video or frames), dt_plan=float(params.dt_plan))
     t0 = time.perf_counter()
     world = build_world(sc.spec)
     validate_scenes(world, sc.scene)
@@ -130,9 +255,16 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     np.savez_compressed(out / "trajectory.npz", **tr)
     plot.plot_trajectory(traj, out / "trajectory.png", title=f"{Path(scenario_path).name} (seed {seed}): "
                          f"{'success' if metrics['success'] else 'no grasp'}")
+    host_traj = jax.tree.map(lambda x: np.asarray(jax.device_get(x)), traj)
+    header = {"scenario": str(scenario_path), "seed": int(seed), "resolution": f"{sc.width}x{sc.height}",
+              "horizon_s": float(config.horizon_s), "params_toml": result["params_toml"]}
+    if live is not None:
+        log(f"live: playing the episode back on {live.url}")
+    write_episode_log(out, host_traj, world, sc.scene, robot, camera, params, header, live=live,
+                      speed=live_speed if live is not None else None)
     if video:
         from ariojax.sim.video import episode_video
         episode_video(traj, compile_scene(world, sc.scene), out / "episode.gif", fps=1.0 / config.dt_plan,
                       d_max=float(sc.scene.sensor.d_max))
-    log(f"wrote {out}/metrics.json, trajectory.npz, trajectory.png" + (", episode.gif" if video else ""))
+    log(f"wrote {out}/metrics.json, trajectory.npz, trajectory.png, {EPISODE_FILE}" + (", episode.gif" if video else ""))
     return result

@@ -8,16 +8,10 @@ advertised channel, each message decoded with its advertised schema; the log, re
 the simulator put them.
 """
 
-import base64
-import json
-import threading
-import time
-
 import numpy as np
 import pytest
+from foxglove_client import FoxgloveClient, wait_received, wait_subscribed
 from mcap.reader import make_reader
-from mcap.records import Schema
-from mcap_protobuf.decoder import DecoderFactory
 
 from ariojax import viz
 from ariojax.kinematics import forward_kinematics
@@ -26,55 +20,6 @@ from hw import log as hwlog
 from hw.loop import LoopConfig, run_loop
 from hw.mujoco_driver import MujocoDriver
 from hw.perceive import ground_truth_perception
-
-
-class FoxgloveClient(threading.Thread):
-    """A Foxglove WebSocket client (websockets' sync client): reads the advertised channels, subscribes to
-    every one, then collects (topic, log_time, decoded message) until stopped."""
-
-    def __init__(self, url: str, topics: set[str]):
-        super().__init__(daemon=True)
-        self.url, self.topics = url, topics
-        self.channels: dict[int, dict] = {}
-        self.received: list[tuple[str, int, object]] = []
-        self.subprotocol = None
-        self.subscribed = threading.Event()
-        self.stop = threading.Event()
-        self.error: BaseException | None = None
-
-    def _decoder(self, ch: dict):
-        if ch["encoding"] == "json":
-            return json.loads
-        schema = Schema(id=ch["id"], name=ch["schemaName"], encoding=ch["schemaEncoding"],
-                        data=base64.b64decode(ch["schema"]))
-        return DecoderFactory().decoder_for(ch["encoding"], schema)
-
-    def run(self):
-        from websockets.sync.client import connect
-        try:
-            with connect(self.url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10) as ws:
-                self.subprotocol = ws.subprotocol
-                deadline = time.monotonic() + 20
-                while {c["topic"] for c in self.channels.values()} != self.topics and time.monotonic() < deadline:
-                    msg = json.loads(ws.recv(timeout=20))
-                    if msg["op"] == "advertise":
-                        self.channels.update({c["id"]: c for c in msg["channels"]})
-                decoders = {cid: self._decoder(c) for cid, c in self.channels.items()}
-                ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                    {"id": cid, "channelId": cid} for cid in self.channels]}))
-                self.subscribed.set()
-                while not self.stop.is_set():
-                    try:
-                        data = ws.recv(timeout=0.1)
-                    except TimeoutError:
-                        continue
-                    if isinstance(data, bytes) and data[0] == 1:     # message data: op, subscription, log time
-                        sub = int.from_bytes(data[1:5], "little")
-                        log_time = int.from_bytes(data[5:13], "little")
-                        self.received.append((self.channels[sub]["topic"], log_time, decoders[sub](data[13:])))
-        except BaseException as e:  # noqa: BLE001 - reported by the test
-            self.error = e
-            self.subscribed.set()
 
 
 @pytest.fixture(scope="module")
@@ -87,20 +32,14 @@ def session(static_world, static_scenario, robot, camera, tmp_path_factory):
         client = FoxgloveClient(live.url, set(live.channels.topics))
         client.start()
         assert client.subscribed.wait(30) and client.error is None, client.error
-        deadline = time.monotonic() + 10
-        while not live.channels.subscribed() and time.monotonic() < deadline:   # the server has the subscriptions
-            time.sleep(0.02)
+        assert wait_subscribed(live.channels)
         records = []
         drv = MujocoDriver(static_world, static_scenario.scene, camera)
         res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(),
                        LoopConfig(duration=1.0, color_every=1), log_dir=out, driver_name="sim", live=live,
                        on_cycle=lambda k, rec: records.append(rec))
         assert res.status == "done" and res.planned == 5, res.reason
-        deadline = time.monotonic() + 10
-        while {t for t, _, _ in client.received} != client.topics and time.monotonic() < deadline:
-            time.sleep(0.05)
-        client.stop.set()
-        client.join(10)
+        wait_received(client)
     finally:
         live.close()
     return client, out / hwlog.SESSION_FILE, records

@@ -11,6 +11,7 @@ import pytest
 from PIL import Image
 
 from ariojax.cli import main
+from hw.log import read_log
 from ariojax.sim.rollout import Trajectory
 from ariojax.sim.scene import build_world, compile_scene, make_body, make_scene
 from ariojax.sim.video import compose, depth_to_rgb, episode_video, external_frames
@@ -51,7 +52,8 @@ def test_run_writes_metrics_plot_and_trajectory(tmp_path, capsys):
     path.write_text(SCENARIO)
     params = tmp_path / "p.toml"
     params.write_text("[planner]\ngamma = 5.0\n")
-    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--seed", "3", "--params", str(params)]) == 0
+    assert main(["run", str(path), "--out", str(tmp_path / "out"), "--seed", "3", "--params", str(params),
+                 "--no-frames"]) == 0   # (without frames: the session fixture's program, already compiled)
     out = capsys.readouterr().out
     assert "success" in out and "min_clearance" in out and "compile" in out
     res = json.loads((tmp_path / "out" / "metrics.json").read_text())
@@ -62,6 +64,11 @@ def test_run_writes_metrics_plot_and_trajectory(tmp_path, capsys):
     assert tr["t"].shape == (int(round(HORIZON_S / 0.25)),) and tr["p_grip"].shape[1] == 3
     img = Image.open(tmp_path / "out" / "trajectory.png")
     assert img.size[0] > 600 and img.size[1] > 400
+    log = read_log(tmp_path / "out" / "episode.mcap")               # the Foxglove view, without images
+    assert log.complete and log.error is None
+    ticks = [m.payload for m in log.topic("/ariojax/tick")]
+    assert [t["t"] for t in ticks] == tr["t"].tolist() and not log.topic("/camera/depth")
+    assert len(log.topic("/tf")) == len(ticks) and log.topic("/sim/scene") and log.topic("/planner/markers")
 
 
 def test_run_reports_bad_input_as_an_error(tmp_path, capsys):
