@@ -17,8 +17,6 @@ from ariojax.sim.episode import EPISODE_FILE, EPISODE_SCHEMAS, TOPIC_TICK, episo
 from ariojax.sim.rollout import Trajectory
 from ariojax.sim.scene import make_body, make_scene
 
-from conftest import SPEC
-
 
 def _trajectory(world, n=4, h=12, w=16):
     """n ticks: the robot's keyframe pose with the base driving forward, the target on the table, one
@@ -48,7 +46,7 @@ def _trajectory(world, n=4, h=12, w=16):
 
 def test_episode_log_and_live_server_carry_every_channel(sim_world, tmp_path):
     world = sim_world
-    scene = make_scene(SPEC, world.robot, target=make_body("capsule", [0.03, 0.05], rgba=(0.9, 0.1, 0.1, 1),
+    scene = make_scene(world.spec, world.robot, target=make_body("capsule", [0.03, 0.05], rgba=(0.9, 0.1, 0.1, 1),
                                                           pos=(0.65, 0.0, 0.78)),
                        table=make_body("box", [0.25, 0.4, 0.35], pos=(0.75, 0, 0.35)),
                        obstacles=[make_body("box", [0.03, 0.03, 0.03], pos=(0.5, 0.2, 0.9)),
@@ -106,13 +104,11 @@ def test_run_live_serves_the_episode(tmp_path, capsys):
     import threading
 
     from ariojax.cli import main
-    from test_cli_run import SCENARIO
 
-    path = tmp_path / "scene.toml"
-    path.write_text(SCENARIO)
     rc = {}
     th = threading.Thread(target=lambda: rc.setdefault("rc", main(
-        ["run", str(path), "--out", str(tmp_path / "out"), "--live", "--live-port", "0", "--live-speed", "20"])))
+        ["run", "static_target_family", "--out", str(tmp_path / "out"), "--width", "40", "--height", "30",
+         "--horizon", "2.5", "--live", "--live-port", "0", "--live-speed", "20"])))
     th.start()
     th.join(900)
     assert rc["rc"] == 0
