@@ -89,6 +89,8 @@ class PlannerParams:
     c_ax: float = leaf(0.08, 0.01, 1.0, "semi-axis of ellipsoid C along camera x, m")
     c_ay: float = leaf(0.08, 0.01, 1.0, "semi-axis of ellipsoid C along camera y, m")
     c_az: float = leaf(0.20, 0.01, 2.0, "semi-axis of ellipsoid C along camera z, m")
+    mask_always: float = leaf(0.0, 0.0, 1.0, "repulsion leaves out the target's mask: 0 only when the target is "
+                              "found (the paper), 1 whenever there is a mask (a missed detection is not an obstacle)")
     rep_closest_q: float = leaf(0.0, 0.0, 1.0, "eq (6)'s closest point: 0 Euclidean (|o - e|), 1 C-normalised "
                                 "(smallest sum(((o - e)_i / a_i)^2))")
     rep_hold: float = leaf(0.0, 0.0, 1.0, "share of V_att's part toward an obstacle that the repulsion cancels "
@@ -154,6 +156,8 @@ class PlannerParams:
     workspace_radius: float = leaf(0.55, 0.1, 2.0, "arm workspace radius on the xy-plane, m")
     k_base: float = leaf(1.0, 0.0, 20.0, "base speed per metre beyond the workspace, 1/s")
     # control
+    yaw_weight: float = leaf(1.0, 0.01, 1.0, "weight of the gripper's yaw rate (about B0's z) in eq (11)'s task "
+                             "(1: the paper's J^+ V_p)")
     dls_lambda: float = leaf(0.05, 0.0, 1.0, "maximum damping of damped least squares")
     dls_w0: float = leaf(0.005, 1e-8, 1.0, "manipulability below which damping starts")
     # static loop bounds

@@ -21,8 +21,10 @@ from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import AttractiveState, TargetObs
 
 _STALE_FACTOR = 4.0     # memory older than this many planner periods is not differenced
-TV_MARGIN = 0.01        # the kept T_v is updated only while the target is this far beyond d_min, m
-TV_BLEND = 0.7          # low-pass weight of a new T_v in the kept estimate
+TV_MARGIN = 0.05        # the kept T_v is updated only while the target is this far beyond d_min, m
+TV_BLEND = 0.7          # low-pass weight of a new rotational T_v in the kept estimate
+TV_ALPHA = 0.5          # alpha-beta filter of the kept target position: position gain
+TV_BETA = 0.2           # and velocity gain
 TV_HOLD_S = 2.0         # the kept T_v is dropped (zero) this long after its last update, s
 
 
@@ -90,8 +92,12 @@ def target_velocity(s_att, e_r, t, state: AttractiveState, params: PlannerParams
 
 
 def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: AttractiveState,
-                      params: PlannerParams, camera: CameraParams):
-    """Eq (3): S_attf = S_att + alpha T_v, V_attf = clip(S_attf / dt_plan) -> (v_attf (6,), s_attf (6,), state)."""
+                      params: PlannerParams, camera: CameraParams, base_shift=None):
+    """Eq (3): S_attf = S_att + alpha T_v, V_attf = clip(S_attf / dt_plan) -> (v_attf (6,), s_attf (6,), state).
+
+    The new state also carries the kept target velocity ``t_v`` (6,) the decision follows (``kept_velocity``);
+    ``base_shift`` (3,): the base's commanded motion in B0 since the last step (the kept position follows it).
+    """
     found = _target_found(target)
     e_r = jnp.asarray(e_r, jnp.float32)
     t = jnp.asarray(t, jnp.float32)
@@ -100,16 +106,42 @@ def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: Attracti
     s_attf = jnp.where(found, s_att + params.alpha * t_v, 0.0)
     v = s_attf / jnp.where(params.dt_plan > 0, params.dt_plan, 1.0)
     v_attf = jnp.concatenate([_clip_norm(v[:3], params.v_max), _clip_norm(v[3:], params.omega_max)])
-    dt = t - state.t
-    # the kept estimate: updated from steps that see the target clear of the camera's blind zone (near it
-    # the visible part of the target shrinks and its measured centre moves), low-passed, bounded
-    usable = (jnp.asarray(state.valid, bool) & found & (dt > 0) & (dt <= _STALE_FACTOR * params.dt_plan)
-              & (jnp.asarray(target.d, jnp.float32) >= camera.d_min + TV_MARGIN))
-    kept = jnp.asarray(state.t_v, jnp.float32)
-    blended = kept + TV_BLEND * (t_v - kept)
-    blended = jnp.concatenate([_clip_norm(blended[:3], params.v_max), _clip_norm(blended[3:], params.omega_max)])
-    fresh = t - jnp.asarray(state.t_v_t, jnp.float32) <= TV_HOLD_S
-    new_state = AttractiveState(s_att=s_att, e_r=e_r, t=t, valid=found,
-                                t_v=jnp.where(usable, blended, jnp.where(fresh, kept, 0.0)),
-                                t_v_t=jnp.where(usable, t, jnp.asarray(state.t_v_t, jnp.float32)))
+    shift = jnp.zeros(3, jnp.float32) if base_shift is None else jnp.asarray(base_shift, jnp.float32)
+    x_f, t_v_kept, t_m, f_on = kept_velocity(target, e_r[:3] + s_att[:3], t_v, t, state, shift, params, camera)
+    new_state = AttractiveState(s_att=s_att, e_r=e_r, t=t, valid=found, t_v=t_v_kept, t_v_t=t_m, x_f=x_f,
+                                f_on=f_on)
     return v_attf, s_attf, new_state
+
+
+def kept_velocity(target: TargetObs, z, t_v, t, state: AttractiveState, shift, params: PlannerParams,
+                  camera: CameraParams):
+    """The target velocity kept between steps -> (x_f (3,), t_v (6,), t_v_t (), f_on () bool).
+
+    A measurement is a step that sees the target whole across (no mask pixel on the left or right border)
+    and clear of the camera's blind zone (depth >= d_min + TV_MARGIN): nearer, or cut by a border, the
+    visible part of the target changes and its measured centre moves. The translation comes from an
+    alpha-beta filter of the target's position z (3,) in B0 (gains TV_ALPHA, TV_BETA; the position follows
+    the base's commanded motion ``shift``); it restarts at rest after TV_HOLD_S without a measurement. The
+    rotation part is eq (2)'s, low-passed (TV_BLEND). Both are bounded by v_max and omega_max.
+    """
+    found = _target_found(target)
+    mask = jnp.asarray(target.mask, bool)
+    inside = ~(jnp.any(mask[:, 0]) | jnp.any(mask[:, -1]))
+    measured = found & (jnp.asarray(target.d, jnp.float32) >= camera.d_min + TV_MARGIN) & inside
+    t_last = jnp.asarray(state.t_v_t, jnp.float32)
+    gap = t - t_last
+    fresh = jnp.asarray(state.f_on, bool) & (gap > 0) & (gap <= TV_HOLD_S)
+    x_prev = jnp.asarray(state.x_f, jnp.float32) - shift
+    v_prev = jnp.asarray(state.t_v, jnp.float32)
+    gap_safe = jnp.where(gap > 0, gap, 1.0)
+    pred = x_prev + v_prev[:3] * gap_safe
+    r = jnp.asarray(z, jnp.float32) - pred
+    x_upd = jnp.where(fresh, pred + TV_ALPHA * r, z)
+    v_upd = jnp.where(fresh, v_prev[:3] + TV_BETA * r / gap_safe, 0.0)
+    rot = v_prev[3:] + TV_BLEND * (t_v[3:] - v_prev[3:])
+    stale = ~(jnp.asarray(state.f_on, bool) & (gap <= TV_HOLD_S))
+    x_f = jnp.where(measured, x_upd, x_prev)
+    v_t = jnp.where(measured, v_upd, jnp.where(stale, 0.0, v_prev[:3]))
+    v_r = jnp.where(measured, rot, jnp.where(stale, 0.0, v_prev[3:]))
+    t_v_out = jnp.concatenate([_clip_norm(v_t, params.v_max), _clip_norm(v_r, params.omega_max)])
+    return x_f, t_v_out, jnp.where(measured, t, t_last), measured | ~stale

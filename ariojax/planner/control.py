@@ -65,9 +65,20 @@ def clip_to_range(qdot, q, robot: RobotParams, dt_exec) -> jnp.ndarray:
     return jnp.clip(qdot, lo, hi)
 
 
+def task_weights(params: PlannerParams) -> jnp.ndarray:
+    """Row weights (6,) of eq (11)'s task [v; omega] in B0: ones but yaw_weight on omega_z. A gripper yaw
+    (about the vertical) that the base yaw and the shoulder yaw, 0.1 m apart, can only make by turning
+    against each other is then traded for smaller joint rates."""
+    return jnp.concatenate([jnp.ones(5, jnp.float32), jnp.reshape(jnp.asarray(params.yaw_weight, jnp.float32), (1,))])
+
+
 def joint_rates(jac, v_p, q, robot: RobotParams, params: PlannerParams) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """Eq (11) then speed scaling then range clip: (6, 6), (6,), (6,) -> (qdot (6,), manipulability ())."""
-    qdot, w = dls_solve(jac, v_p, params)
+    """Eq (11) then speed scaling then range clip: (6, 6), (6,), (6,) -> (qdot (6,), manipulability ()).
+
+    Eq (11) is solved on the weighted task: rows of J and V_p scaled by ``task_weights`` (all ones: J^+ V_p)."""
+    wt = task_weights(params)
+    qdot, _ = dls_solve(jac * wt[:, None], v_p * wt, params)
+    w = manipulability(jac)
     qdot = scale_to_limits(qdot, robot.qdot_max)
     return clip_to_range(qdot, q, robot, params.dt_exec), w
 

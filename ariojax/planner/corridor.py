@@ -98,10 +98,12 @@ def support_mask(depth, z_s, found, r_wrist, p_cam, camera: CameraParams, stride
     return jnp.asarray(found, bool) & _valid(d, camera) & (z <= z_s + SUPPORT_TOL)
 
 
-def _frame(target: TargetObs, e_cam, camera: CameraParams):
-    """(e (3,), length (), u, x_g, y_g (3,) each): the corridor's axes (module docstring)."""
+def _frame(target: TargetObs, e_cam, camera: CameraParams, goal=None):
+    """(e (3,), length (), u, x_g, y_g (3,) each): the corridor's axes (module docstring); ``goal`` (3,)
+    camera frame replaces the target's centre as the corridor's end when given."""
     e = jnp.asarray(e_cam, jnp.float32)
-    w = target_centre(target, camera) - e
+    end = target_centre(target, camera) if goal is None else jnp.asarray(goal, jnp.float32)
+    w = end - e
     length = jnp.sqrt(jnp.maximum(jnp.sum(w * w), 1e-12))
     u = w / length
     x_c = jnp.array([1.0, 0.0, 0.0], jnp.float32)
@@ -111,11 +113,11 @@ def _frame(target: TargetObs, e_cam, camera: CameraParams):
 
 
 def points_in_corridor(points, ok, target: TargetObs, e_cam, params: PlannerParams, camera: CameraParams,
-                       back: float = PALM_BACK) -> jnp.ndarray:
+                       back: float = PALM_BACK, goal=None) -> jnp.ndarray:
     """(K,) bool: 3-D points (K, 3) in the camera frame (``ok`` (K,)) that the gripper sweeps on its way to
     the target: in the corridor (module docstring) of E, or of E moved back along the optical axis by
     up to ``back`` (the palm and wrist behind E, sampled at 0, back / 2 and back)."""
-    e, length, u, x_g, y_g = _frame(target, e_cam, camera)
+    e, length, u, x_g, y_g = _frame(target, e_cam, camera, goal)
     hit = jnp.zeros(points.shape[0], bool)
     for b in (0.0, 0.5 * back, back):
         r = jnp.asarray(points, jnp.float32) + jnp.array([0.0, 0.0, b], jnp.float32) - e
@@ -125,16 +127,18 @@ def points_in_corridor(points, ok, target: TargetObs, e_cam, params: PlannerPara
     return hit & jnp.asarray(ok, bool) & jnp.asarray(target.found, bool)
 
 
-def corridor_area(depth, target: TargetObs, e_cam, support, params: PlannerParams, camera: CameraParams):
+def corridor_area(depth, target: TargetObs, e_cam, support, params: PlannerParams, camera: CameraParams,
+                  goal=None):
     """(blocked area () m^2, nearest blocking depth () m or d_max when none): the corridor from E to T.
 
-    ``support`` (H', W') bool on the subsampled grid of ``corridor_stride`` (``support_mask``).
+    ``support`` (H', W') bool on the subsampled grid of ``corridor_stride`` (``support_mask``); ``goal``
+    (3,) camera frame: the corridor's end instead of the target's centre (the grasp point).
     """
     s = corridor_stride(camera)
     k_u, k_v = _coefficients(camera, s)
     d = jnp.asarray(depth, jnp.float32)[::s, ::s]
     mask = jnp.asarray(target.mask, bool)[::s, ::s]
-    e, length, u, x_g, y_g = _frame(target, e_cam, camera)
+    e, length, u, x_g, y_g = _frame(target, e_cam, camera, goal)
     obstacle = _valid(d, camera) & ~mask & ~support & jnp.asarray(target.found, bool)
     rx = d * k_u[None, :] - e[0]
     ry = d * k_v[:, None] - e[1]

@@ -469,7 +469,7 @@ def _no_escape() -> EscapeResult:
 
 def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width,
            params: PlannerParams, camera: CameraParams, depth_margin: float = DEPTH_MARGIN,
-           p_cam=None, support=None, mem_points=None, mem_ok=None) -> EscapeResult:
+           p_cam=None, support=None, mem_points=None, mem_ok=None, goal=None) -> EscapeResult:
     """Sec. III-C / Table I: local-minimum test, then (lax.cond) gap analysis and eqs (7), (8).
 
     lm_test = 0 (the paper): V_repf near -z and opposing V_attf with lm_min_px pixels of C in front of
@@ -477,7 +477,8 @@ def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper
     lm_min_area, support pixels excluded; ``p_cam`` (3,) the camera position in B0 is needed for the
     support's heights; ``support`` (z_s, found) when already computed by ``corridor.support_height``;
     ``mem_points`` (K, 3) camera frame and ``mem_ok`` (K,): remembered obstacle points that block the
-    corridor too, ``corridor.points_in_corridor``); the gap analysis then excludes the support too and
+    corridor too, ``corridor.points_in_corridor``; ``goal`` (3,) camera frame: the corridor's end, e.g.
+    the grasp point, instead of the target's centre); the gap analysis then excludes the support too and
     takes the gap the target is seen through.
     """
     depth = jnp.asarray(depth, jnp.float32)
@@ -488,10 +489,10 @@ def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper
     s_found = s_found & corridor_on
     stride = corridor_stride(camera)
     support_sub = support_mask(depth, z_s, s_found, r_wrist, p_cam, camera, stride)
-    area, z_block = corridor_area(depth, target, e_cam, support_sub, params, camera)
+    area, z_block = corridor_area(depth, target, e_cam, support_sub, params, camera, goal)
     blocked = corridor_on & jnp.asarray(target.found, bool) & (area >= params.lm_min_area)
     if mem_points is not None:
-        hit = points_in_corridor(mem_points, mem_ok, target, e_cam, params, camera)
+        hit = points_in_corridor(mem_points, mem_ok, target, e_cam, params, camera, goal=goal)
         z_block = jnp.minimum(z_block, jnp.min(jnp.where(hit, jnp.maximum(mem_points[:, 2], 0.0), camera.d_max)))
         blocked = blocked | (corridor_on & jnp.any(hit))
 

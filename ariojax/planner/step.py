@@ -31,7 +31,7 @@ from ariojax.planner.control import joint_rates, wheel_speeds
 from ariojax.planner.decision import decide
 from ariojax.planner.escape import escape
 from ariojax.camera import valid_depth_mask
-from ariojax.planner.corridor import support_height
+from ariojax.planner.corridor import support_height, target_centre as corridor_target
 from ariojax.planner.memory import empty_memory, hidden as memory_hidden, to_camera as memory_to_camera
 from ariojax.planner.memory import update as update_memory
 from ariojax.planner.repulsive import Terms, combine, finish, link_repulsion, pivot, point_terms, repulsive_terms
@@ -108,6 +108,20 @@ def _finite_tree(tree):
     return jax.tree.unflatten(treedef, out), bad
 
 
+TV_DEADBAND = 0.015  # m/s: a smaller estimated target speed is taken as a target at rest
+
+
+def target_motion(t_v, on_support, params: PlannerParams) -> jnp.ndarray:
+    """The target velocity the decision follows (6,): T_v's translation, in the support's plane when a
+    support surface was found under the target (lm_test = 1: something resting on a table slides on it),
+    zero below TV_DEADBAND."""
+    t_v = jnp.asarray(t_v, jnp.float32)
+    flat = jnp.asarray(on_support, bool) & (params.lm_test > 0.5)
+    v = jnp.where(flat, t_v[:3] * jnp.array([1.0, 1.0, 0.0], jnp.float32), t_v[:3])
+    slow = jnp.sum(v * v) < TV_DEADBAND ** 2
+    return jnp.concatenate([jnp.where(slow & (params.lm_test > 0.5), 0.0, v), t_v[3:]])
+
+
 def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robot: RobotParams,
               camera: CameraParams | None = None) -> tuple[PlannerState, Command, StepInfo]:
     """One planner step: (state, obs) -> (new state, Command, StepInfo); see the module docstring."""
@@ -122,21 +136,22 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     e_r = jnp.concatenate([kin.p_grip, so3_log(kin.r_grip)])
     jac = jacobian(q, robot)
 
-    v_attf, s_attf, att = attractive_vector(target, robot.e_cam, r_wrist, e_r, t, state.att, params, camera)
+    shift = jnp.concatenate([state.v_base_prev * params.dt_plan, jnp.zeros(1, jnp.float32)])
+    v_attf, s_attf, att = attractive_vector(target, robot.e_cam, r_wrist, e_r, t, state.att, params, camera, shift)
     # the support surface (lm_test = 1) and the obstacle memory (mem_on = 1): the memory takes this frame
     # unless the target is held (the camera is blocked then: the memory is all the planner has)
     live = state.mode != Mode.GRASPED
     support = support_height(obs.depth, target, r_wrist, kin.p_cam, camera)
     z_sup = jnp.where(support[1] & (params.lm_test > 0.5), support[0], -jnp.inf)
-    obstacle = valid_depth_mask(obs.depth, camera) & ~(jnp.asarray(target.mask, bool) & target.found)
-    shift = jnp.concatenate([state.v_base_prev * params.dt_plan, jnp.zeros(1, jnp.float32)])
+    obstacle = valid_depth_mask(obs.depth, camera) & ~jnp.asarray(target.mask, bool)   # (a mask even unconfirmed)
     mem = update_memory(state.mem, obs.depth, obstacle, z_sup, r_wrist, kin.p_cam, t, live, shift, params, camera)
     mem_cam = memory_to_camera(mem, r_wrist, kin.p_cam)
     mem_hidden = jnp.where(live, memory_hidden(mem, mem_cam, obs.depth, camera), mem.ok)
     # repulsion excludes the mask of a found target only; the escape and the grasp point use the mask
     # only for a found target (the raw mask and ``found`` passed: no gated mask image is materialised);
     # remembered points the frame cannot show are added; with the target held only the memory counts
-    px = repulsive_terms(obs.depth, target.mask, params, camera, robot.e_cam, target.found)
+    px = repulsive_terms(obs.depth, target.mask, params, camera, robot.e_cam,
+                         target.found | (params.mask_always > 0.5))
     px = jax.tree.map(lambda x, z: jnp.where(live, x, z), px,
                       Terms(total=jnp.zeros(3), r_min=jnp.zeros(3), m_min=jnp.asarray(jnp.inf), n=jnp.asarray(0.0)))
     terms = combine(px, point_terms(mem_cam, mem_hidden, params, robot.e_cam))
@@ -144,10 +159,14 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     v_repf, piv = pivot(r_wrist @ v_rep_cam, t, state.pivot, params)
     joints = kin.p_joints
     v_link = link_repulsion(mem.p, mem.ok, joints[2:5], joints[3:6], params)
+    # the corridor ends at the grasp point during the grasp approach, else at the target's centre
+    in_ga = state.mode == Mode.GRASP_APPROACH
+    goal = jnp.where(in_ga, (state.grasp_point - kin.p_grip) @ r_wrist + robot.e_cam,
+                     corridor_target(target, camera))
     esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera,
-                 p_cam=kin.p_cam, support=support, mem_points=mem_cam, mem_ok=mem_hidden & ~mem.sup)
+                 p_cam=kin.p_cam, support=support, mem_points=mem_cam, mem_ok=mem_hidden & ~mem.sup, goal=goal)
     dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, q, t, obs.p_ext, obs.has_p_ext,
-                 robot, params, camera, d_min=d_min, t_v=att.t_v, v_link=v_link)
+                 robot, params, camera, d_min=d_min, t_v=target_motion(att.t_v, support[1], params), v_link=v_link)
     qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
     wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)
 
