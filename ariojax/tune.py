@@ -30,6 +30,13 @@ A search evaluates trials (parameter sets) on the scenes of one or more scenario
   JournalStorage file (``optuna.journal``). Rerunning the same command skips the finished batches
   (grid) or continues the study (optuna; trials asked but never told are evaluated first), and a
   larger ``--trials`` extends a finished search. The manifest pins everything else.
+- Several hosts, one study: with ``--storage URL`` (Optuna's RDB storage: ``sqlite:///path.db``,
+  ``postgresql://user:password@host/db``) the study lives in that database under a name derived
+  from the configuration (:func:`study_name`), so every host that runs the same command (each with
+  its own ``--out``) asks, evaluates and tells trials of the one study until it holds ``--trials``
+  complete ones. Each trial records the worker that asked it (host and run directory; a restarted
+  worker finishes its own interrupted trials, never another's) and its whole result row, from which
+  every host's report is made over all the study's trials.
 """
 
 from __future__ import annotations
@@ -82,6 +89,7 @@ class TuneConfig:
     height: int = 60
     horizon_s: float | None = None
     chunk: int | None = None
+    storage: str | None = None      # Optuna RDB storage URL (optuna only): a study shared by several hosts
 
     def __post_init__(self):
         if self.n < 1:
@@ -102,6 +110,8 @@ class TuneConfig:
             raise ValueError(f"resolution {self.width}x{self.height} is too small (at least 4x3)")
         if self.horizon_s is not None and not 0.25 <= self.horizon_s <= 600:
             raise ValueError(f"--horizon must be in [0.25, 600] s, got {self.horizon_s}")
+        if self.storage is not None and self.strategy != "optuna":
+            raise ValueError("--storage: a shared study needs --strategy optuna (a grid is split with --out per host)")
         if self.strategy == "optuna" and self.sampler == "cmaes" and self.objective is None:
             raise ValueError("--sampler cmaes optimises one objective: give --objective weights "
                              "(e.g. success=1,collision=-1)")
@@ -352,16 +362,70 @@ def make_sampler(name: str, seed: int, batch: int):
     raise ValueError(f"--sampler must be one of {', '.join(SAMPLERS)}, got {name!r}")
 
 
-def open_study(out: Path, sampler: str, seed: int, batch: int, multi: bool):
-    """The search's Optuna study in ``out/optuna.journal`` (created or reloaded)."""
+WORKER_ATTR = "ariojax_worker"   # trial user attribute: the worker (host:run directory) that asked it
+ROW_ATTR = "ariojax_row"         # trial user attribute: its result row (shared studies)
+
+
+def rdb_storage(url: str):
+    """Optuna's RDB storage at ``url`` (SQLAlchemy URL); a bad URL or a missing database driver is a
+    ValueError naming --storage."""
+    import optuna
+    try:
+        return optuna.storages.RDBStorage(url=url)
+    except ImportError as e:
+        raise ValueError(f"--storage {hide_password(url)}: the database driver is not installed ({e}); "
+                         "PostgreSQL needs `pip install psycopg2-binary`") from None
+    except Exception as e:  # noqa: BLE001 - SQLAlchemy's ArgumentError / OperationalError and the like
+        raise ValueError(f"--storage {hide_password(url)}: cannot open the study database "
+                         f"({type(e).__name__}: {e})") from None
+
+
+def hide_password(url: str) -> str:
+    """A storage URL with its password masked (what a manifest and a message may show)."""
+    try:
+        from sqlalchemy.engine import make_url
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:  # noqa: BLE001 - not a URL: shown as given
+        return url
+
+
+def study_name(manifest: Mapping) -> str:
+    """The name of a shared study: STUDY_NAME and a digest of the search's configuration (families,
+    space, scenes, seed, resolution, horizon, strategy, sampler, objective, base parameters)."""
+    return f"{STUDY_NAME}-{results.config_digest(manifest)}"
+
+
+def worker_id(out: Path) -> str:
+    """This worker of a shared study: host name and the absolute run directory."""
+    import socket
+    return f"{socket.gethostname()}:{Path(out).resolve()}"
+
+
+def open_study(out: Path, sampler: str, seed: int, batch: int, multi: bool, storage: str | None = None,
+               name: str = STUDY_NAME):
+    """The search's Optuna study (created or reloaded): in ``out/optuna.journal``, or, with ``storage`` (an
+    RDB URL), the study ``name`` in that database."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    backend = optuna.storages.journal.JournalFileBackend(str(Path(out) / "optuna.journal"))
-    storage = optuna.storages.journal.JournalStorage(backend)
+    if storage is None:
+        backend = optuna.storages.journal.JournalFileBackend(str(Path(out) / "optuna.journal"))
+        store = optuna.storages.journal.JournalStorage(backend)
+    else:
+        store = rdb_storage(storage)
     directions = [d for _, d in OBJECTIVES] if multi else ["maximize"]
-    return optuna.create_study(study_name=STUDY_NAME, storage=storage, load_if_exists=True,
+    return optuna.create_study(study_name=name, storage=store, load_if_exists=True,
                                directions=directions, sampler=make_sampler(sampler, seed % 2**31, batch))
+
+
+def study_rows(study) -> pd.DataFrame:
+    """The result rows of a shared study's complete trials (their ROW_ATTR), sorted by trial number."""
+    from optuna.trial import TrialState
+    rows = [t.user_attrs[ROW_ATTR] for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            if ROW_ATTR in t.user_attrs]
+    if not rows:
+        return pd.DataFrame()
+    return pd.DataFrame(rows).sort_values("trial", kind="stable").reset_index(drop=True)
 
 
 def _told_values(rows: pd.DataFrame, multi: bool) -> list[list[float]]:
@@ -371,23 +435,29 @@ def _told_values(rows: pd.DataFrame, multi: bool) -> list[list[float]]:
 
 def run_optuna(space: ss.SearchSpace, base: PlannerParams, evaluate_rows: Callable, out: Path, batch: int,
                trials: int, sampler: str, seed: int, multi: bool, stop_after_batches: int | None = None,
-               progress: Callable | None = None) -> bool:
+               progress: Callable | None = None, storage: str | None = None, name: str = STUDY_NAME,
+               worker: str | None = None) -> bool:
     """Batched ask/tell until ``trials`` trials are complete; returns True when they are.
 
     Each batch: re-seed the sampler from (seed, trials complete), ask up to ``batch`` trials, evaluate
     them together, write their rows as one chunk, tell the study. Trials left RUNNING by an
     interrupted run are finished first (told from their chunk when it was written, else evaluated).
+    With ``storage`` (a shared study, module docstring) the trials complete are counted over every
+    worker, only this ``worker``'s (default :func:`worker_id`) interrupted trials are finished here,
+    and every trial keeps its worker and result row as user attributes.
     """
     import optuna
-    from optuna.trial import TrialState
+    from optuna.trial import Trial, TrialState
 
-    study = open_study(out, sampler, seed, batch, multi)
+    study = open_study(out, sampler, seed, batch, multi, storage, name)
+    shared = storage is not None
+    worker = worker or worker_id(out)
     dists = _distributions(space)
     new = 0
     while True:
         complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-        stale = sorted(study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)),
-                       key=lambda t: t.number)
+        stale = sorted((t for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING))
+                        if not shared or t.user_attrs.get(WORKER_ATTR) == worker), key=lambda t: t.number)
         if len(complete) >= trials and not stale:
             return True
         if stop_after_batches is not None and new >= stop_after_batches:
@@ -395,6 +465,7 @@ def run_optuna(space: ss.SearchSpace, base: PlannerParams, evaluate_rows: Callab
         if stale:
             numbers = [t.number for t in stale]
             values = [dict(t.params) for t in stale]
+            handles = [Trial(study, t._trial_id) for t in stale] if shared else []
         else:
             k = min(batch, trials - len(complete))
             study.sampler = make_sampler(sampler, (seed * 1_000_003 + len(complete)) % 2**31, batch)
@@ -403,6 +474,9 @@ def run_optuna(space: ss.SearchSpace, base: PlannerParams, evaluate_rows: Callab
                 asked = [study.ask(dists) for _ in range(k)]
             numbers = [t.number for t in asked]
             values = [dict(t.params) for t in asked]
+            handles = asked if shared else []
+            for t in handles:
+                t.set_user_attr(WORKER_ATTR, worker)
         path = _trial_chunk(out, numbers[0])
         rows = None
         if results.chunk_done(path):
@@ -416,8 +490,19 @@ def run_optuna(space: ss.SearchSpace, base: PlannerParams, evaluate_rows: Callab
             new += 1
             if progress:
                 progress(rows)
-        for n, v in zip(numbers, _told_values(rows, multi)):
+        for i, (n, v) in enumerate(zip(numbers, _told_values(rows, multi))):
+            if shared:
+                handles[i].set_user_attr(ROW_ATTR, json_row(rows.iloc[i]))
             study.tell(n, v)
+
+
+def json_row(row: pd.Series) -> dict:
+    """A trial row as plain JSON values (NaN as None)."""
+    out = {}
+    for k, v in row.items():
+        v = v.item() if hasattr(v, "item") else v
+        out[str(k)] = None if isinstance(v, float) and not math.isfinite(v) else v
+    return out
 
 
 def gather_trials(out: Path) -> pd.DataFrame:
@@ -474,6 +559,10 @@ def _run_tune(config, out, base, progress, validate, stop_after_batches, heatmap
                 "strategy": config.strategy, "sampler": config.sampler if config.strategy == "optuna" else None,
                 "objective": config.objective, "params": params_to_toml(base)}
     evaluate, setup, chunk = evaluator or make_evaluator(config, base, validate=validate, log=log)
+    name = STUDY_NAME
+    if config.storage is not None:   # hosts running the same command share the study (whatever their batch)
+        name = study_name(manifest)
+        manifest["storage"] = hide_password(config.storage)
     batch = _batch_size(config, len(setup.family), chunk)
     manifest["batch"] = batch
     results.open_run_dir(out, manifest, allow_version_change=allow_version_change, log=log)
@@ -504,14 +593,21 @@ def _run_tune(config, out, base, progress, validate, stop_after_batches, heatmap
         done = run_grid(space, base, evaluate_rows, out, batch, config.trials, stop_after_batches, on_batch)
     else:
         done = run_optuna(space, base, evaluate_rows, out, batch, config.trials, config.sampler, config.seed,
-                          config.objective is None, stop_after_batches, on_batch)
+                          config.objective is None, stop_after_batches, on_batch, storage=config.storage, name=name)
     if bar is not None:
         bar.close()
     if not done:
         log("search stopped before the last batch; rerun the same command to resume")
         return None
-    df = gather_trials(out)
-    if config.strategy == "optuna":
+    if config.storage is not None:   # every worker's trials, from the shared study
+        df = study_rows(open_study(out, config.sampler, config.seed, batch, config.objective is None,
+                                   config.storage, name))
+        if len(df):
+            df = df.astype({c: float for c in df.columns if df[c].dtype == object and c != "trial"})
+        results.write_atomic(out / "trials.parquet", lambda tmp: df.to_parquet(tmp, index=False))
+    else:
+        df = gather_trials(out)
+    if config.strategy == "optuna" and config.storage is None:
         df = df[df["trial"].isin(_complete_numbers(out, config, batch))].reset_index(drop=True)
     baseline = _read_chunk(bl_path)
     best = best_trial(df)
@@ -699,6 +795,9 @@ def add_tune_arguments(p) -> None:
     p.add_argument("--no-validate", action="store_true", help="skip the host-side scene checks")
     p.add_argument("--allow-version-change", action="store_true",
                    help="resume a search begun with other code versions (the manifest records both)")
+    p.add_argument("--storage", default=None, metavar="URL",
+                   help="Optuna RDB storage (sqlite:///study.db, postgresql://user:pw@host/db): hosts running the "
+                        "same command share one study (docs/tuning.md)")
 
 
 def run_tune_command(args) -> int:
@@ -713,7 +812,7 @@ def run_tune_command(args) -> int:
                      space=str(resolve_space_path(args.space)), trials=args.trials, strategy=args.strategy,
                      sampler=args.sampler, batch=args.batch,
                      objective=parse_weights(args.objective) if args.objective else None, seed=args.seed,
-                     width=w, height=h, horizon_s=args.horizon, chunk=args.chunk)
+                     width=w, height=h, horizon_s=args.horizon, chunk=args.chunk, storage=args.storage)
     ss.load_space(cfg.space)  # fail on a bad space before anything compiles
     df = run_tune(cfg, args.out, load_params(args.params), progress=not args.no_progress,
                   validate=not args.no_validate, heatmap_y=args.heatmap_y,

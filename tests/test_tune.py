@@ -247,6 +247,86 @@ def test_grid_driver_batches_and_resumes(tmp_path):
         tune.run_grid(space, PlannerParams(), _analytic_rows([]), out, 4, 6)
 
 
+def test_a_shared_study_in_an_rdb_storage_spans_workers(tmp_path):
+    """Two workers (hosts: each its own run directory) share one study in a SQLite database file: the
+    trials complete are counted over both, a worker's interrupted trials are finished by that worker only,
+    and every trial's row is in the study, whoever evaluated it."""
+    import sqlite3
+
+    from optuna.trial import TrialState
+
+    space = ss.space_from_mapping({"space": {"gamma": {"range": [1.0, 16.0], "log": True},
+                                             "d_e": {"range": [0.05, 0.25]}}}, "analytic")
+    db = tmp_path / "study.db"
+    url = f"sqlite:///{db}"
+    outs = {w: tmp_path / w for w in "AB"}
+    for o in outs.values():
+        (o / "chunks").mkdir(parents=True)
+    calls = {"A": [], "B": []}
+
+    def drive(w, rows=None, stop=None):
+        return tune.run_optuna(space, PlannerParams(), rows or _analytic_rows(calls[w]), outs[w], 4, 12, "tpe", 3,
+                               False, stop_after_batches=stop, storage=url, name="shared", worker=w)
+
+    assert not drive("A", stop=1)                                  # A: one batch
+
+    def killed(params, numbers):                                   # A dies in its second batch (asked, never told)
+        raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        drive("A", rows=killed)
+    assert drive("B")                                              # B: on to 12 complete, A's 4 left alone
+    assert calls["B"] == [[8, 9, 10, 11], [12, 13, 14, 15]]
+    study = tune.open_study(outs["A"], "tpe", 3, 4, False, url, "shared")
+    running = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+    assert [t.number for t in running] == [4, 5, 6, 7] and {t.user_attrs[tune.WORKER_ATTR] for t in running} == {"A"}
+    assert drive("A")                                              # A back: finishes its own trials, nothing more
+    assert calls["A"] == [[0, 1, 2, 3], [4, 5, 6, 7]]
+    rows = tune.study_rows(study)
+    assert rows.trial.tolist() == list(range(16))
+    np.testing.assert_allclose(rows.success, _analytic_rows([])([replace_params(g, d) for g, d in
+                                                                 zip(rows.p_gamma, rows.p_d_e)], rows.trial).success)
+    with sqlite3.connect(db) as con:                               # a real database file
+        assert con.execute("select count(*) from trials where state = 'COMPLETE'").fetchone() == (16,)
+    with pytest.raises(ValueError, match="--storage nosuchdb://x: cannot open the study database"):
+        tune.rdb_storage("nosuchdb://x")
+    assert tune.hide_password("postgresql://me:secret@db.example/ariojax") == "postgresql://me:***@db.example/ariojax"
+    with pytest.raises(ValueError, match="--storage: a shared study needs --strategy optuna"):
+        tune.TuneConfig(families=("x.toml",), n=1, space="s.toml", strategy="grid", storage=url)
+
+
+def test_run_tune_with_storage_reports_every_workers_trials(tmp_path):
+    """``run_tune`` with ``storage``: two run directories, one study (named from the configuration), and the
+    second worker's table and best parameters cover the first one's trials too (a stand-in evaluator)."""
+    fam = tmp_path / "fam.toml"
+    fam.write_text("# stand-in family file (only its digest is used here)\n")
+    space = _space("[space]\ngamma = {range = [1.0, 16.0], log = true}\n", tmp_path)
+    n_scenes = 2
+
+    def evaluate(params):
+        g = np.array([float(p.gamma) for p in params])[:, None] * np.ones((1, n_scenes))
+        return {"success": np.abs(np.log(g / GAMMA_OPT)) < 0.3, "gripper_contact": g > 12, "robot_contact": g < 0,
+                "t_grasp": 5.0 + g, "min_clearance": 0.01 * g, "escapes_triggered": np.zeros_like(g)}
+    setup = tune.EvalSetup(groups=(), family=np.array(["fam"] * n_scenes), horizon=np.full(n_scenes, 10.0))
+    url = f"sqlite:///{tmp_path / 'shared.db'}"
+    cfg = tune.TuneConfig(families=(str(fam),), n=n_scenes, space=str(space), trials=8, batch=4, storage=url)
+    kw = dict(progress=False, log=lambda s: None, evaluator=(evaluate, setup, 8))
+    assert tune.run_tune(cfg, tmp_path / "a", stop_after_batches=1, **kw) is None
+    df = tune.run_tune(cfg, tmp_path / "b", **kw)
+    assert df.trial.tolist() == list(range(8))                       # A's 4 and B's 4
+    assert pd.read_parquet(tmp_path / "b" / "trials.parquet").trial.tolist() == list(range(8))
+    assert sum(len(pd.read_parquet(c)) for c in (tmp_path / "b" / "chunks").glob("trials-*.parquet")) == 4   # its own
+    manifest = pd.read_json(tmp_path / "b" / "manifest.json", typ="series")
+    assert manifest["config"]["storage"] == url
+    best = tune.best_trial(df)
+    assert load_params(tmp_path / "b" / "best_params.toml").gamma == pytest.approx(best.p_gamma)
+    assert tune.study_name({"a": 1}) == tune.study_name({"a": 1}) != tune.study_name({"a": 2})
+
+
+def replace_params(gamma, d_e):
+    from ariojax.params import replace
+    return replace(PlannerParams(), gamma=float(gamma), d_e=float(d_e))
+
+
 def test_report_heatmap_and_pareto_on_a_two_dimensional_search(tmp_path):
     """Scattered (Optuna) trials are binned for the heatmap; the grid's own values are kept."""
     _, out, _ = _drive(tmp_path, "rep", trials=16)
