@@ -5,6 +5,8 @@ The default test drives the writer with a recorded-looking trajectory (no compil
 ``ariojax run --live`` end to end with the wrist camera's frames (one more rollout compile).
 """
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from foxglove_client import FoxgloveClient, wait_received, wait_subscribed
@@ -107,7 +109,7 @@ def test_run_live_serves_the_episode(tmp_path, capsys):
 
     rc = {}
     th = threading.Thread(target=lambda: rc.setdefault("rc", main(
-        ["run", "static_target_family", "--out", str(tmp_path / "out"), "--width", "40", "--height", "30",
+        ["run", str(Path(__file__).parents[2] / "scenarios" / "static_target_family.toml"), "--out", str(tmp_path / "out"), "--width", "40", "--height", "30",
          "--horizon", "2.5", "--live", "--live-port", "0", "--live-speed", "20"])))
     th.start()
     th.join(900)
