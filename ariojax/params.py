@@ -137,6 +137,10 @@ class PlannerParams:
     ga_abort: float = leaf(0.0, 0.0, 1.0, "1: GRASP_APPROACH is abandoned when the target leaves the view or "
                            "after ga_timeout_s; 0: it is only left by grasping")
     ga_timeout_s: float = leaf(4.0, 0.1, 60.0, "longest grasp approach before it is abandoned (with ga_abort), s")
+    ga_leave: float = leaf(10.0, 0.001, 10.0, "GRASP_APPROACH (with ga_abort) is abandoned when the seen target's "
+                           "centre is this far sideways from the grasp point, m (10: never)")
+    regrasp: float = leaf(0.0, 0.0, 1.0, "1: a target still seen beyond the gripper after the jaws closed is a "
+                          "missed grasp: the jaws open and the approach resumes; 0: GRASPED is final")
     att_gain: float = leaf(1.0, 0.05, 1.0, "share of the remaining displacement commanded per planner period")
     vel_ff: float = leaf(0.0, 0.0, 1.0, "feed-forward of the estimated target velocity T_v (eq 2) in the "
                          "approach commands (1: a moving target is followed without lag)")
@@ -158,6 +162,8 @@ class PlannerParams:
     # control
     yaw_weight: float = leaf(1.0, 0.01, 1.0, "weight of the gripper's yaw rate (about B0's z) in eq (11)'s task "
                              "(1: the paper's J^+ V_p)")
+    yaw_center: float = leaf(0.0, 0.0, 10.0, "weight of keeping the shoulder yaw centred in eq (11)'s least "
+                             "squares (0: the paper's J^+ V_p)")
     dls_lambda: float = leaf(0.05, 0.0, 1.0, "maximum damping of damped least squares")
     dls_w0: float = leaf(0.005, 1e-8, 1.0, "manipulability below which damping starts")
     # static loop bounds

@@ -15,6 +15,8 @@ import jax.numpy as jnp
 
 from ariojax.params import PlannerParams, RobotParams
 
+SHOULDER_RATE = 1.0   # 1/s: the rate at which yaw_center turns the shoulder yaw back toward 0
+
 def manipulability(jac) -> jnp.ndarray:
     """Yoshikawa's w = sqrt(|det(J J^T)|) = prod of J's singular values; jac (m, n), m <= n -> ()."""
     return jnp.prod(jnp.linalg.svd(jac, compute_uv=False))
@@ -75,9 +77,17 @@ def task_weights(params: PlannerParams) -> jnp.ndarray:
 def joint_rates(jac, v_p, q, robot: RobotParams, params: PlannerParams) -> tuple[jnp.ndarray, jnp.ndarray]:
     """Eq (11) then speed scaling then range clip: (6, 6), (6,), (6,) -> (qdot (6,), manipulability ()).
 
-    Eq (11) is solved on the weighted task: rows of J and V_p scaled by ``task_weights`` (all ones: J^+ V_p)."""
+    Eq (11) is solved on the weighted task: rows of J and V_p scaled by ``task_weights``, and a row
+    ``yaw_center`` (qdot_1 = -SHOULDER_RATE q_1) that keeps the shoulder yaw centred (all ones and 0: J^+ V_p)."""
     wt = task_weights(params)
-    qdot, _ = dls_solve(jac * wt[:, None], v_p * wt, params)
+    # a seventh row (weight yaw_center): the shoulder yaw turns back toward 0 at SHOULDER_RATE / s, so a yaw
+    # the weighted task leaves free goes to the base, not into the base and shoulder winding up against
+    # each other
+    mu = jnp.asarray(params.yaw_center, jnp.float32)
+    row = jnp.zeros((1, jac.shape[1]), jac.dtype).at[0, 1].set(mu)
+    jac_aug = jnp.concatenate([jac * wt[:, None], row], axis=0)
+    v_aug = jnp.concatenate([v_p * wt, jnp.reshape(-mu * SHOULDER_RATE * q[1], (1,))])
+    qdot, _ = dls_solve(jac_aug, v_aug, params)
     w = manipulability(jac)
     qdot = scale_to_limits(qdot, robot.qdot_max)
     return clip_to_range(qdot, q, robot, params.dt_exec), w

@@ -51,6 +51,7 @@ from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerS
 LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
 GRASP_ROT_TOL = 0.1  # rad: with lm_test = 1 the jaws close within this of the grasp orientation
 ROT_TOL = 0.05      # rad: a ROTATE escape (lm_test = 1) is done when the wrist is this near the gap's angle
+REGRASP_MARGIN = 0.1   # m: a target seen this far beyond E after the jaws closed was missed
 TRACK_MARGIN = 0.01  # ga_track: the target is tracked while its depth is at least d_min + this, m
 
 
@@ -214,17 +215,17 @@ def arm_share(v_p, v_base) -> jnp.ndarray:
     return v_p - jnp.concatenate([v_base, jnp.zeros(4, v_p.dtype)])
 
 
-def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False) -> jnp.ndarray:
+def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False, missed=False) -> jnp.ndarray:
     """The phase machine (module docstring); all () -> () int32. ``near``: the target within d_g with
     the way clear (the GRASP_APPROACH entry test, guard included); ``abort_ga``: GRASP_APPROACH is left
-    for the phase the other inputs give."""
+    for the phase the other inputs give; ``missed``: likewise GRASPED (the grasp missed the target)."""
     m = jnp.where(found, Mode.APPROACH, Mode.SEARCH)
     m = jnp.where(found & local_min, Mode.ESCAPE, m)
     m = jnp.where(holding, Mode.ESCAPE, m)
     m = jnp.where(found & near, Mode.GRASP_APPROACH, m)
     in_ga = (mode == Mode.GRASP_APPROACH) & ~jnp.asarray(abort_ga, bool)
     m = jnp.where(in_ga, jnp.where(at_grasp, Mode.GRASPED, Mode.GRASP_APPROACH), m)
-    m = jnp.where(mode == Mode.GRASPED, Mode.GRASPED, m)
+    m = jnp.where((mode == Mode.GRASPED) & ~jnp.asarray(missed, bool), Mode.GRASPED, m)
     return m.astype(jnp.int32)
 
 
@@ -264,8 +265,20 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     # an abortable grasp approach: left when the target is out of view (no mask pixel at all: not merely
     # too near for depth), when the corridor to it is blocked (lm_test = 1) or after ga_timeout_s
     gone = ~jnp.any(jnp.asarray(target.mask, bool))
-    abort_ga = (params.ga_abort > 0.5) & (gone | (corridor & blocked) | (t - state.mode_t > params.ga_timeout_s))
-    new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp, abort_ga)
+    # ... or when the target seen (its mask, depth or not) has moved off the grasp point sideways by ga_leave
+    g_cam = kin.r_cam.T @ (state.grasp_point - kin.p_cam)
+    g_z = jnp.maximum(g_cam[2], 1e-3)
+    u_g = camera.fx * g_cam[0] / g_z + camera.cx
+    off = jnp.abs(target.uv[0] - u_g) * g_z / camera.fx
+    left = ~gone & (g_cam[2] > 1e-3) & (off > params.ga_leave)
+    abort_ga = (params.ga_abort > 0.5) & (gone | left | (corridor & blocked)
+                                          | (t - state.mode_t > params.ga_timeout_s))
+    # a missed grasp (regrasp = 1): after the jaws closed, the target is still seen beyond the gripper (a
+    # held target is too near for the camera's depth); the jaws open and the approach resumes
+    missed = (params.regrasp > 0.5) & (mode == Mode.GRASPED) & found & ~state.lifted \
+        & (target.d > robot.e_cam[2] + REGRASP_MARGIN)
+    new_mode = next_mode(mode, found, near, jnp.asarray(esc.local_minimum, bool), holding, at_grasp, abort_ga,
+                         missed)
 
     # escape bookkeeping: a new action starts when ESCAPE is entered without a hold running
     start_escape = (new_mode == Mode.ESCAPE) & ~holding
@@ -324,7 +337,8 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     along = up - jnp.dot(up, gap_n) * gap_n
     lift_dir = jnp.where((params.retreat > 0.5) & (along[2] > 0.5), along / jnp.maximum(along[2], 1e-6), up)
     lift_p = gp + lift_h * lift_dir
-    lifted = state.lifted | (grasped_before & (_sumsq(lift_p - p_e) < params.grasp_tol ** 2))
+    lifted = (state.lifted | (grasped_before & (_sumsq(lift_p - p_e) < params.grasp_tol ** 2))) \
+        & (new_mode == Mode.GRASPED)
     retreat = params.retreat > 0.5
     use_lift = (new_mode == Mode.GRASPED) & ~lifted & (~has_p_ext | retreat)
     # retrace: the newest waypoint not yet reached (index path_i counts down; -1: the path is done)
