@@ -43,7 +43,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 def _add_sweep_arguments(p: argparse.ArgumentParser, default_n: int, default_res: str) -> None:
     p.add_argument("--n", type=ca.positive_int, default=default_n, help="scenes per family")
-    p.add_argument("--out", type=Path, default=None, help="output directory (resumable)")
+    p.add_argument("--out", default=None, help="output directory (resumable): a path, or a pyarrow filesystem URI "
+                                              "(s3://bucket/run, gs://..., hdfs://..., file:///...)")
     p.add_argument("--seed", type=ca.seed, default=0)
     p.add_argument("--resolution", default=default_res, help="depth resolution WxH, e.g. 160x120")
     p.add_argument("--chunk", type=ca.positive_int, default=None, help="scenes per chunk (default: sized to the device)")
@@ -61,6 +62,10 @@ def _add_sweep_arguments(p: argparse.ArgumentParser, default_n: int, default_res
                    help="with contact caps: keep the flagged episodes as capped (default: rerun them uncapped)")
     p.add_argument("--allow-version-change", action="store_true",
                    help="resume a run begun with other code versions (the manifest records both)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS",
+                   help="run the chunks as Ray tasks on the Ray cluster at ADDRESS (host:port, ray://host:port, "
+                        "'auto': the cluster this host belongs to; one GPU a task where there are GPUs; the "
+                        "[cluster] extra; docs/sweeps.md)")
     _add_common(p)
 
 
@@ -74,6 +79,7 @@ def _resolution(text: str) -> tuple[int, int]:
 
 def _run_sweep(args, families, title: str) -> int:
     from ariojax.params import load_params
+    from ariojax.results import run_path
     from ariojax.scenario import resolve_family_path
     from ariojax.sweep import SweepConfig, run_sweep, summarize
 
@@ -82,11 +88,13 @@ def _run_sweep(args, families, title: str) -> int:
     cfg = SweepConfig(families=paths, n=args.n, seed=args.seed, width=w, height=h, chunk=args.chunk,
                       horizon_s=args.horizon, max_geom_pairs=args.max_geom_pairs,
                       max_contact_points=args.max_contact_points, recheck=not args.no_recheck)
-    df = run_sweep(cfg, args.out, load_params(args.params), progress=not args.no_progress,
-                   validate=not args.no_validate, allow_version_change=args.allow_version_change)
+    out = run_path(args.out)
+    df = run_sweep(cfg, out, load_params(args.params), progress=not args.no_progress,
+                   validate=not args.no_validate, allow_version_change=args.allow_version_change,
+                   ray_address=args.ray)
     if df is None:
         return 1
-    summarize(df, args.out, title=title)
+    summarize(df, out, title=title)
     return 0
 
 
@@ -102,7 +110,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from ariojax.sweep import default_demo_families
 
     if args.out is None:
-        args.out = Path("ariojax-demo")
+        args.out = "ariojax-demo"
     print(f"ariojax demo: {args.n} scenes x 4 families (the paper's experiments I-III) at "
           f"{args.resolution}, {args.horizon} s episodes; first run compiles for a few minutes")
     return _run_sweep(args, [str(p) for p in default_demo_families()], "ariojax demo")

@@ -15,6 +15,11 @@ chunk of each chunk set records its schema there. Chunk set names are limited to
 (:func:`check_name`), so a chunk file never lands outside ``chunks/``. A run directory is locked
 (``.lock``, an OS file lock released when the process ends, however it ends) from
 :func:`open_run_dir` to :func:`release_run_dir`: a second process is refused.
+
+A run directory may also be a URI of any pyarrow filesystem (``s3://bucket/run``, ``gs://...``,
+``hdfs://...``, ``file:///shared/run``; :func:`run_path` gives a :class:`UriPath` for it): the same
+files, written through ``pyarrow.fs`` (a chunk is written to a temporary name and moved into place;
+object stores make each object appear whole), with no OS lock (one run per URI is the caller's rule).
 """
 
 from __future__ import annotations
@@ -41,6 +46,111 @@ VERSIONED = ("ariojax", "jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "pyarr
 # versions a manifest records and a resume compares (with the git revision)
 
 _LOCKS: dict[Path, FileLock] = {}
+_URI_RE = re.compile(r"^[A-Za-z][A-Za-z0-9+.-]*://")
+
+
+def is_uri(path) -> bool:
+    """A URI with a scheme (s3://, gs://, hdfs://, file://, ...), as opposed to a local path."""
+    return isinstance(path, UriPath) or (isinstance(path, str) and bool(_URI_RE.match(path)))
+
+
+class UriPath:
+    """A path on a pyarrow filesystem, named by a URI, with the few ``pathlib`` operations run directories
+    use (``/``, name, parent, with_name, exists, is_dir, mkdir, read_text, write_text, glob)."""
+
+    def __init__(self, uri: str, _fs=None, _path: str | None = None):
+        import pyarrow.fs as pafs
+        if _fs is None:
+            try:
+                _fs, _path = pafs.FileSystem.from_uri(uri)
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError, OSError) as e:
+                raise ValueError(f"--out {uri}: not a pyarrow filesystem URI ({e})") from None
+        self.uri, self.fs, self.path = uri.rstrip("/"), _fs, _path.rstrip("/")
+
+    def _child(self, name: str) -> "UriPath":
+        return UriPath(f"{self.uri}/{name}", self.fs, f"{self.path}/{name}")
+
+    def __truediv__(self, name) -> "UriPath":
+        out = self
+        for part in str(name).split("/"):
+            out = out._child(part)
+        return out
+
+    @property
+    def name(self) -> str:
+        return self.path.rsplit("/", 1)[-1]
+
+    @property
+    def parent(self) -> "UriPath":
+        return UriPath(self.uri.rsplit("/", 1)[0], self.fs, self.path.rsplit("/", 1)[0])
+
+    def with_name(self, name: str) -> "UriPath":
+        return self.parent / name
+
+    def resolve(self) -> "UriPath":
+        return self
+
+    def _type(self):
+        return self.fs.get_file_info(self.path).type
+
+    def exists(self) -> bool:
+        import pyarrow.fs as pafs
+        return self._type() != pafs.FileType.NotFound
+
+    def is_dir(self) -> bool:
+        import pyarrow.fs as pafs
+        return self._type() == pafs.FileType.Directory
+
+    def mkdir(self, parents: bool = False, exist_ok: bool = False) -> None:
+        self.fs.create_dir(self.path, recursive=True)
+
+    def read_text(self) -> str:
+        with self.fs.open_input_stream(self.path) as f:
+            return f.read().decode()
+
+    def write_text(self, text: str) -> None:
+        with self.fs.open_output_stream(self.path) as f:
+            f.write(text.encode())
+
+    def glob(self, pattern: str) -> list["UriPath"]:
+        import fnmatch
+
+        import pyarrow.fs as pafs
+        infos = self.fs.get_file_info(pafs.FileSelector(self.path, allow_not_found=True))
+        return sorted((self / i.base_name for i in infos if fnmatch.fnmatch(i.base_name, pattern)), key=str)
+
+    def __str__(self) -> str:
+        return self.uri
+
+    def __repr__(self) -> str:
+        return f"UriPath({self.uri!r})"
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, UriPath) and other.uri == self.uri
+
+    def __hash__(self) -> int:
+        return hash(self.uri)
+
+
+def run_path(out) -> "Path | UriPath":
+    """A run directory (or a file in one) given as a local path or a pyarrow filesystem URI (:class:`UriPath`)."""
+    if isinstance(out, UriPath):
+        return out
+    return UriPath(out) if is_uri(str(out)) else Path(out)
+
+
+def _pa_args(path) -> tuple[str, dict]:
+    """(path, keyword arguments) for pyarrow's readers and writers."""
+    if isinstance(path, UriPath):
+        return path.path, {"filesystem": path.fs}
+    return str(path), {}
+
+
+def _move(a, b) -> None:
+    if isinstance(a, UriPath):
+        a.fs.move(a.path, b.path)
+    else:
+        os.replace(a, b)
 
 
 def check_name(name: str, what: str = "chunk set") -> str:
@@ -59,7 +169,13 @@ def _fsync_dir(path: Path) -> None:
 
 
 def write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    """``write(tmp)`` to a temporary name beside ``path``, fsync it, rename it over ``path``, fsync the directory."""
+    """``write(tmp)`` to a temporary name beside ``path``, fsync it, rename it over ``path``, fsync the directory
+    (a :class:`UriPath`: written, then moved into place)."""
+    if isinstance(path, UriPath):
+        tmp = path.with_name(path.name + ".tmp")
+        write(tmp)
+        _move(tmp, path)
+        return
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     write(tmp)
@@ -133,7 +249,7 @@ def config_digest(config: Mapping[str, Any]) -> str:
 
 def read_manifest(out: str | Path) -> dict | None:
     """The manifest of a run directory, or None when there is none yet."""
-    path = Path(out) / MANIFEST
+    path = run_path(out) / MANIFEST
     if not path.exists():
         return None
     try:
@@ -157,7 +273,9 @@ def _lock(out: Path) -> None:
 
 
 def release_run_dir(out: str | Path) -> None:
-    """Release the lock :func:`open_run_dir` took (no-op when this process holds none)."""
+    """Release the lock :func:`open_run_dir` took (no-op when this process holds none, or for a URI)."""
+    if is_uri(out):
+        return
     lock = _LOCKS.pop(Path(out).resolve(), None)
     if lock is not None:
         lock.release()
@@ -166,12 +284,14 @@ def release_run_dir(out: str | Path) -> None:
 def open_run_dir(out: str | Path, config: Mapping[str, Any], allow_version_change: bool = False,
                  log: Callable[[str], None] = print) -> Path:
     """Create ``out`` (or reopen it for resuming) and lock it; raise if it holds another configuration's
-    run, or a run of other code versions (:func:`code_versions`) unless ``allow_version_change``."""
-    out = Path(out)
+    run, or a run of other code versions (:func:`code_versions`) unless ``allow_version_change``. A URI
+    (a pyarrow filesystem) is not locked."""
+    out = run_path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
-    _lock(out)
+    if not isinstance(out, UriPath):
+        _lock(out)
     path = out / MANIFEST
     digest = config_digest(config)
     versions = code_versions()
@@ -210,19 +330,21 @@ def _schema_list(schema: pa.Schema) -> list[list[str]]:
 
 def _recorded_schema(path: Path) -> list | None:
     """The schema the run's manifest records for this chunk's set (None: none yet, or no manifest)."""
-    m = Path(path).parent.parent / MANIFEST
+    path = run_path(path)
+    m = path.parent.parent / MANIFEST
     if not m.exists():
         return None
-    return json.loads(m.read_text()).get("schemas", {}).get(_set_name(Path(path)))
+    return json.loads(m.read_text()).get("schemas", {}).get(_set_name(path))
 
 
 def _record_schema(path: Path, schema: pa.Schema) -> None:
     """Record a chunk set's schema in the manifest (first chunk), or raise if it differs from the recorded one."""
-    m = Path(path).parent.parent / MANIFEST
+    path = run_path(path)
+    m = path.parent.parent / MANIFEST
     if not m.exists():
         return
     manifest = json.loads(m.read_text())
-    name, got = _set_name(Path(path)), _schema_list(schema)
+    name, got = _set_name(path), _schema_list(schema)
     want = manifest.setdefault("schemas", {}).get(name)
     if want is None:
         manifest["schemas"][name] = got
@@ -242,14 +364,15 @@ def _schema_diff(want: list, got: list) -> str:
 
 def chunk_file(out: Path, name: str, index: int) -> Path:
     """Path of chunk ``index`` of the chunk set ``name`` (``[A-Za-z0-9_-]`` only)."""
-    return Path(out) / "chunks" / f"{check_name(name)}-{index:05d}.parquet"
+    return run_path(out) / "chunks" / f"{check_name(name)}-{index:05d}.parquet"
 
 
 def check_chunk(path: Path, rows: int | None = None) -> str | None:
     """Why a chunk file cannot be kept (unreadable, a page checksum, another schema than the run's,
     not ``rows`` rows), or None when it passes."""
     try:
-        table = pq.read_table(path, page_checksum_verification=True)
+        where, kw = _pa_args(path)
+        table = pq.read_table(where, page_checksum_verification=True, **kw)
     except Exception as e:  # noqa: BLE001 - any reader failure means the file is not usable
         return f"unreadable ({type(e).__name__}: {e})"
     want = _recorded_schema(path)
@@ -269,7 +392,7 @@ def chunk_done(path: Path, rows: int | None = None, log: Callable[[str], None] =
     if problem is None:
         return True
     bad = path.with_name(path.name + ".bad")
-    os.replace(path, bad)
+    _move(path, bad)
     log(f"{path}: {problem}; moved to {bad.name}, redoing it")
     return False
 
@@ -291,19 +414,22 @@ def to_table(columns: Mapping[str, Any]) -> pa.Table:
 
 def write_chunk(path: Path, columns: Mapping[str, Any]) -> None:
     """Write a chunk atomically (page checksums, fsync before the rename); its schema must be the run's."""
+    path = run_path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     table = to_table(columns)
     _record_schema(path, table.schema)
-    write_atomic(path, lambda tmp: pq.write_table(table, tmp, write_page_checksum=True))
+    write_atomic(path, lambda tmp: pq.write_table(table, _pa_args(tmp)[0], write_page_checksum=True,
+                                                  **_pa_args(tmp)[1]))
 
 
 def gather(paths: list[Path], dest: Path) -> pa.Table:
     """Concatenate chunk files in the given order into ``dest``; return the table."""
-    tables = [pq.read_table(p, page_checksum_verification=True) for p in paths]
+    tables = [pq.read_table(_pa_args(p)[0], page_checksum_verification=True, **_pa_args(p)[1]) for p in paths]
     for p, t in zip(paths[1:], tables[1:]):
         if t.schema != tables[0].schema:
             raise ValueError(f"{p}: another schema than {paths[0]} "
                              f"({_schema_diff(_schema_list(tables[0].schema), _schema_list(t.schema))})")
     table = pa.concat_tables(tables) if tables else pa.table({})
-    write_atomic(dest, lambda tmp: pq.write_table(table, tmp, write_page_checksum=True))
+    write_atomic(dest, lambda tmp: pq.write_table(table, _pa_args(tmp)[0], write_page_checksum=True,
+                                                  **_pa_args(tmp)[1]))
     return table

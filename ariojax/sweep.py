@@ -15,6 +15,12 @@ one Parquet row per episode: family, seed, scene index, scene parameters, planne
   (chunk sizes are rounded to a multiple of the device count; one device works the same way).
 - All families of one sweep share one compiled model (``scenario.merged_spec``) and, when their
   horizons agree, one compiled rollout.
+- Beyond one machine (``ray_address``, ``ariojax sweep --ray ADDRESS|auto``): the chunks to do are
+  Ray tasks on a Ray cluster, one GPU each where the cluster has GPUs (:func:`ray_chunk`). A task
+  computes its chunk's columns with the same code as the local path (:func:`compute_chunk`) and
+  returns them; this process writes the chunk files, so the manifest, the chunk files, resume and the
+  rows are those of a local sweep. A task whose worker dies is rerun (``RAY_RETRIES``). The output
+  directory may be a local path or any pyarrow filesystem URI (``ariojax.results.run_path``).
 """
 
 from __future__ import annotations
@@ -37,6 +43,7 @@ from ariojax.params import PlannerParams, params_to_toml, replace
 from ariojax.robot import load_camera_params
 
 CPU_CHUNK = 16          # scenes per chunk on CPU (compile and memory stay small)
+RAY_RETRIES = 3         # reruns of a chunk task whose Ray worker died
 GPU_MEM_FRACTION = 0.5  # share of free accelerator memory one chunk may take
 
 
@@ -265,39 +272,80 @@ def pad_to(tree, n: int):
     return jax.tree.map(f, tree)
 
 
-def sweep_spec(config: SweepConfig, families, manifest: dict | None = None) -> "sc.SceneSpec":
+def sweep_spec(config: SweepConfig, families, manifest: dict | None = None,
+               platform: str | None = None) -> "sc.SceneSpec":
     """The scene model layout of a sweep: every family's obstacles (``merged_spec``) and the contact
-    caps (``sweep_caps``; ``manifest``: the run being resumed, if any)."""
-    gp, cp = sweep_caps(config, manifest=manifest)
+    caps (``sweep_caps``; ``manifest``: the run being resumed, if any; ``platform``: where the chunks
+    run, default this process's backend)."""
+    gp, cp = sweep_caps(config, platform, manifest=manifest)
     return dataclasses.replace(sc.merged_spec(families), max_geom_pairs=gp, max_contact_points=cp)
+
+
+def compute_chunk(config: SweepConfig, fam, spec, params: PlannerParams, k: int, chunk: int, validate: bool,
+                  log: Callable[[str], None] = print) -> dict[str, np.ndarray]:
+    """The columns of chunk ``k`` (scenes ``k * chunk`` on) of family ``fam``: its scenes sampled, validated,
+    run on this process's devices (sharded), the flagged episodes rechecked where caps are on. The one
+    computation of a chunk, locally or in a Ray task."""
+    from ariojax.robot import load_robot_params
+
+    robot = load_robot_params()
+    n_dev = len(jax.devices())
+    camera = load_camera_params(width=config.width, height=config.height)
+    horizon = config.horizon_s or fam.horizon_s
+    world, runner, _ = sweep_runner(spec, camera, float(horizon), float(params.dt_plan))
+    start, count = k * chunk, min(chunk, config.n - k * chunk)
+    key = sc.family_key(config.seed, fam)
+    scenes = sc.sample(fam, key, count, robot, start=start, spec=spec)
+    keys = episode_keys(key, start, count)
+    if validate:
+        from ariojax.sim.validate import validate_scenes
+        validate_scenes(world, scenes, name=f"{fam.source}: scene")
+    mesh = _mesh()
+    put = lambda t: shard(t, mesh)  # noqa: E731
+    metrics = run_chunk(lambda s, k: runner(s, params, k), (scenes, keys), chunk, n_dev, put, log)
+    extra = {}
+    if (spec.max_geom_pairs or spec.max_contact_points) and config.recheck:
+        _, exact, _ = sweep_runner(dataclasses.replace(spec, max_geom_pairs=0, max_contact_points=0),
+                                   camera, float(horizon), float(params.dt_plan))
+        size = int(math.ceil(max(chunk // RECHECK_SHARE, 1) / n_dev) * n_dev)
+        metrics, rerun = recheck_flagged(metrics, (scenes, keys), lambda s, k: exact(s, params, k), size,
+                                         n_dev, put, log)
+        extra["contact_cap_rechecked"] = rerun
+    return {"family": np.array([fam.name] * count), "seed": np.full(count, config.seed),
+            "scene": np.arange(start, start + count), **scene_columns(scenes), **param_columns(params),
+            **metric_columns(metrics), **extra}
 
 
 def run_sweep(config: SweepConfig, out: str | Path, params: PlannerParams | None = None,
               progress: bool = True, stop_after_chunks: int | None = None,
-              log: Callable[[str], None] = print, validate: bool = True, allow_version_change: bool = False):
-    """Run (or resume) a sweep into ``out``; return the episode table (pandas DataFrame).
+              log: Callable[[str], None] = print, validate: bool = True, allow_version_change: bool = False,
+              ray_address: str | None = None):
+    """Run (or resume) a sweep into ``out`` (a local path or a pyarrow filesystem URI); return the episode
+    table (pandas DataFrame).
 
     ``stop_after_chunks`` stops after that many newly computed chunks (tests use it to simulate an
     interrupted run). ``allow_version_change``: resume a run begun with other code versions
-    (``results.open_run_dir``). The run directory is locked while this runs.
+    (``results.open_run_dir``). ``ray_address``: run the chunks as Ray tasks on that cluster (``auto``:
+    the one this host belongs to; a process that already called ``ray.init`` uses its cluster). The run
+    directory is locked while this runs.
     """
     try:
-        return _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, allow_version_change)
+        return _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, allow_version_change,
+                          ray_address)
     finally:
         results.release_run_dir(out)
 
 
-def _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, allow_version_change):
-    from ariojax.robot import load_robot_params
-
+def _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, allow_version_change,
+               ray_address=None):
     params = PlannerParams() if params is None else params
     families = sc.load_families(config.families, "sweep")
     for fam in families:   # chunk files are named after the families
         results.check_name(fam.name, f"{fam.source}: family")
-    robot = load_robot_params()
-    out = Path(out)
+    out = results.run_path(out)
     prev = results.read_manifest(out)
-    spec = sweep_spec(config, families, prev)
+    cluster = RayCluster(ray_address, log) if ray_address is not None else None
+    spec = sweep_spec(config, families, prev, platform=None if cluster is None else cluster.platform)
     n_dev = len(jax.devices())
     manifest_cfg = {"families": {f.name: file_digest(p) for f, p in zip(families, config.families)},
                     "n": config.n, "seed": config.seed, "resolution": f"{config.width}x{config.height}",
@@ -312,14 +360,12 @@ def _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, 
     chunk = config.chunk or (prev or {}).get("config", {}).get("chunk")
     if chunk is None:
         n_geoms = 24 + spec.n_obstacles
-        chunk = auto_chunk(config.n, n_dev, config.width, config.height, n_geoms)
+        chunk = auto_chunk(config.n, n_dev, config.width, config.height, n_geoms) if cluster is None else \
+            cluster.auto_chunk(config.n, config.width, config.height, n_geoms)
     chunk = int(math.ceil(chunk / n_dev) * n_dev)
     manifest_cfg["chunk"] = chunk
     results.open_run_dir(out, manifest_cfg, allow_version_change=allow_version_change, log=log)
 
-    camera = load_camera_params(width=config.width, height=config.height)
-    mesh = _mesh()
-    pcols = param_columns(params)
     n_chunks = math.ceil(config.n / chunk)
     todo = [(fi, k) for fi in range(len(families)) for k in range(n_chunks)
             if not results.chunk_done(results.chunk_file(out, families[fi].name, k),
@@ -330,40 +376,20 @@ def _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, 
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(total=total, initial=done_scenes, unit="scene", desc="sweep", dynamic_ncols=True)
-    successes, counted, new_chunks = 0, 0, 0
+    successes, counted = 0, 0
     t_start = time.perf_counter()
-    for fi, k in todo:
-        if stop_after_chunks is not None and new_chunks >= stop_after_chunks:
-            break
-        fam = families[fi]
-        horizon = config.horizon_s or fam.horizon_s
-        world, runner, _ = sweep_runner(spec, camera, float(horizon), float(params.dt_plan))
-        start, count = k * chunk, min(chunk, config.n - k * chunk)
-        key = sc.family_key(config.seed, fam)
-        scenes = sc.sample(fam, key, count, robot, start=start, spec=spec)
-        keys = episode_keys(key, start, count)
-        if validate:
-            from ariojax.sim.validate import validate_scenes
-            validate_scenes(world, scenes, name=f"{fam.source}: scene")
-        put = lambda t: shard(t, mesh)  # noqa: E731
-        metrics = run_chunk(lambda s, k: runner(s, params, k), (scenes, keys), chunk, n_dev, put, log)
-        extra = {}
-        if capped and config.recheck:
-            _, exact, _ = sweep_runner(dataclasses.replace(spec, max_geom_pairs=0, max_contact_points=0),
-                                       camera, float(horizon), float(params.dt_plan))
-            size = int(math.ceil(max(chunk // RECHECK_SHARE, 1) / n_dev) * n_dev)
-            metrics, rerun = recheck_flagged(metrics, (scenes, keys), lambda s, k: exact(s, params, k), size,
-                                             n_dev, put, log)
-            extra["contact_cap_rechecked"] = rerun
-        cols = {"family": np.array([fam.name] * count), "seed": np.full(count, config.seed),
-                "scene": np.arange(start, start + count), **scene_columns(scenes), **pcols,
-                **metric_columns(metrics), **extra}
-        results.write_chunk(results.chunk_file(out, fam.name, k), cols)
-        new_chunks += 1
-        successes += int(np.sum(metrics.success))
-        counted += count
+    if stop_after_chunks is not None:
+        todo = todo[:stop_after_chunks]
+    if cluster is None:
+        done = ((fi, k, compute_chunk(config, families[fi], spec, params, k, chunk, validate, log)) for fi, k in todo)
+    else:
+        done = cluster.chunks(todo, config, families, spec, params, chunk, validate, allow_version_change)
+    for fi, k, cols in done:
+        results.write_chunk(results.chunk_file(out, families[fi].name, k), cols)
+        successes += int(np.sum(cols["success"]))
+        counted += len(cols["scene"])
         if bar is not None:
-            bar.update(count)
+            bar.update(len(cols["scene"]))
             rate = counted / max(time.perf_counter() - t_start, 1e-9)
             bar.set_postfix(scenes_per_s=f"{rate:.2f}", success=f"{successes / counted:.0%}")
     if bar is not None:
@@ -377,6 +403,97 @@ def _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, 
     return table.to_pandas()
 
 
+# ----------------------------------------------------------------------------- Ray
+
+def ray_chunk(job: dict, fi: int, k: int) -> tuple[int, int, dict[str, np.ndarray]]:
+    """A Ray task: chunk ``k`` of family ``fi`` of the sweep ``job`` (:meth:`RayCluster.chunks`) ->
+    (fi, k, columns). Sets up JAX as the CLI does (the persistent compilation cache: ``ARIOJAX_CACHE`` on
+    the worker, else the driver's cache directory), and refuses a worker whose code versions differ from
+    the driver's (unless the sweep allows version changes)."""
+    import os
+    import socket
+
+    from ariojax.sim.episode import enable_compilation_cache
+
+    cache = os.environ.get("ARIOJAX_CACHE") or job["cache_dir"]
+    if cache:
+        try:
+            enable_compilation_cache(Path(cache))
+        except OSError:
+            enable_compilation_cache()
+    changes = worker_version_changes(job["versions"], results.code_versions())
+    if changes and not job["allow_version_change"]:
+        raise ValueError(f"ray worker {socket.gethostname()}: other code versions than the sweep's driver "
+                         f"({'; '.join(changes)}); install the same ariojax and packages on every host, or pass "
+                         "--allow-version-change")
+    return fi, k, compute_chunk(job["config"], job["families"][fi], job["spec"], job["params"], k, job["chunk"],
+                                job["validate"], log=lambda s: None)
+
+
+def worker_version_changes(driver: dict, worker: dict) -> list[str]:
+    """What differs between the driver's and a worker's code versions: the package versions, and the git
+    revision where both run from a checkout (a worker with the package installed has none)."""
+    changes = [f"{k}: {driver.get(k)} -> {worker.get(k)}" for k in results.VERSIONED if driver.get(k) != worker.get(k)]
+    a, b = (driver.get("git") or {}).get("revision"), (worker.get("git") or {}).get("revision")
+    if a and b and a != b:
+        changes.append(f"git revision: {a} -> {b}")
+    return changes
+
+
+class RayCluster:
+    """The Ray cluster a sweep runs on: ``ray.init(address)`` (unless this process already joined one),
+    the platform of its workers (``gpu`` when it has GPUs: one a task), and the chunk tasks."""
+
+    def __init__(self, address: str, log: Callable[[str], None] = print):
+        try:
+            import ray
+        except ImportError:
+            raise ImportError("--ray needs Ray: pip install 'ariojax[cluster]'") from None
+        self.ray, self.log = ray, log
+        if not ray.is_initialized():
+            import os
+            env = {"XLA_FLAGS": os.environ.get("XLA_FLAGS", "")}
+            if os.environ.get("ARIOJAX_CACHE"):
+                env["ARIOJAX_CACHE"] = os.environ["ARIOJAX_CACHE"]
+            try:
+                ray.init(address=address, runtime_env={"env_vars": env}, log_to_driver=False)
+            except ConnectionError as e:
+                raise ValueError(f"--ray {address}: no Ray cluster there ({e})") from None
+        self.gpus = float(ray.cluster_resources().get("GPU", 0.0))
+        self.platform = "gpu" if self.gpus > 0 else "cpu"
+        log(f"sweep: Ray cluster with {ray.cluster_resources().get('CPU', 0):g} CPUs, {self.gpus:g} GPUs; "
+            f"a chunk a task{', one GPU each' if self.gpus else ''}")
+
+    def _remote(self, fn, **kw):
+        opts = {"num_gpus": 1} if self.gpus else {"num_cpus": 1}
+        return self.ray.remote(max_retries=RAY_RETRIES, retry_exceptions=False, **opts, **kw)(fn)
+
+    def auto_chunk(self, n: int, width: int, height: int, n_geoms: int) -> int:
+        """``auto_chunk`` as a worker of the cluster sees it (its accelerator's memory)."""
+        probe = self._remote(lambda: auto_chunk(n, len(jax.devices()), width, height, n_geoms))
+        return int(self.ray.get(probe.remote()))
+
+    def chunks(self, todo, config, families, spec, params, chunk, validate, allow_version_change):
+        """Yield (fi, k, columns) of every chunk of ``todo`` as its task finishes (any order)."""
+        ray = self.ray
+        job = ray.put({"config": config, "families": tuple(families), "spec": spec, "params": params,
+                       "chunk": chunk, "validate": validate, "versions": results.code_versions(),
+                       "allow_version_change": allow_version_change,
+                       "cache_dir": jax.config.jax_compilation_cache_dir or None})
+        task = self._remote(ray_chunk)
+        pending = [task.remote(job, fi, k) for fi, k in todo]
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                try:
+                    yield ray.get(ready[0])
+                except ray.exceptions.RayTaskError as e:   # the task's own error (bad input, a bug)
+                    raise e.as_instanceof_cause() from None
+        finally:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+
+
 def default_demo_families() -> list[Path]:
     """The paper's four experiment families, as shipped with the package."""
     d = sc.scenario_dir()
@@ -384,8 +501,22 @@ def default_demo_families() -> list[Path]:
 
 
 def summarize(df, out: Path, title: str = "Robustness sweep", log: Callable[[str], None] = print) -> Path:
-    """Print the summary table and write the report; return the report's path."""
+    """Print the summary table and write the report (into ``out``: a local path, or a URI the report's
+    files are copied to); return the report's path."""
     from ariojax.report import family_summary, print_table, sweep_report
+
+    out = results.run_path(out)
+    if isinstance(out, results.UriPath):
+        import tempfile
+        with tempfile.TemporaryDirectory() as tmp:
+            local = summarize(df, Path(tmp), title, log=lambda s: None)
+            for f in Path(tmp).iterdir():
+                if f.is_file():
+                    with out.fs.open_output_stream((out / f.name).path) as dst:
+                        dst.write(f.read_bytes())
+        log(f"episodes: {out / 'episodes.parquet'}")
+        log(f"report:   {out / local.name}")
+        return out / local.name
 
     print_table(family_summary(df), title=title)
     flagged = int((df["contact_cap_substeps"] > 0).sum()) if "contact_cap_substeps" in df else 0

@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -153,6 +154,78 @@ def test_two_host_devices_give_the_same_rows(baseline, tmp_path):
     env["XLA_FLAGS"] = env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=900)
     pd.testing.assert_frame_equal(_read(out_a), _read(out))
+
+
+def _ray_workers_running(task: bytes = b"ray::ray_chunk") -> list[int]:
+    """PIDs of the Ray worker processes executing a chunk task now (Ray titles a busy worker ``ray::<task>``)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if (d / "cmdline").read_bytes().startswith(task):
+                    pids.append(int(d.name))
+            except OSError:
+                pass
+    return pids
+
+
+@pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")   # Ray starts its daemons (fork + exec)
+def test_a_ray_sweep_equals_the_local_one_and_survives_a_killed_worker(baseline, tmp_path):
+    """A real local Ray cluster (2 CPUs): the sweep's chunks run as Ray tasks (the workers load the compiled
+    rollout from the persistent cache); one worker is killed with SIGKILL while it computes a chunk; its
+    task is rerun and the sweep finishes with every row, equal to the local sweep's, with the same manifest
+    and chunk files."""
+    import signal
+    import threading
+
+    import jax
+    import ray
+
+    out_a, _ = baseline
+    env = {"ARIOJAX_CACHE": jax.config.jax_compilation_cache_dir, "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
+           "JAX_PLATFORMS": "cpu"}
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False,
+             runtime_env={"env_vars": env})
+    try:
+        out, got, logs = tmp_path / "ray", {}, []
+        th = threading.Thread(target=lambda: got.setdefault("df", run_sweep(
+            _cfg(), out, progress=False, ray_address="auto", log=logs.append)))
+        th.start()
+        deadline, killed = time.monotonic() + 300, None
+        while killed is None and time.monotonic() < deadline and th.is_alive():
+            busy = _ray_workers_running()
+            if busy:
+                killed = busy[0]
+                os.kill(killed, signal.SIGKILL)
+            time.sleep(0.1)
+        th.join(600)
+        assert killed is not None, "no Ray worker was seen computing a chunk"
+        assert not th.is_alive() and len(got["df"]) == 8
+    finally:
+        ray.shutdown()
+    assert any("Ray cluster with 2 CPUs, 0 GPUs" in s for s in logs)
+    pd.testing.assert_frame_equal(_read(out_a), _read(out))                # every row, the local sweep's
+    ma, mb = (json.loads((d / "manifest.json").read_text()) for d in (out_a, out))
+    assert (ma["digest"], ma["config"], ma["schemas"]) == (mb["digest"], mb["config"], mb["schemas"])
+    assert sorted(p.name for p in (out / "chunks").iterdir()) == sorted(p.name for p in (out_a / "chunks").iterdir())
+
+
+def test_a_sweep_into_a_pyarrow_filesystem_uri(baseline, tmp_path):
+    """--out as a URI (file:// here: pyarrow's local filesystem through the URI code path): the same chunk
+    files, manifest and rows; a resume skips the finished chunks; the report lands beside them."""
+    from ariojax.sweep import summarize
+
+    out_a, _ = baseline
+    uri = (tmp_path / "uri").as_uri()
+    assert run_sweep(_cfg(), uri, progress=False, stop_after_chunks=1, log=lambda s: None) is None
+    df = run_sweep(_cfg(), uri, progress=False, log=lambda s: None)
+    pd.testing.assert_frame_equal(_read(out_a), _read(tmp_path / "uri"))
+    assert sorted(p.name for p in (tmp_path / "uri" / "chunks").iterdir()) == \
+        sorted(p.name for p in (out_a / "chunks").iterdir())
+    summarize(df, uri, log=lambda s: None)
+    assert (tmp_path / "uri" / "report.md").stat().st_size > 0 and (tmp_path / "uri" / "rates.png").exists()
+    with pytest.raises(ValueError, match="--out nosuchfs://x: not a pyarrow filesystem URI"):
+        run_sweep(_cfg(), "nosuchfs://x", progress=False)
 
 
 RESULTS = os.path.join(os.path.dirname(__file__), os.pardir, "benchmarks", "results")
