@@ -481,3 +481,54 @@ def as_dict(payload) -> Any:
     decode = decoder_factories()[1].decoder_for("protobuf", McapSchema(id=1, name=schema.name, encoding="protobuf",
                                                                       data=bytes(schema.data)))
     return MessageToDict(decode(payload.encode()), preserving_proto_field_name=True)
+
+
+# ----------------------------------------------------------------------------- the Foxglove layout
+
+LAYOUT_FILE = "docs/foxglove_layout.json"
+
+
+def foxglove_layout():
+    """The Foxglove layout of a session (``foxglove.layouts``; committed as docs/foxglove_layout.json):
+    a 3D panel (the frame tree, the markers, the simulator's bodies and the target, from the camera's
+    frame), the depth and colour images with their calibration, a plot of the command's mode, escape
+    action and V_p, the planner log, and the raw cycle records."""
+    import foxglove.layouts as fl
+
+    topics_3d = {t: fl.BaseRendererSceneUpdateTopicSettings(visible=True) for t in (TOPIC_MARKERS, TOPIC_SCENE)}
+    topics_3d[TOPIC_TARGET] = fl.BaseRendererPoseTopicSettings(visible=True)
+    three_d = fl.ThreeDeePanel(title="3D: arm, C, V_att / V_rep / V_p, bodies", config=fl.ThreeDeeConfig(
+        follow_tf=FRAME_B0, topics=topics_3d))
+    depth = fl.ImagePanel(title="depth", config=fl.ImageConfig(image_mode=fl.ImageModeConfig(
+        image_topic=TOPIC_DEPTH, calibration_topic=TOPIC_CALIBRATION)))
+    color = fl.ImagePanel(title="colour", config=fl.ImageConfig(image_mode=fl.ImageModeConfig(
+        image_topic=TOPIC_COLOR, calibration_topic=TOPIC_COLOR_CALIBRATION)))
+    modes = fl.StateTransitionsPanel(title="mode and escape action", config=fl.StateTransitionsConfig(paths=[
+        fl.StateTransitionsSeries(value="/ariojax/cycle.command.mode", label="mode (robot)"),
+        fl.StateTransitionsSeries(value="/ariojax/cycle.info.escape_action", label="escape action (robot)"),
+        fl.StateTransitionsSeries(value="/ariojax/tick.mode", label="mode (MJX)"),
+        fl.StateTransitionsSeries(value="/ariojax/tick.escape_action", label="escape action (MJX)")]))
+    plot = fl.PlotPanel(title="V_p and commands", config=fl.PlotConfig(paths=[
+        fl.PlotSeries(value="/ariojax/cycle.info.v_p[0]", label="V_p x (robot)"),
+        fl.PlotSeries(value="/ariojax/cycle.info.v_p[2]", label="V_p z (robot)"),
+        fl.PlotSeries(value="/ariojax/exec.qdot[1]", label="shoulder yaw rate sent"),
+        fl.PlotSeries(value="/ariojax/tick.v_p[0]", label="V_p x (MJX)"),
+        fl.PlotSeries(value="/ariojax/tick.v_p[2]", label="V_p z (MJX)")]))
+    log = fl.LogPanel(title="planner log", config=fl.LogConfig(topic_to_render=TOPIC_PLANNER_LOG))
+    raw = fl.RawMessagesPanel(title="cycle record", config=fl.RawMessagesConfig(topic_path="/ariojax/cycle"))
+
+    def split(direction, *items):
+        return fl.SplitContainer(direction=direction, items=[fl.SplitItem(proportion=p, content=c) for p, c in items])
+    return fl.Layout(content=split("row",
+                                   (3, split("column", (3, three_d), (1, split("row", (1, modes), (1, plot))))),
+                                   (2, split("column", (1, depth), (1, color), (1, split("row", (1, log), (1, raw)))))))
+
+
+def layout_json() -> str:
+    """The layout as the JSON Foxglove imports (Layouts -> Import), indented."""
+    return json.dumps(json.loads(foxglove_layout().to_json()), indent=2) + "\n"
+
+
+if __name__ == "__main__":   # python -m ariojax.viz > docs/foxglove_layout.json
+    import sys
+    sys.stdout.write(layout_json())

@@ -73,6 +73,17 @@ def test_interrupted_sweep_resumes_to_the_same_result(baseline, tmp_path):
     pd.testing.assert_frame_equal(_read(out_a), _read(out))
 
 
+def test_api_doc_sweep_and_parquet_examples(baseline, tmp_path, capsys):
+    """docs/api.md's sweep and Parquet examples run as written (the baseline's compiled rollout: same
+    families, settings and seed) and give the baseline's rows; the plot is written."""
+    import docblocks
+
+    ns = docblocks.run(["sweep", "parquet"], tmp_path)
+    pd.testing.assert_frame_equal(ns["df"].reset_index(drop=True), baseline[1].reset_index(drop=True))
+    assert (tmp_path / "runs" / "success_vs_target_x.png").stat().st_size > 0
+    assert "success" in capsys.readouterr().out
+
+
 @pytest.mark.slow  # a second batch size is a second compile
 def test_chunk_size_does_not_change_rows(baseline, tmp_path):
     out_a, _ = baseline

@@ -455,10 +455,16 @@ def test_known_optimum_mechanisms(cheap_metrics):
     assert o["time"][1] < o["time"][2] < HORIZON
 
 
-def test_run_tune_outputs_and_resume(evaluator, spaces, tmp_path, cheap_metrics):
-    out = tmp_path / "t"
+@pytest.fixture(scope="module")
+def cheap_run(evaluator, spaces, tmp_path_factory):
+    """The cheap grid run with run_tune: (run directory, trial table)."""
+    out = tmp_path_factory.mktemp("cheap") / "t"
+    return out, tune.run_tune(_cfg(spaces["cheap"]), out, progress=False, log=lambda s: None, evaluator=evaluator)
+
+
+def test_run_tune_outputs_and_resume(evaluator, spaces, cheap_run, cheap_metrics):
+    out, df = cheap_run
     cfg = _cfg(spaces["cheap"])
-    df = tune.run_tune(cfg, out, progress=False, log=lambda s: None, evaluator=evaluator)
     m, setup = cheap_metrics
     np.testing.assert_allclose(df.success, tune.trial_objectives(m, setup.family, setup.horizon)["success"])
     np.testing.assert_allclose(df.p_d_g, CHEAP)
@@ -483,6 +489,22 @@ def test_run_tune_outputs_and_resume(evaluator, spaces, tmp_path, cheap_metrics)
     pd.testing.assert_frame_equal(df, df2)
     with pytest.raises(ValueError, match="another configuration"):
         tune.run_tune(dataclasses.replace(cfg, seed=1), out, progress=False, log=lambda s: None, evaluator=evaluator)
+
+
+def test_api_doc_tune_example(cheap_run, cheap_metrics, tmp_path, capsys):
+    """docs/api.md's search example runs as written and gives this file's cheap grid: it is the same search
+    (family, space file, resolution, horizon, scenes, chunk), so with that run's directory in its place
+    the example resumes it (its manifest is accepted, every batch is found done) and writes the report."""
+    import shutil
+
+    import docblocks
+
+    m, setup = cheap_metrics
+    shutil.copytree(cheap_run[0], tmp_path / "runs" / "api-tune")
+    ns = docblocks.run(["tune"], tmp_path)
+    pd.testing.assert_frame_equal(ns["trials"], cheap_run[1])
+    np.testing.assert_allclose(ns["trials"].success, tune.trial_objectives(m, setup.family, setup.horizon)["success"])
+    assert ns["best"].p_d_g == 0.09 and "best d_g = 0.09" in capsys.readouterr().out
 
 
 @pytest.fixture(scope="module")

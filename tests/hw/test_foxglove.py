@@ -131,3 +131,23 @@ def test_the_log_decodes_every_schema_and_matches_the_live_view(session, robot):
     assert (ccal.width, ccal.height) == (160, 120)
     logs = [d.message for _, d in by_topic[hwlog.TOPIC_PLANNER_LOG]]
     assert logs[0].startswith("mode ") and "escape action" in logs[0]
+
+
+def test_the_committed_layout_is_the_generated_one_and_names_real_topics():
+    """docs/foxglove_layout.json is ``viz.layout_json()`` (regenerate: ``python -m ariojax.viz``), and every
+    topic it shows is a channel of a robot session or an MJX episode."""
+    import json
+    import re
+    from pathlib import Path
+
+    from ariojax.sim.episode import EPISODE_SCHEMAS
+
+    path = Path(__file__).resolve().parents[2] / viz.LAYOUT_FILE
+    text = path.read_text()
+    assert text == viz.layout_json(), "docs/foxglove_layout.json is stale: python -m ariojax.viz > it"
+    layout = json.loads(text)
+    shown = set(re.findall(r'"(/[a-z_/]+)', json.dumps(layout)))
+    topics = set(hwlog.SCHEMAS) | set(EPISODE_SCHEMAS) | set(viz.FOXGLOVE_TOPICS)
+    assert shown and {t.split(".")[0] for t in shown} <= topics, shown - topics
+    panels = re.findall(r'"panelType": "(\w+)"', json.dumps(layout, indent=1))
+    assert {"ThreeDee", "Image", "Plot", "Log", "StateTransitions", "RawMessages"} <= set(panels)
