@@ -129,6 +129,7 @@ class CycleVisuals:
 
     def __init__(self, robot, camera, params, color: bool):
         self.robot, self.camera, self.params, self.color = robot, camera, params, bool(color)
+        self._e_cam = np.asarray(robot.e_cam, np.float64)
         self._last: tuple[int, int] | None = None
 
     def warm_up(self) -> None:
@@ -147,7 +148,7 @@ class CycleVisuals:
         if tp is not None:
             out.append((TOPIC_TARGET, viz.pose_in_frame(t, viz.FRAME_CAMERA, *tp)))
         info = record["info"]
-        out.append((TOPIC_MARKERS, viz.planner_markers(t, self.params, np.asarray(self.robot.e_cam), frames[0][6],
+        out.append((TOPIC_MARKERS, viz.planner_markers(t, self.params, self._e_cam, frames[0][6],
                                                        info["v_att"], info["v_rep"], info["v_p"])))
         if objects is not None:
             out.append((TOPIC_SCENE, viz.scene_update(t, objects)))

@@ -151,3 +151,14 @@ def test_the_committed_layout_is_the_generated_one_and_names_real_topics():
     assert shown and {t.split(".")[0] for t in shown} <= topics, shown - topics
     panels = re.findall(r'"panelType": "(\w+)"', json.dumps(layout, indent=1))
     assert {"ThreeDee", "Image", "Plot", "Log", "StateTransitions", "RawMessages"} <= set(panels)
+
+
+def test_a_live_port_in_use_is_refused_naming_the_option():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(OSError, match=rf"--live: cannot serve on 127\.0\.0\.1:{port}"):
+            hwlog.live_server(port=port)
