@@ -119,6 +119,8 @@ class PlannerParams:
     rot_pass: float = leaf(0.02, -0.5, 1.0, "lm_test = 1: the gap's orientation is held until the camera (the "
                            "back of the palm) is this far past the nearest blocking point, horizontally along "
                            "the approach (the obstacle's thickness), m")
+    clear_hold_s: float = leaf(0.0, 0.0, 10.0, "lm_test = 1: an UP / LEFT / RIGHT escape lasts until the corridor "
+                               "has been clear this long, s")
     escape_hold_s: float = leaf(0.5, 0.0, 10.0, "time an escape action is held once chosen, s")
     mem_on: float = leaf(0.0, 0.0, 1.0, "1: obstacle points the camera can no longer show (too near, out of view, "
                          "or the view blocked after the grasp) are remembered for repulsion and the corridor")

@@ -85,6 +85,7 @@ class Decision:
     pass_u: jnp.ndarray
     grasp_r: jnp.ndarray
     gap_n: jnp.ndarray
+    blocked_t: jnp.ndarray
 
 
 def _sumsq(v) -> jnp.ndarray:
@@ -256,7 +257,10 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     # an escape is held for escape_hold_s (the paper); with lm_test = 1 at most that long, and only while it
     # is still needed: ROTATE until the wrist has turned onto the gap, the others while the corridor is blocked
     rot_err2 = _sumsq(so3_log(so3_exp(state.hold_r) @ kin.r_grip.T))
-    needed = jnp.where(state.escape_action == EscapeAction.ROTATE, rot_err2 > ROT_TOL ** 2, blocked)
+    # (and, with clear_hold_s, until the corridor has stayed clear that long: an obstacle that moved out of
+    # it may still be beside it)
+    recent = blocked | (t - state.blocked_t < params.clear_hold_s)
+    needed = jnp.where(state.escape_action == EscapeAction.ROTATE, rot_err2 > ROT_TOL ** 2, recent)
     holding = (mode == Mode.ESCAPE) & (t < state.escape_until) & (~corridor | needed)
     at_grasp = _sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
     # lm_test = 1: the jaws close only once the wrist has turned to the grasp orientation (off the gap's)
@@ -379,12 +383,15 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
                                                                          1.0))
     v_rot = servo(jnp.concatenate([jnp.zeros(3, p_e.dtype), rot_hold]), state.v_prev, params)
     esc_v_p = jnp.where(escaping & corridor & (esc_action == EscapeAction.ROTATE), v_rot, esc_v_p)
+    # (an UP / LEFT / RIGHT escape whose corridor has cleared waits out clear_hold_s in place: repulsion only)
+    waiting = escaping & corridor & (esc_action != EscapeAction.ROTATE) & ~blocked
+    esc_v_p_cmd = jnp.where(waiting, rep, esc_v_p)
     v_grasped = jnp.where(grasped_before, v_ext + rep * params.mem_on, 0.0)   # (the remembered obstacles)
     v_att = hold_back(v_att, v_repf, params)
     link = jnp.zeros(6, p_e.dtype) if v_link is None else jnp.concatenate([v_link, jnp.zeros(3, p_e.dtype)])
     v_p = clip_twist(jnp.select([new_mode == Mode.SEARCH, new_mode == Mode.APPROACH, new_mode == Mode.ESCAPE,
                                  new_mode == Mode.GRASP_APPROACH],
-                                [v_ext + rep, v_att + rep, esc_v_p, v_ga], v_grasped) + link, params)
+                                [v_ext + rep, v_att + rep, esc_v_p_cmd, v_ga], v_grasped) + link, params)
 
     # base motion: toward the expected gripper position (paper), or with ``base_goal`` toward the goal
     # (the predicted target in APPROACH, the external goal in SEARCH / GRASPED)
@@ -414,4 +421,5 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
                     gripper=new_mode == Mode.GRASPED, escape_action=esc_action, escape_until=esc_until,
                     escape_v_p=esc_v_p, grasp_point=gp, lifted=lifted, path_p=path_p, path_n=path_n,
                     path_i=jnp.asarray(i_path, jnp.int32), hold_r=hold_r, hold_on=hold_on, pass_p=pass_p,
-                    pass_u=pass_u, grasp_r=grasp_r, gap_n=gap_n)
+                    pass_u=pass_u, grasp_r=grasp_r, gap_n=gap_n,
+                    blocked_t=jnp.where(blocked, t, state.blocked_t).astype(jnp.float32))
