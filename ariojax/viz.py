@@ -13,23 +13,23 @@ centre on the floor, world axes: the planner's frame) -> ``base`` (turned by the
 ``gripper`` (the control point E) and ``wrist_cam`` (the camera's optical frame: x right, y down,
 z forward; the images' frame).
 
-==============================  ========================  ==========================================
-topic                           schema                    content
-==============================  ========================  ==========================================
-``/camera/depth``               foxglove.RawImage         depth, 32FC1 metres (0 = invalid), bit-exact
-``/camera/color``               foxglove.RawImage         colour (bgr8 on the robot, rgb8 in MJX)
-``/perception/target_mask``     foxglove.RawImage         the perceived target's pixels, mono8 0 / 255
-``/camera/calibration``         foxglove.CameraCalibration  depth intrinsics (frame ``wrist_cam``)
-``/camera/color/calibration``   foxglove.CameraCalibration  colour intrinsics (registered to depth)
-``/tf``                         foxglove.FrameTransforms  the frame tree above
-``/target/pose``                foxglove.PoseInFrame      the target: perceived (camera frame) on the
-                                                          robot, the simulator's body in MJX episodes
-``/planner/markers``            foxglove.SceneUpdate      ellipsoid C around E (camera frame, semi-axes
-                                                          c_ax, c_ay, c_az); arrows V_att, V_rep, V_p
-                                                          at E (B0; length = speed x ARROW_SECONDS)
-``/sim/scene``                  foxglove.SceneUpdate      table, target and active obstacles (simulator)
-``/planner/log``                foxglove.Log              planner mode and escape action, on each change
-==============================  ========================  ==========================================
+=============================  ==========================  ==============================================
+topic                          schema                      content
+=============================  ==========================  ==============================================
+``/camera/depth``              foxglove.RawImage           depth, 32FC1 metres (0 = invalid), bit-exact
+``/camera/color``              foxglove.RawImage           colour (bgr8 on the robot, rgb8 in MJX)
+``/perception/target_mask``    foxglove.RawImage           the perceived target's pixels, mono8 0 / 255
+``/camera/calibration``        foxglove.CameraCalibration  depth intrinsics (frame ``wrist_cam``)
+``/camera/color/calibration``  foxglove.CameraCalibration  colour intrinsics (registered to depth)
+``/tf``                        foxglove.FrameTransforms    the frame tree above
+``/target/pose``               foxglove.PoseInFrame        the target: perceived (camera frame) on the
+                                                           robot, the simulator's body in MJX episodes
+``/planner/markers``           foxglove.SceneUpdate        ellipsoid C around E (camera frame, semi-axes
+                                                           c_ax, c_ay, c_az); arrows V_att, V_rep, V_p
+                                                           at E (B0; length = speed x ARROW_SECONDS)
+``/sim/scene``                 foxglove.SceneUpdate        table, target and active obstacles (simulator)
+``/planner/log``               foxglove.Log                planner mode and escape action, on each change
+=============================  ==========================  ==============================================
 """
 
 from __future__ import annotations

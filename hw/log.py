@@ -6,27 +6,27 @@ records are JSON channels (message encoding ``json``, schema encoding ``jsonsche
 images, calibration, transforms, the target, markers and the planner's mode are the SDK's typed
 channels (Protobuf, the ``foxglove.*`` schemas; topics and frames in ``ariojax.viz``):
 
-==========================  ==========================  ===========================================
-topic                       schema                      content
-==========================  ==========================  ===========================================
-``/ariojax/session``        ariojax.Session (JSON)      once, first: loop config, PlannerParams,
-                                                        RobotParams, CameraParams, driver, scenario
-``/ariojax/cycle``          ariojax.Cycle (JSON)        every planner tick: frame stamps, q, odometry,
-                                                        target obs (without mask), p_ext, StepInfo,
-                                                        Command, timings, watchdog outcome
-``/ariojax/exec``           ariojax.Exec (JSON)         every command sent to the actuators (and stops)
-``/ariojax/event``          ariojax.Event (JSON)        P_ext accepted/rejected, dropped frames, the stop
-``/camera/depth``           foxglove.RawImage           every planned cycle: 32FC1 metres (bit-exact)
-``/camera/color``           foxglove.RawImage           bgr8, every ``color_every`` cycles (0 = never)
-``/perception/target_mask`` foxglove.RawImage           mono8 (0 / 255), every planned cycle
-``/camera/calibration``     foxglove.CameraCalibration  depth intrinsics, every planned cycle
-``/camera/color/calibration`` foxglove.CameraCalibration  colour intrinsics (when colour is logged)
-``/tf``                     foxglove.FrameTransforms    world, B0, the arm's bodies, gripper, camera
-``/target/pose``            foxglove.PoseInFrame        the perceived target in the camera frame
-``/planner/markers``        foxglove.SceneUpdate        ellipsoid C around E; arrows V_att, V_rep, V_p
-``/sim/scene``              foxglove.SceneUpdate        table, target, obstacles (simulator drivers)
-``/planner/log``            foxglove.Log                mode and escape action, on each change
-==========================  ==========================  ===========================================
+=============================  ==========================  =================================================
+topic                          schema                      content
+=============================  ==========================  =================================================
+``/ariojax/session``           ariojax.Session (JSON)      once, first: loop config, PlannerParams,
+                                                           RobotParams, CameraParams, driver, scenario
+``/ariojax/cycle``             ariojax.Cycle (JSON)        every planner tick: frame stamps, q, odometry,
+                                                           target obs (without mask), p_ext, StepInfo,
+                                                           Command, timings, watchdog outcome
+``/ariojax/exec``              ariojax.Exec (JSON)         every command sent to the actuators (and stops)
+``/ariojax/event``             ariojax.Event (JSON)        P_ext accepted/rejected, dropped frames, the stop
+``/camera/depth``              foxglove.RawImage           every planned cycle: 32FC1 metres (bit-exact)
+``/camera/color``              foxglove.RawImage           bgr8, every ``color_every`` cycles (0 = never)
+``/perception/target_mask``    foxglove.RawImage           mono8 (0 / 255), every planned cycle
+``/camera/calibration``        foxglove.CameraCalibration  depth intrinsics, every planned cycle
+``/camera/color/calibration``  foxglove.CameraCalibration  colour intrinsics (when colour is logged)
+``/tf``                        foxglove.FrameTransforms    world, B0, the arm's bodies, gripper, camera
+``/target/pose``               foxglove.PoseInFrame        the perceived target in the camera frame
+``/planner/markers``           foxglove.SceneUpdate        ellipsoid C around E; arrows V_att, V_rep, V_p
+``/sim/scene``                 foxglove.SceneUpdate        table, target, obstacles (simulator drivers)
+``/planner/log``               foxglove.Log                mode and escape action, on each change
+=============================  ==========================  =================================================
 
 A planner cycle's messages share its log time (the tick's time): the images, the visuals and the
 cycle record of one tick are joined on it (:func:`hw.replay.load_session`).
