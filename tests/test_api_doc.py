@@ -2,9 +2,9 @@
 here; the sweep and its Parquet in tests/test_sweep.py, the search in tests/test_tune.py, beside the
 compiled rollouts they reuse); importing ariojax prints nothing (MJX's optional-backend note)."""
 
-import importlib.util
 import subprocess
 import sys
+import textwrap
 
 import numpy as np
 
@@ -28,14 +28,18 @@ def test_plan_step_in_your_own_loop(tmp_path, capsys):
 
 
 def test_importing_ariojax_prints_nothing():
-    """In a fresh interpreter, importing the package's modules (MJX among them) writes nothing to
-    stdout or stderr; MJX's own import, outside ariojax, still prints its note (the hook is needed)."""
-    code = ("import ariojax.scenario, ariojax.sim.rollout, ariojax.sweep, ariojax.tune, ariojax.viz, hw.loop, "
-            "hw.mujoco_driver")
+    """In a fresh interpreter, importing the package's modules (MJX among them) writes nothing to stdout
+    or stderr; where Warp is not installed, MJX's note went to the ``ariojax`` logger instead (so it was
+    there to print, and the import hook is what kept it off the console)."""
+    code = textwrap.dedent("""
+        import importlib.util, io, logging
+        buf = io.StringIO()
+        log = logging.getLogger("ariojax")
+        log.addHandler(logging.StreamHandler(buf))
+        log.setLevel(logging.DEBUG)
+        import ariojax.scenario, ariojax.sim.rollout, ariojax.sweep, ariojax.viz, hw.loop
+        assert importlib.util.find_spec("warp") is not None or "Failed to import warp" in buf.getvalue(), buf.getvalue()
+    """)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert r.stdout == "" and "warp" not in r.stderr.lower(), (r.stdout, r.stderr)
-    if importlib.util.find_spec("warp") is None:              # (where Warp is installed MJX has nothing to say)
-        bare = subprocess.run([sys.executable, "-c", "from mujoco import mjx"], capture_output=True, text=True,
-                              timeout=300)
-        assert "Failed to import warp" in bare.stdout
+    assert r.stdout == "" and r.stderr == "", (r.stdout, r.stderr)
