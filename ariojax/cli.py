@@ -145,7 +145,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     finally:
         if live is not None:
             live.close()
-    print(f"success: {result['metrics']['success']}")
+    m = result["metrics"]
+    print(f"clean_success: {m['clean_success']}  success: {m['success']}")
     return 0
 
 

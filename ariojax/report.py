@@ -11,6 +11,8 @@ import pandas as pd
 from ariojax.planner.types import NO_OBSTACLE_DIST
 
 MODE_NAMES = {0: "SEARCH", 1: "APPROACH", 2: "ESCAPE", 3: "GRASP_APPROACH", 4: "GRASPED"}
+RATE_COLUMNS = ("clean_success", "success", "contact_before_grasp", "contact_after_grasp", "gripper_collision",
+                "arm_collision")
 
 
 def family_summary(df: pd.DataFrame, by: str = "family") -> pd.DataFrame:
@@ -18,9 +20,15 @@ def family_summary(df: pd.DataFrame, by: str = "family") -> pd.DataFrame:
     df = df.assign(t_grasp_ok=df["t_grasp"].where(df["success"].astype(bool)),
                    clearance=df["min_clearance"].where(df["min_clearance"] < NO_OBSTACLE_DIST - 1))
     g = df.groupby(by, sort=True)
+    cols = {"episodes": g.size()}
+    if "clean_success" in df:   # (run directories of earlier versions have no clean_success column)
+        cols["clean_success"] = g["clean_success"].mean()
+    cols["success"] = g["success"].mean()
+    if "contact_before_grasp" in df:
+        cols["contact_before_grasp"] = g["contact_before_grasp"].mean()
+        cols["contact_after_grasp"] = g["contact_after_grasp"].mean()
     out = pd.DataFrame({
-        "episodes": g.size(),
-        "success": g["success"].mean(),
+        **cols,
         "gripper_collision": g["gripper_contact"].mean(),
         "arm_collision": g["robot_contact"].mean(),
         "t_grasp_median_s": g["t_grasp_ok"].median(),
@@ -47,7 +55,7 @@ def print_table(summary: pd.DataFrame, title: str = "ariojax sweep") -> str:
             if isinstance(v, (int, np.integer)):
                 cells.append(str(int(v)))
             elif isinstance(v, (float, np.floating)):
-                cells.append("-" if not np.isfinite(v) else (f"{v:.1%}" if c in ("success", "gripper_collision", "arm_collision") else f"{v:.3f}"))
+                cells.append("-" if not np.isfinite(v) else (f"{v:.1%}" if c in RATE_COLUMNS else f"{v:.3f}"))
             else:
                 cells.append(str(v))
         table.add_row(str(idx), *cells)
@@ -79,9 +87,11 @@ def sweep_report(df: pd.DataFrame, out: Path, title: str = "Robustness sweep",
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     x = np.arange(len(summary))
-    for i, (col, label) in enumerate([("success", "success"), ("gripper_collision", "gripper collision"),
-                                      ("arm_collision", "arm collision")]):
-        ax.bar(x + (i - 1) * 0.27, summary[col].values, width=0.27, label=label)
+    bars = [(c, c.replace("_", " ")) for c in ("clean_success", "success", "contact_before_grasp",
+                                               "contact_after_grasp") if c in summary]
+    width = 0.8 / max(len(bars), 1)
+    for i, (col, label) in enumerate(bars):
+        ax.bar(x + (i - (len(bars) - 1) / 2) * width, summary[col].values, width=width, label=label)
     ax.set_xticks(x, summary.index, rotation=20)
     ax.set_ylim(0, 1)
     ax.set_ylabel("rate")
@@ -113,7 +123,7 @@ def sweep_report(df: pd.DataFrame, out: Path, title: str = "Robustness sweep",
     figs.append(("Time-to-grasp distribution", _savefig(fig, out / "time_to_grasp.png")))
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    failed = df[~df["success"].astype(bool)]
+    failed = df[~df["clean_success" if "clean_success" in df else "success"].astype(bool)]
     modes = sorted(MODE_NAMES)
     fams = sorted(df["family"].unique())
     bottom = np.zeros(len(fams))

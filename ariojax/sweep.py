@@ -386,12 +386,12 @@ def _run_sweep(config, out, params, progress, stop_after_chunks, log, validate, 
         done = cluster.chunks(todo, config, families, spec, params, chunk, validate, allow_version_change)
     for fi, k, cols in done:
         results.write_chunk(results.chunk_file(out, families[fi].name, k), cols)
-        successes += int(np.sum(cols["success"]))
+        successes += int(np.sum(cols["clean_success"]))
         counted += len(cols["scene"])
         if bar is not None:
             bar.update(len(cols["scene"]))
             rate = counted / max(time.perf_counter() - t_start, 1e-9)
-            bar.set_postfix(scenes_per_s=f"{rate:.2f}", success=f"{successes / counted:.0%}")
+            bar.set_postfix(scenes_per_s=f"{rate:.2f}", clean_success=f"{successes / counted:.0%}")
     if bar is not None:
         bar.close()
     paths = [results.chunk_file(out, f.name, k) for f in families for k in range(n_chunks)]

@@ -57,8 +57,9 @@ from ariojax import results, scenario as sc
 from ariojax import search_space as ss
 from ariojax.params import PlannerParams, params_to_toml
 
-OBJECTIVES = (("success", "maximize"), ("collision", "minimize"), ("time", "minimize"), ("clearance", "maximize"))
-DEFAULT_WEIGHTS = {"success": 1.0, "collision": -1.0, "time": -0.01, "clearance": 0.1}
+OBJECTIVES = (("clean_success", "maximize"), ("success", "maximize"), ("collision", "minimize"), ("time", "minimize"),
+              ("clearance", "maximize"))
+DEFAULT_WEIGHTS = {"clean_success": 1.0, "success": 0.0, "collision": -0.5, "time": -0.005, "clearance": 0.05}
 CLEARANCE_CAP = 0.5     # m: per-episode clearance is clipped here (and "no obstacle" counts as this)
 STRATEGIES = ("grid", "optuna")
 SAMPLERS = ("tpe", "random", "nsga2", "cmaes")
@@ -154,7 +155,9 @@ def trial_objectives(m: Mapping[str, np.ndarray], family: np.ndarray, horizon: n
     t_ok = np.where(success, np.asarray(m["t_grasp"], float), np.nan)
     n_ok = success.sum(axis=1)
     t_med = np.array([np.median(row[np.isfinite(row)]) if k else np.nan for row, k in zip(t_ok, n_ok)])
+    clean = np.asarray(m["clean_success"], bool) if "clean_success" in m else success
     out = {
+        "clean_success": clean.mean(axis=1),
         "success": success.mean(axis=1),
         "collision": collided.mean(axis=1),
         "time": t.mean(axis=1),
@@ -167,6 +170,7 @@ def trial_objectives(m: Mapping[str, np.ndarray], family: np.ndarray, horizon: n
         "episodes": np.full(success.shape[0], success.shape[1]),
     }
     for fam in sorted(set(family.tolist())):
+        out[f"clean_success_{fam}"] = clean[:, family == fam].mean(axis=1)
         out[f"success_{fam}"] = success[:, family == fam].mean(axis=1)
     return out
 
@@ -587,7 +591,7 @@ def _run_tune(config, out, base, progress, validate, stop_after_batches, heatmap
         if bar is not None:
             bar.update(len(rows))
             eps = seen[0] * len(setup.family) / max(time.perf_counter() - t0, 1e-9)
-            bar.set_postfix(episodes_per_s=f"{eps:.1f}", best_success=f"{rows['success'].max():.0%}")
+            bar.set_postfix(episodes_per_s=f"{eps:.1f}", best_clean_success=f"{rows['clean_success'].max():.0%}")
 
     if config.strategy == "grid":
         done = run_grid(space, base, evaluate_rows, out, batch, config.trials, stop_after_batches, on_batch)
@@ -654,7 +658,7 @@ def _edges(values: np.ndarray, dim: ss.Dim, bins: int) -> np.ndarray:
     return np.linspace(dim.lo, dim.hi, bins + 1)
 
 
-def heatmap_table(df: pd.DataFrame, space: ss.SearchSpace, x: str, y: str, value: str = "success",
+def heatmap_table(df: pd.DataFrame, space: ss.SearchSpace, x: str, y: str, value: str = "clean_success",
                   bins: int = 8) -> pd.DataFrame:
     """Mean ``value`` per (y, x) cell: the grid's own values when there are at most ``bins`` of each,
     else ``bins`` bins per axis (log-spaced for log dimensions); NaN where no trial fell."""
@@ -688,14 +692,14 @@ def tune_report(df: pd.DataFrame, baseline: pd.Series, space: ss.SearchSpace, ou
     figs = []
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     if y is None:
-        g = df.groupby(f"p_{x}")["success"].mean()
+        g = df.groupby(f"p_{x}")["clean_success"].mean()
         ax.plot(g.index, g.values, "o-")
         ax.set_xlabel(x)
-        ax.set_ylabel("success rate")
+        ax.set_ylabel("clean success rate")
         ax.set_ylim(-0.02, 1.02)
         if next(d for d in space.dims if d.name == x).log:
             ax.set_xscale("log")
-        caption = f"Success rate against {x}"
+        caption = f"Clean success rate against {x}"
     else:
         h = heatmap_table(df, space, x, y)
         im = ax.imshow(h.to_numpy(float), origin="lower", vmin=0, vmax=1, cmap="viridis", aspect="auto")
@@ -707,26 +711,26 @@ def tune_report(df: pd.DataFrame, baseline: pd.Series, space: ss.SearchSpace, ou
             if np.isfinite(v):
                 ax.text(j, i, f"{v:.0%}", ha="center", va="center", fontsize=7,
                         color="white" if v < 0.6 else "black")
-        fig.colorbar(im, ax=ax, label="success rate (mean over the other dimensions)")
-        caption = f"Success rate over {x} x {y}"
+        fig.colorbar(im, ax=ax, label="clean success rate (mean over the other dimensions)")
+        caption = f"Clean success rate over {x} x {y}"
     figs.append((caption, _savefig(fig, out / "success_heatmap.png")))
 
-    vals = df[["success", "clearance"]].to_numpy(float)
+    vals = df[["clean_success", "clearance"]].to_numpy(float)
     front = pareto_mask(vals, [True, True])
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     ax.scatter(vals[~front, 0], vals[~front, 1], s=14, c="0.6", label="trials")
     f = np.argsort(vals[front, 0])
     ax.plot(vals[front][f, 0], vals[front][f, 1], "o-", c="C3", label="Pareto front")
-    ax.scatter([baseline.success], [baseline.clearance], marker="*", s=160, c="C0", label="base parameters")
+    ax.scatter([baseline.clean_success], [baseline.clearance], marker="*", s=160, c="C0", label="base parameters")
     best = best_trial(df)
-    ax.scatter([best.success], [best.clearance], marker="D", s=60, facecolors="none", edgecolors="k",
+    ax.scatter([best.clean_success], [best.clearance], marker="D", s=60, facecolors="none", edgecolors="k",
                label=f"best (trial {int(best.trial)})")
-    ax.set_xlabel("success rate")
+    ax.set_xlabel("clean success rate")
     ax.set_ylabel(f"mean minimum clearance, m (clipped at {CLEARANCE_CAP})")
     ax.legend(fontsize=8)
-    figs.append(("Pareto front: success against clearance", _savefig(fig, out / "pareto.png")))
+    figs.append(("Pareto front: clean success against clearance", _savefig(fig, out / "pareto.png")))
 
-    show = ["success", "collision", "time", "clearance", "t_grasp_median_s", "escapes", "score"]
+    show = ["clean_success", "success", "collision", "time", "clearance", "t_grasp_median_s", "escapes", "score"]
     dims = [f"p_{n}" for n in space.names]
     top = df.sort_values(["score", "trial"], ascending=[False, True]).head(10)
     table = pd.concat([baseline.to_frame().T.assign(trial="base"), top])[["trial"] + dims + show]

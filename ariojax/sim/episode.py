@@ -188,7 +188,8 @@ def write_episode_log(out: Path, traj, world, scene, robot, camera, params, head
 
 def metrics_table(metrics: dict) -> str:
     """A short two-column text table of the metrics."""
-    keys = ["success", "t_grasp", "ever_attached", "gripper_contact", "robot_contact", "table_contact",
+    keys = ["clean_success", "success", "t_grasp", "contact_before_grasp", "contact_after_grasp", "ever_attached",
+            "gripper_contact", "robot_contact", "table_contact",
             "min_clearance", "min_gripper_clearance", "escapes_triggered", "escapes_resolved", "path_length",
             "final_mode_name", "frames_found"]
     rows = []

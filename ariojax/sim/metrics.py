@@ -3,6 +3,9 @@
 Definitions (accumulated over every physics substep unless said otherwise):
 - success: the target is attached (``ariojax.sim.grasp``) and lifted >= Scene.lift_height above its
   height at attachment; t_grasp = the first time that holds (s), -1 if never.
+- clean_success: success with no contact of the robot (gripper or arm) with an obstacle or the table
+  before it, i.e. before the lift was complete. contact_before_grasp / contact_after_grasp: any such
+  contact before / after that moment (an episode without success has only "before" contacts).
 - gripper_contact: any MJX contact with penetration (dist < 0) between a gripper geom (gripper_* /
   finger_*) and an active obstacle; robot_contact: the same for every other robot geom (reported
   apart); table_contact: any robot geom against the table. t_first_contact: first gripper or robot
@@ -41,6 +44,7 @@ class Metrics:
     """One episode's results (module docstring); scalars, bools and int32."""
 
     success: Any
+    clean_success: Any
     t_grasp: Any
     attached: Any
     ever_attached: Any
@@ -57,6 +61,8 @@ class Metrics:
     frames_found: Any
     sanitized: Any
     contact_cap_substeps: Any
+    contact_before_grasp: Any
+    contact_after_grasp: Any
 
 
 def initial_metrics() -> Metrics:
@@ -64,12 +70,12 @@ def initial_metrics() -> Metrics:
     f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     no = jnp.asarray(False)
     zero = jnp.asarray(0, jnp.int32)
-    return Metrics(success=no, t_grasp=f(-1.0), attached=no, ever_attached=no, gripper_contact=no,
+    return Metrics(success=no, clean_success=no, t_grasp=f(-1.0), attached=no, ever_attached=no, gripper_contact=no,
                    robot_contact=no, table_contact=no, t_first_contact=f(-1.0),
                    min_clearance=f(NO_OBSTACLE_DIST), min_gripper_clearance=f(NO_OBSTACLE_DIST),
                    escapes_triggered=zero, escapes_resolved=zero, path_length=f(0.0),
                    final_mode=jnp.asarray(Mode.SEARCH, jnp.int32), frames_found=zero, sanitized=no,
-                   contact_cap_substeps=zero)
+                   contact_cap_substeps=zero, contact_before_grasp=no, contact_after_grasp=no)
 
 
 def pair_mask(geom1, geom2, group_a, group_b) -> jnp.ndarray:
@@ -118,8 +124,12 @@ def update_substep(m: Metrics, t, grip_step, contacts, clear_e, clear_g, attache
     hit = grip | rest
     first = (m.t_first_contact < 0) & hit
     new_success = ~m.success & success
+    touch = hit | table
+    before = m.contact_before_grasp | (touch & ~m.success)      # (the step that completes the lift counts as before)
     return replace(
         m, success=m.success | success, t_grasp=jnp.where(new_success, t, m.t_grasp), attached=attached,
+        clean_success=m.clean_success | (new_success & ~before),
+        contact_before_grasp=before, contact_after_grasp=m.contact_after_grasp | (touch & m.success),
         ever_attached=m.ever_attached | attached, gripper_contact=m.gripper_contact | grip,
         robot_contact=m.robot_contact | rest, table_contact=m.table_contact | table,
         t_first_contact=jnp.where(first, t, m.t_first_contact),
