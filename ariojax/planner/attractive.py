@@ -65,14 +65,25 @@ def grasp_roll(target: TargetObs):
     return jnp.where(wh[0] > ELONGATION * wh[1], phi, 0.0)
 
 
-def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraParams):
-    """Eq (1) + S_att: [R_wrist (t - e), R_wrist [0, theta_T, phi_T]] -> s_att (6,) in B0; zeros if not found."""
+def bearing(target: TargetObs, camera: CameraParams):
+    """(pitch, yaw) () rad that turn the optical axis onto the target's centre pixel: about camera x by
+    -atan((v - cy) / fy), about camera y by atan((u - cx) / fx)."""
+    uv = jnp.asarray(target.uv, jnp.float32)
+    return -jnp.arctan((uv[1] - camera.cy) / camera.fy), jnp.arctan((uv[0] - camera.cx) / camera.fx)
+
+
+def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraParams, look_at=0.0):
+    """Eq (1) + S_att: [R_wrist (t - e), R_wrist [0, theta_T, phi_T]] -> s_att (6,) in B0; zeros if not found.
+
+    ``look_at`` = 1: theta_T is the target's bearing (``bearing``'s yaw) instead of the measured surface
+    tilt (a plane fit on a partly hidden or round target can point anywhere)."""
     found = _target_found(target)
     uv = jnp.where(found, jnp.asarray(target.uv, jnp.float32), 0.0)
     d = jnp.where(found, jnp.asarray(target.d, jnp.float32), 0.0)
     t_cam = backproject(uv[0], uv[1], d, camera)
     d_te = t_cam - jnp.asarray(e_cam, jnp.float32)
-    r_cam = jnp.stack([jnp.zeros_like(d), jnp.asarray(target.theta, jnp.float32), grasp_roll(target)])
+    theta = jnp.where(jnp.asarray(look_at) > 0.5, bearing(target, camera)[1], jnp.asarray(target.theta, jnp.float32))
+    r_cam = jnp.stack([jnp.zeros_like(d), theta, grasp_roll(target)])
     r_cam = jnp.where(found & jnp.all(jnp.isfinite(r_cam)), r_cam, 0.0)
     r_wrist = jnp.asarray(r_wrist, jnp.float32)
     s_att = jnp.concatenate([r_wrist @ d_te, r_wrist @ r_cam])
@@ -101,7 +112,7 @@ def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: Attracti
     found = _target_found(target)
     e_r = jnp.asarray(e_r, jnp.float32)
     t = jnp.asarray(t, jnp.float32)
-    s_att = attractive_displacement(target, e_cam, r_wrist, camera)
+    s_att = attractive_displacement(target, e_cam, r_wrist, camera, params.look_at)
     t_v = target_velocity(s_att, e_r, t, state, params)
     s_attf = jnp.where(found, s_att + params.alpha * t_v, 0.0)
     v = s_attf / jnp.where(params.dt_plan > 0, params.dt_plan, 1.0)

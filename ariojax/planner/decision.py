@@ -46,6 +46,7 @@ import jax.numpy as jnp
 from ariojax.camera import backproject, point_cloud, valid_depth_mask
 from ariojax.kinematics import Kinematics, forward_kinematics, so3_exp, so3_log
 from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_dataclass
+from ariojax.planner.attractive import bearing
 from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerState, TargetObs
 
 LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
@@ -86,6 +87,7 @@ class Decision:
     grasp_r: jnp.ndarray
     gap_n: jnp.ndarray
     blocked_t: jnp.ndarray
+    esc_goal: jnp.ndarray
 
 
 def _sumsq(v) -> jnp.ndarray:
@@ -259,7 +261,10 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     rot_err2 = _sumsq(so3_log(so3_exp(state.hold_r) @ kin.r_grip.T))
     # (and, with clear_hold_s, until the corridor has stayed clear that long: an obstacle that moved out of
     # it may still be beside it)
-    recent = blocked | (t - state.blocked_t < params.clear_hold_s)
+    # an UP / LEFT / RIGHT escape (lm_test = 1) moves to a goal point, Table I's displacement from where it
+    # began, and ends there even if the corridor is still blocked (the next escape starts from there)
+    reached = _sumsq(state.esc_goal - p_e) < params.grasp_tol ** 2
+    recent = (blocked & ~reached) | (~blocked & (t - state.blocked_t < params.clear_hold_s))
     needed = jnp.where(state.escape_action == EscapeAction.ROTATE, rot_err2 > ROT_TOL ** 2, recent)
     holding = (mode == Mode.ESCAPE) & (t < state.escape_until) & (~corridor | needed)
     at_grasp = _sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
@@ -291,6 +296,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     esc_action = jnp.where(start_escape, esc.action,
                            jnp.where(escaping, state.escape_action, EscapeAction.NONE)).astype(jnp.int32)
     esc_until = jnp.where(start_escape, t + params.escape_hold_s, state.escape_until)
+    esc_goal = jnp.where(start_escape, p_e + esc.disp, state.esc_goal)
     # lm_test = 1: a ROTATE turns the wrist onto the gap (about the optical axis by phi_gap) and that
     # orientation is held through the gap, until E is rot_pass beyond the nearest blocking point's depth
     start_rot = start_escape & (esc.action == EscapeAction.ROTATE) & corridor
@@ -385,7 +391,17 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     esc_v_p = jnp.where(escaping & corridor & (esc_action == EscapeAction.ROTATE), v_rot, esc_v_p)
     # (an UP / LEFT / RIGHT escape whose corridor has cleared waits out clear_hold_s in place: repulsion only)
     waiting = escaping & corridor & (esc_action != EscapeAction.ROTATE) & ~blocked
-    esc_v_p_cmd = jnp.where(waiting, rep, esc_v_p)
+    to_goal = servo(jnp.concatenate([esc_goal - p_e, jnp.zeros(3, p_e.dtype)]), state.v_prev, params)
+    to_goal = jnp.concatenate([clip_norm(to_goal[:3], jnp.minimum(params.v_max, params.v_escape)), to_goal[3:]])
+    moving = escaping & corridor & (esc_action != EscapeAction.ROTATE) & blocked
+    esc_v_p_cmd = jnp.where(waiting, rep, jnp.where(moving, to_goal + rep, esc_v_p))
+    # (and, lm_test = 1, an UP escape keeps turning the camera onto the target's bearing, so that it stays in
+    # view; sideways the arm turns the camera with it, and keeping the bearing would cost the sideways step)
+    turn = escaping & corridor & (esc_action == EscapeAction.UP) & found
+    pitch, yaw = bearing(target, camera)
+    look = servo(jnp.concatenate([jnp.zeros(3, p_e.dtype), kin.r_cam @ jnp.stack([pitch, yaw, 0.0])]),
+                 state.v_prev, params)
+    esc_v_p_cmd = jnp.where(turn, jnp.concatenate([esc_v_p_cmd[:3], look[3:]]), esc_v_p_cmd)
     v_grasped = jnp.where(grasped_before, v_ext + rep * params.mem_on, 0.0)   # (the remembered obstacles)
     v_att = hold_back(v_att, v_repf, params)
     link = jnp.zeros(6, p_e.dtype) if v_link is None else jnp.concatenate([v_link, jnp.zeros(3, p_e.dtype)])
@@ -422,4 +438,4 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
                     escape_v_p=esc_v_p, grasp_point=gp, lifted=lifted, path_p=path_p, path_n=path_n,
                     path_i=jnp.asarray(i_path, jnp.int32), hold_r=hold_r, hold_on=hold_on, pass_p=pass_p,
                     pass_u=pass_u, grasp_r=grasp_r, gap_n=gap_n,
-                    blocked_t=jnp.where(blocked, t, state.blocked_t).astype(jnp.float32))
+                    blocked_t=jnp.where(blocked, t, state.blocked_t).astype(jnp.float32), esc_goal=esc_goal)

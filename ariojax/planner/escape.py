@@ -65,6 +65,8 @@ from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.types import EscapeAction, TargetObs
 
 DEPTH_MARGIN = 0.02  # m: a pixel is "in front of the target" when nearer than target depth minus this
+EDGE_UNSEEN = 10.0    # m: with lm_test = 1, the distance to an obstacle edge that lies beyond the image
+LINE_SCALE_MAX = 3.0  # the largest factor of line_scale
 ROTATE_MIN = 0.17    # rad: with lm_test = 1, a gap this close to the jaw axis is not worth a rotation
 
 
@@ -89,7 +91,8 @@ class EscapeResult:
     """Table I outcome: local_minimum () bool; action () int32 (EscapeAction); v_p (6,) in B0
     (eqs 7, 8); phi_gap () rad; w_gap () m; d_top, d_left, d_right () m; gap_found () bool;
     blocked () bool the corridor to the target is blocked (lm_test = 1); z_block () m the depth of the
-    nearest blocking point (camera frame; d_max when none)."""
+    nearest blocking point (camera frame; d_max when none); disp (3,) Table I's translation in B0
+    (``escape_displacement``)."""
 
     local_minimum: Any
     action: Any
@@ -102,6 +105,7 @@ class EscapeResult:
     gap_found: Any
     blocked: Any = False
     z_block: Any = 0.0
+    disp: Any = None
 
 
 # ----------------------------------------------------------------------------- small helpers
@@ -407,9 +411,10 @@ def wall_gap(obstacle, region) -> Gap:
 
 # ----------------------------------------------------------------------------- Table I
 
-def obstacle_extent(depth, obstacle, window, e_cam, camera: CameraParams, profiles=None):
+def obstacle_extent(depth, obstacle, window, e_cam, camera: CameraParams, profiles=None, open_edges=False):
     """(z_obs, d_top, d_left, d_right) () m: mean depth of the window's obstacles and E's distances to
-    their edges; ``profiles`` = obstacle_profiles(obstacle, window) when already computed."""
+    their edges; ``profiles`` = obstacle_profiles(obstacle, window) when already computed; with
+    ``open_edges`` () bool an edge on the image's border is not seen, and that distance is EDGE_UNSEEN."""
     obs = jnp.asarray(obstacle, bool) & jnp.asarray(window, bool)
     n = _count(obs)
     any_obs = n > 0
@@ -422,6 +427,10 @@ def obstacle_extent(depth, obstacle, window, e_cam, camera: CameraParams, profil
     d_top = jnp.where(any_obs, jnp.maximum(e_uv[1] - v_min, 0.0), 0.0) * z_obs / camera.fy
     d_left = jnp.where(any_obs, jnp.maximum(e_uv[0] - u_min, 0.0), 0.0) * z_obs / camera.fx
     d_right = jnp.where(any_obs, jnp.maximum(u_max - e_uv[0], 0.0), 0.0) * z_obs / camera.fx
+    open_edges = jnp.asarray(open_edges, bool) & any_obs
+    d_top = jnp.where(open_edges & (v_min <= 0), EDGE_UNSEEN, d_top)
+    d_left = jnp.where(open_edges & (u_min <= 0), EDGE_UNSEEN, d_left)
+    d_right = jnp.where(open_edges & (u_max >= camera.width - 1), EDGE_UNSEEN, d_right)
     return z_obs, d_top, d_left, d_right
 
 
@@ -429,9 +438,10 @@ def table_i_action(gap_found, w_gap, d_top, d_left, d_right, gripper_width,
                    params: PlannerParams, l_gap=None, phi_gap=None) -> jnp.ndarray:
     """Table I choice () int32: ROTATE if the gap fits the gripper, else UP / LEFT / RIGHT (never down).
 
-    lm_test = 0 (the paper): the gap fits when w_gap > gripper_width + gap_margin. lm_test = 1: when the
-    gripper's footprint turned onto the gap fits (w_gap > 2 c_gy, l_gap > 2 c_gx) and turning changes
-    something (|phi_gap| > ROTATE_MIN)."""
+    lm_test = 0 (the paper): the gap fits when w_gap > gripper_width + gap_margin; UP when d_top < d_e or both
+    side distances exceed d_side, else the nearer side. lm_test = 1: the gap fits when the gripper's
+    footprint turned onto it fits (w_gap > 2 c_gy, l_gap > 2 c_gx) and turning changes something (|phi_gap| >
+    ROTATE_MIN); otherwise the shortest step round the obstacle (d_top + c_gy against the nearer side + c_gx)."""
     paper_fit = w_gap > gripper_width + params.gap_margin
     l_gap = w_gap if l_gap is None else l_gap
     phi_gap = jnp.pi / 2 if phi_gap is None else phi_gap
@@ -439,23 +449,66 @@ def table_i_action(gap_found, w_gap, d_top, d_left, d_right, gripper_width,
     rotate = gap_found & jnp.where(params.lm_test > 0.5, footprint_fit, paper_fit)
     up = (d_top < params.d_e) | ((d_left > params.d_side) & (d_right > params.d_side))
     side = jnp.where(d_left <= d_right, EscapeAction.LEFT, EscapeAction.RIGHT)
+    # lm_test = 1: the way round the obstacle that needs the shortest step (its edge plus the footprint)
+    up_near = d_top + params.c_gy <= jnp.minimum(d_left, d_right) + params.c_gx
+    up = jnp.where(params.lm_test > 0.5, up_near, up)
     return jnp.where(rotate, EscapeAction.ROTATE, jnp.where(up, EscapeAction.UP, side)).astype(jnp.int32)
 
 
+def _stay(d_top, d_left, d_right, clear, params):
+    """NONE and ROTATE: no translation."""
+    return jnp.zeros(3, jnp.float32)
+
+
+def _up(d_top, d_left, d_right, clear, params):
+    """UP: camera -y (image up) by the distance to the obstacle's top edge (plus the footprint)."""
+    z = jnp.zeros((), jnp.float32)
+    return jnp.stack([z, -(d_top + clear * params.c_gy), z])
+
+
+def _left(d_top, d_left, d_right, clear, params):
+    """LEFT: camera -x by the distance to the obstacle's left edge (plus the footprint)."""
+    z = jnp.zeros((), jnp.float32)
+    return jnp.stack([-(d_left + clear * params.c_gx), z, z])
+
+
+def _right(d_top, d_left, d_right, clear, params):
+    """RIGHT: camera +x by the distance to the obstacle's right edge (plus the footprint)."""
+    z = jnp.zeros((), jnp.float32)
+    return jnp.stack([d_right + clear * params.c_gx, z, z])
+
+
+# Table I's translations, one entry an action (the order of EscapeAction); the reference iterates the same enum
+ESCAPE_DISPLACEMENT = {EscapeAction.NONE: _stay, EscapeAction.ROTATE: _stay, EscapeAction.UP: _up,
+                       EscapeAction.LEFT: _left, EscapeAction.RIGHT: _right}
+
+
+def escape_displacement(action, d_top, d_left, d_right, r_wrist, params: PlannerParams) -> jnp.ndarray:
+    """Table I's translation of ``action`` (3,) in B0 (``ESCAPE_DISPLACEMENT``); with lm_test = 1 past the
+    edge by the gripper's footprint (c_gy up, c_gx sideways)."""
+    clear = jnp.where(params.lm_test > 0.5, 1.0, 0.0)
+    table = jnp.stack([ESCAPE_DISPLACEMENT[a](d_top, d_left, d_right, clear, params) for a in EscapeAction])
+    return jnp.asarray(r_wrist, jnp.float32) @ table[jnp.clip(action, 0, len(EscapeAction) - 1)]
+
+
+def line_scale(target: TargetObs, z_obs, e_cam, params: PlannerParams) -> jnp.ndarray:
+    """() The factor (d_T - e_z) / (d_T - z_obs), clipped to [1, LINE_SCALE_MAX], by which E must move so that
+    its line to the target moves by the edge distance at the obstacle's depth z_obs (lm_test = 1; 1 else)."""
+    d_t = jnp.asarray(target.d, jnp.float32)
+    e_z = jnp.asarray(e_cam, jnp.float32)[2]
+    k = (d_t - e_z) / jnp.maximum(d_t - z_obs, 1e-3)
+    k = jnp.where(d_t > z_obs, jnp.clip(k, 1.0, LINE_SCALE_MAX), LINE_SCALE_MAX)
+    return jnp.where(params.lm_test > 0.5, k, 1.0)
+
+
 def escape_velocity(action, phi_gap, d_top, d_left, d_right, r_wrist, params: PlannerParams) -> jnp.ndarray:
-    """V_p (6,) in B0: eq (7) for ROTATE, eq (8) for UP / LEFT / RIGHT, zero for NONE."""
+    """V_p (6,) in B0: eq (7) for ROTATE, eq (8) for UP / LEFT / RIGHT (the displacement per dt_plan, clipped
+    to v_max and v_escape), zero for NONE."""
     r = jnp.asarray(r_wrist, jnp.float32)
     zero = jnp.zeros((), jnp.float32)
     omega = _clip_norm(r @ jnp.stack([zero, zero, phi_gap]) / params.dt_plan, params.omega_max)
-    clear = jnp.where(params.lm_test > 0.5, 1.0, 0.0)     # lm_test = 1: past the edge by the footprint
-    disp_cam = jnp.stack([
-        jnp.zeros(3, jnp.float32),
-        jnp.zeros(3, jnp.float32),  # ROTATE: no translation
-        jnp.stack([zero, -(d_top + clear * params.c_gy), zero]),
-        jnp.stack([-(d_left + clear * params.c_gx), zero, zero]),
-        jnp.stack([d_right + clear * params.c_gx, zero, zero]),
-    ])[jnp.clip(action, 0, 4)]
-    vel = _clip_norm(r @ disp_cam / params.dt_plan, jnp.minimum(params.v_max, params.v_escape))
+    disp = escape_displacement(action, d_top, d_left, d_right, r, params)
+    vel = _clip_norm(disp / params.dt_plan, jnp.minimum(params.v_max, params.v_escape))
     is_rot = action == EscapeAction.ROTATE
     return jnp.concatenate([jnp.where(is_rot, 0.0, vel), jnp.where(is_rot, omega, 0.0)])
 
@@ -464,7 +517,8 @@ def _no_escape() -> EscapeResult:
     z = jnp.zeros((), jnp.float32)
     return EscapeResult(local_minimum=jnp.asarray(False), action=jnp.asarray(EscapeAction.NONE, jnp.int32),
                         v_p=jnp.zeros(6, jnp.float32), phi_gap=z, w_gap=z, d_top=z, d_left=z, d_right=z,
-                        gap_found=jnp.asarray(False), blocked=jnp.asarray(False), z_block=z)
+                        gap_found=jnp.asarray(False), blocked=jnp.asarray(False), z_block=z,
+                        disp=jnp.zeros(3, jnp.float32))
 
 
 def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width,
@@ -513,7 +567,7 @@ def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper
         gap_m = moments_to_gap(region_moments(region), (w - 1) / 2.0, (h - 1) / 2.0)
         gap_w = wall_gap(obstacle & window, region)
         gap = jax.tree.map(lambda a, b: jnp.where(corridor_on, a, b), gap_w, gap_m)
-        z_obs, d_top, d_left, d_right = obstacle_extent(d, obstacle, window, e_cam, camera, profiles)
+        z_obs, d_top, d_left, d_right = obstacle_extent(d, obstacle, window, e_cam, camera, profiles, corridor_on)
         scale = z_obs / jnp.sqrt(camera.fx * camera.fy)
         w_gap = gap.w_px * scale
         l_gap = gap_length_px(gap) * scale
@@ -524,7 +578,9 @@ def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper
                             phi_gap=gap.phi_gap.astype(jnp.float32), w_gap=w_gap.astype(jnp.float32),
                             d_top=d_top.astype(jnp.float32), d_left=d_left.astype(jnp.float32),
                             d_right=d_right.astype(jnp.float32), gap_found=gap.found,
-                            blocked=blocked, z_block=z_block.astype(jnp.float32))
+                            blocked=blocked, z_block=z_block.astype(jnp.float32),
+                            disp=escape_displacement(action, d_top, d_left, d_right, r_wrist, params)
+                            * line_scale(target, z_obs, e_cam, params))
 
     def masks_then_analyse(depth):
         d_san, valid = sanitize_depth(depth, camera)

@@ -53,7 +53,7 @@ def init_state(robot: RobotParams) -> PlannerState:
         path_n=jnp.asarray(0, jnp.int32), path_i=jnp.asarray(-1, jnp.int32), hold_r=jnp.zeros(3, jnp.float32),
         hold_on=jnp.asarray(False), pass_p=jnp.zeros(3, jnp.float32), pass_u=jnp.zeros(3, jnp.float32),
         grasp_r=jnp.zeros(3, jnp.float32), mem=empty_memory(), gap_n=jnp.zeros(3, jnp.float32),
-        blocked_t=f32(-1e3))
+        blocked_t=f32(-1e3), esc_goal=jnp.zeros(3, jnp.float32))
 
 
 def _all_finite(*xs) -> jnp.ndarray:
@@ -183,7 +183,8 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
                              mode_t=jnp.where(dec.mode != state.mode, t, state.mode_t).astype(jnp.float32),
                              v_base_prev=dec.v_base, path_p=dec.path_p, path_n=dec.path_n, path_i=dec.path_i,
                              hold_r=dec.hold_r, hold_on=dec.hold_on, pass_p=dec.pass_p, pass_u=dec.pass_u,
-                             grasp_r=dec.grasp_r, mem=mem, gap_n=dec.gap_n, blocked_t=dec.blocked_t)
+                             grasp_r=dec.grasp_r, mem=mem, gap_n=dec.gap_n, blocked_t=dec.blocked_t,
+                             esc_goal=dec.esc_goal)
     new_state, bad_state = _finite_tree(new_state)
     info = StepInfo(v_att=v_attf, v_rep=v_repf, v_p=dec.v_p, d_min=d_min, n_obstacle_px=n_px,
                     escape_action=dec.escape_action, local_minimum=jnp.asarray(esc.local_minimum, bool),

@@ -154,7 +154,8 @@ class PlannerState:
     until E passes the plane through pass_p (3,) normal to pass_u (3,); grasp_r (3,) the orientation the
     grasp approach turns to (rotation vector, B0); mem the obstacle memory (``memory.ObstacleMemory``);
     gap_n (3,) the normal (B0) of the last gap a ROTATE escape turned onto (zeros: none); blocked_t () the
-    last time the corridor to the target was blocked, s.
+    last time the corridor to the target was blocked, s; esc_goal (3,) the point (B0) an UP / LEFT / RIGHT
+    escape moves E to.
     Build it with ``ariojax.planner.step.init_state``.
     """
 
@@ -181,6 +182,7 @@ class PlannerState:
     mem: Any = dataclasses.field(default_factory=lambda: _empty_memory())
     gap_n: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
     blocked_t: Any = dataclasses.field(default_factory=lambda: jnp.asarray(-1e3, jnp.float32))
+    esc_goal: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
 
 
 PATH_SLOTS = 24           # waypoints of the recorded approach path (PlannerState.path_p)
