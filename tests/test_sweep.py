@@ -182,10 +182,11 @@ def _ray_workers_running(task: bytes = b"ray::ray_chunk") -> list[int]:
 
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")   # Ray starts its daemons (fork + exec)
 def test_a_ray_sweep_equals_the_local_one_and_survives_a_killed_worker(baseline, tmp_path):
-    """A real local Ray cluster (2 CPUs): the sweep's chunks run as Ray tasks (the workers load the compiled
-    rollout from the persistent cache); one worker is killed with SIGKILL while it computes a chunk; its
-    task is rerun and the sweep finishes with every row, equal to the local sweep's, with the same manifest
-    and chunk files."""
+    """A real local Ray cluster: the sweep's chunks run as Ray tasks (the workers load the compiled rollout
+    from the persistent cache); the worker is killed with SIGKILL while it computes a chunk; its task is
+    rerun on a new worker and the sweep finishes with every row, equal to the local sweep's, with the same
+    manifest and chunk files. (One CPU: one worker at a time, so the test costs one worker's trace of the
+    rollout after the kill, not one a core.)"""
     import signal
     import threading
 
@@ -195,7 +196,7 @@ def test_a_ray_sweep_equals_the_local_one_and_survives_a_killed_worker(baseline,
     out_a, _ = baseline
     env = {"ARIOJAX_CACHE": jax.config.jax_compilation_cache_dir, "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
            "JAX_PLATFORMS": "cpu"}
-    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False,
+    ray.init(num_cpus=1, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False,
              runtime_env={"env_vars": env})
     try:
         out, got, logs = tmp_path / "ray", {}, []
@@ -214,7 +215,7 @@ def test_a_ray_sweep_equals_the_local_one_and_survives_a_killed_worker(baseline,
         assert not th.is_alive() and len(got["df"]) == 8
     finally:
         ray.shutdown()
-    assert any("Ray cluster with 2 CPUs, 0 GPUs" in s for s in logs)
+    assert any("Ray cluster with 1 CPUs, 0 GPUs" in s for s in logs)
     pd.testing.assert_frame_equal(_read(out_a), _read(out))                # every row, the local sweep's
     ma, mb = (json.loads((d / "manifest.json").read_text()) for d in (out_a, out))
     assert (ma["digest"], ma["config"], ma["schemas"]) == (mb["digest"], mb["config"], mb["schemas"])
