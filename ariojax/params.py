@@ -77,28 +77,35 @@ def camera_params(width: int = 320, height: int = 240, hfov_deg: float = 74.0,
 
 @pytree_dataclass
 class PlannerParams:
-    """The local planner's tunable numbers (paper defaults: V_m 0.25 m/s, gamma 4, d_g 0.20 m)."""
+    """The local planner's tunable numbers.
+
+    The defaults are the shipped planner (docs/outcomes.md shows what each departure from the paper buys);
+    ``scenarios/params/paper.toml`` (``paper_params()``) holds the paper's literal readings: V_m 0.25 m/s,
+    gamma 4, d_g 0.20 m, replanning every 0.25 s, every switch below at its paper value.
+    """
 
     # Sec. III-A / III-B
     v_max: float = leaf(0.25, 0.01, 2.0, "V_m: maximum admissible gripper speed, m/s")
+    look_at: float = leaf(1.0, 0.0, 1.0, "theta_T of S_att_rot: 0 the measured surface tilt (the paper), 1 the "
+                          "target's bearing (the camera turns onto the target)")
     omega_max: float = leaf(1.0, 0.05, 5.0, "maximum gripper angular speed, rad/s")
     gamma: float = leaf(4.0, 0.5, 50.0, "shape factor of eq (5)")
-    alpha: float = leaf(0.25, 0.0, 2.0, "latency of eq (3) (prediction horizon), s")
-    dt_plan: float = leaf(0.25, 0.01, 2.0, "planner period, s")
-    dt_exec: float = leaf(0.30, 0.01, 2.0, "execution time of one command, s")
+    alpha: float = leaf(0.1, 0.0, 2.0, "latency of eq (3) (prediction horizon), s")
+    dt_plan: float = leaf(0.1, 0.01, 2.0, "planner period, s")
+    dt_exec: float = leaf(0.12, 0.01, 2.0, "execution time of one command, s")
     c_ax: float = leaf(0.08, 0.01, 1.0, "semi-axis of ellipsoid C along camera x, m")
     c_ay: float = leaf(0.08, 0.01, 1.0, "semi-axis of ellipsoid C along camera y, m")
     c_az: float = leaf(0.20, 0.01, 2.0, "semi-axis of ellipsoid C along camera z, m")
-    mask_always: float = leaf(0.0, 0.0, 1.0, "repulsion leaves out the target's mask: 0 only when the target is "
+    mask_always: float = leaf(1.0, 0.0, 1.0, "repulsion leaves out the target's mask: 0 only when the target is "
                               "found (the paper), 1 whenever there is a mask (a missed detection is not an obstacle)")
-    rep_closest_q: float = leaf(0.0, 0.0, 1.0, "eq (6)'s closest point: 0 Euclidean (|o - e|), 1 C-normalised "
+    rep_closest_q: float = leaf(1.0, 0.0, 1.0, "eq (6)'s closest point: 0 Euclidean (|o - e|), 1 C-normalised "
                                 "(smallest sum(((o - e)_i / a_i)^2))")
-    rep_hold: float = leaf(0.0, 0.0, 1.0, "share of V_att's part toward an obstacle that the repulsion cancels "
+    rep_hold: float = leaf(1.0, 0.0, 1.0, "share of V_att's part toward an obstacle that the repulsion cancels "
                            "(in proportion to |V_repf|, fully at V_m / 2)")
-    arm_rep: float = leaf(0.0, 0.0, 1.0, "gain (0: off) of the repulsion of remembered obstacle points near the "
+    arm_rep: float = leaf(0.3, 0.0, 1.0, "gain (0: off) of the repulsion of remembered obstacle points near the "
                           "arm's links (upper arm, forearm, wrist), applied at E")
     arm_radius: float = leaf(0.035, 0.0, 0.2, "radius of the arm's links for arm_rep, m")
-    arm_margin: float = leaf(0.04, 0.001, 0.5, "clearance below which a link is repelled (arm_rep), m")
+    arm_margin: float = leaf(0.06, 0.001, 0.5, "clearance below which a link is repelled (arm_rep), m")
     pivot_blend: float = leaf(1.0, 0.0, 1.0, "pivot rotation blend (0 disables the pivot)")
     # Sec. III-C escape
     lm_angle: float = leaf(0.35, 0.01, 1.57, "local-minimum test: max angle of V_repf to -z, rad")
@@ -107,64 +114,64 @@ class PlannerParams:
     d_e: float = leaf(0.12, 0.01, 1.0, "threshold d_e on the top distance, m")
     gap_margin: float = leaf(0.01, 0.0, 0.2, "clearance added to the gripper width for a gap, m")
     gap_window: float = leaf(0.5, 0.05, 1.0, "half-size of the gap window, fraction of width")
-    lm_test: float = leaf(0.0, 0.0, 1.0, "local-minimum test: 0 the paper's (V_repf near -z, opposing V_attf); "
+    lm_test: float = leaf(1.0, 0.0, 1.0, "local-minimum test: 0 the paper's (V_repf near -z, opposing V_attf); "
                           "1 the corridor from E to the target is blocked (support surface excluded)")
     lm_min_area: float = leaf(2e-4, 0.0, 1.0, "lm_test = 1: blocked corridor area that is a local minimum, m^2")
     c_gx: float = leaf(0.065, 0.005, 0.5, "gripper footprint half width along the jaw axis (camera x), with "
                        "margin, m")
-    c_gy: float = leaf(0.035, 0.005, 0.5, "gripper footprint half thickness (camera y), with margin, m")
+    c_gy: float = leaf(0.045, 0.005, 0.5, "gripper footprint half thickness (camera y), with margin, m")
     v_escape: float = leaf(2.0, 0.01, 2.0, "speed limit of the UP / LEFT / RIGHT escape, m/s (also <= v_max)")
-    gap_level: float = leaf(0.0, 0.0, 1.0, "lm_test = 1: a ROTATE escape also levels the approach axis (the arm "
+    gap_level: float = leaf(1.0, 0.0, 1.0, "lm_test = 1: a ROTATE escape also levels the approach axis (the arm "
                             "then crosses the gap near the gripper's height)")
     rot_pass: float = leaf(0.02, -0.5, 1.0, "lm_test = 1: the gap's orientation is held until the camera (the "
                            "back of the palm) is this far past the nearest blocking point, horizontally along "
                            "the approach (the obstacle's thickness), m")
-    clear_hold_s: float = leaf(0.0, 0.0, 10.0, "lm_test = 1: an UP / LEFT / RIGHT escape lasts until the corridor "
+    clear_hold_s: float = leaf(1.5, 0.0, 10.0, "lm_test = 1: an UP / LEFT / RIGHT escape lasts until the corridor "
                                "has been clear this long, s")
-    escape_hold_s: float = leaf(0.5, 0.0, 10.0, "time an escape action is held once chosen, s")
-    mem_on: float = leaf(0.0, 0.0, 1.0, "1: obstacle points the camera can no longer show (too near, out of view, "
+    escape_hold_s: float = leaf(3.0, 0.0, 10.0, "time an escape action is held once chosen, s")
+    mem_on: float = leaf(1.0, 0.0, 1.0, "1: obstacle points the camera can no longer show (too near, out of view, "
                          "or the view blocked after the grasp) are remembered for repulsion and the corridor")
-    mem_hold_s: float = leaf(3.0, 0.0, 60.0, "a remembered obstacle point is kept at most this long, s")
+    mem_hold_s: float = leaf(10.0, 0.0, 60.0, "a remembered obstacle point is kept at most this long, s")
     # decision / base
     d_g: float = leaf(0.20, 0.05, 0.6, "grasp distance d_g, m")
-    dg_from_camera: float = leaf(0.0, 0.0, 1.0, "1: |D(T, E)| < d_g is measured from the camera (E_D at depth 0), "
+    dg_from_camera: float = leaf(1.0, 0.0, 1.0, "1: |D(T, E)| < d_g is measured from the camera (E_D at depth 0), "
                                  "0: from the gripper centre E")
-    grasp_aim: float = leaf(0.0, 0.0, 1.0, "0: the grasp point is the target point closest to E (the paper); "
+    grasp_aim: float = leaf(0.9, 0.0, 1.0, "0: the grasp point is the target point closest to E (the paper); "
                             "a > 0: on the line of sight through the target's centre, a times its measured "
                             "width beyond its median depth (0.5: the axis of a round object)")
-    ga_track: float = leaf(0.0, 0.0, 1.0, "1: the grasp point follows the target while it is seen in "
+    ga_track: float = leaf(1.0, 0.0, 1.0, "1: the grasp point follows the target while it is seen in "
                            "GRASP_APPROACH; 0: fixed on entering it")
-    ga_max_speed: float = leaf(10.0, 0.0, 10.0, "GRASP_APPROACH starts only while the estimated target speed "
+    ga_max_speed: float = leaf(0.06, 0.0, 10.0, "GRASP_APPROACH starts only while the estimated target speed "
                                "|T_v| is at most this, m/s (10: no limit)")
-    ga_abort: float = leaf(0.0, 0.0, 1.0, "1: GRASP_APPROACH is abandoned when the target leaves the view or "
+    ga_abort: float = leaf(1.0, 0.0, 1.0, "1: GRASP_APPROACH is abandoned when the target leaves the view or "
                            "after ga_timeout_s; 0: it is only left by grasping")
     ga_timeout_s: float = leaf(4.0, 0.1, 60.0, "longest grasp approach before it is abandoned (with ga_abort), s")
-    ga_leave: float = leaf(10.0, 0.001, 10.0, "GRASP_APPROACH (with ga_abort) is abandoned when the seen target's "
+    ga_leave: float = leaf(0.04, 0.001, 10.0, "GRASP_APPROACH (with ga_abort) is abandoned when the seen target's "
                            "centre is this far sideways from the grasp point, m (10: never)")
-    regrasp: float = leaf(0.0, 0.0, 1.0, "1: a target still seen beyond the gripper after the jaws closed is a "
+    regrasp: float = leaf(1.0, 0.0, 1.0, "1: a target still seen beyond the gripper after the jaws closed is a "
                           "missed grasp: the jaws open and the approach resumes; 0: GRASPED is final")
-    att_gain: float = leaf(1.0, 0.05, 1.0, "share of the remaining displacement commanded per planner period")
-    vel_ff: float = leaf(0.0, 0.0, 1.0, "feed-forward of the estimated target velocity T_v (eq 2) in the "
+    att_gain: float = leaf(0.5, 0.05, 1.0, "share of the remaining displacement commanded per planner period")
+    vel_ff: float = leaf(1.0, 0.0, 1.0, "feed-forward of the estimated target velocity T_v (eq 2) in the "
                          "approach commands (1: a moving target is followed without lag)")
-    lat_comp: float = leaf(0.0, 0.0, 1.0, "1: the displacement the previous command still makes during the "
+    lat_comp: float = leaf(1.0, 0.0, 1.0, "1: the displacement the previous command still makes during the "
                            "latency alpha is subtracted before the gain (a one-step predictor)")
     grasp_tol: float = leaf(0.02, 0.001, 0.2, "open-loop grasp approach tolerance, m")
-    ga_clear: float = leaf(1.0, 0.0, 2.0, "grasp-approach guard: GRASP_APPROACH is entered only when the "
+    ga_clear: float = leaf(0.0, 0.0, 2.0, "grasp-approach guard: GRASP_APPROACH is entered only when the "
                            "closest obstacle point of C is at least ga_clear |D(T, E)| from E "
                            "(0 disables the guard)")
-    retreat: float = leaf(0.0, 0.0, 1.0, "after the grasp, 1: lift by lift_height, then back along the recorded "
+    retreat: float = leaf(1.0, 0.0, 1.0, "after the grasp, 1: lift by lift_height, then back along the recorded "
                           "approach path, then P_ext if given; 0: P_ext if given, else lift 0.15 m then home")
     lift_height: float = leaf(0.08, 0.0, 0.5, "lift above the grasp point before the retreat (retreat = 1), m")
     path_step: float = leaf(0.03, 0.005, 0.5, "spacing of the recorded approach path's waypoints, m")
     path_tol: float = leaf(0.03, 0.001, 0.2, "a retreat waypoint counts as reached within this distance, m")
-    base_goal: float = leaf(0.0, 0.0, 1.0, "1: the base drives toward the goal (predicted target, P_ext); "
+    base_goal: float = leaf(1.0, 0.0, 1.0, "1: the base drives toward the goal (predicted target, P_ext); "
                             "0: toward E + V_p dt_plan (the paper)")
     workspace_radius: float = leaf(0.55, 0.1, 2.0, "arm workspace radius on the xy-plane, m")
     k_base: float = leaf(1.0, 0.0, 20.0, "base speed per metre beyond the workspace, 1/s")
     # control
-    yaw_weight: float = leaf(1.0, 0.01, 1.0, "weight of the gripper's yaw rate (about B0's z) in eq (11)'s task "
+    yaw_weight: float = leaf(0.3, 0.01, 1.0, "weight of the gripper's yaw rate (about B0's z) in eq (11)'s task "
                              "(1: the paper's J^+ V_p)")
-    yaw_center: float = leaf(0.0, 0.0, 10.0, "weight of keeping the shoulder yaw centred in eq (11)'s least "
+    yaw_center: float = leaf(0.3, 0.0, 10.0, "weight of keeping the shoulder yaw centred in eq (11)'s least "
                              "squares (0: the paper's J^+ V_p)")
     dls_lambda: float = leaf(0.05, 0.0, 1.0, "maximum damping of damped least squares")
     dls_w0: float = leaf(0.005, 1e-8, 1.0, "manipulability below which damping starts")
@@ -263,13 +270,63 @@ def read_toml(path: str | Path, what: str) -> dict:
         raise ValueError(f"{path}: not valid TOML: {e}") from None
 
 
+def preset_dir() -> Path:
+    """Where the shipped parameter presets live: the installed ``ariojax.scenarios.params`` package (built
+    from the repository's ``scenarios/params/``), else that repository folder."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("ariojax.scenarios.params")
+    except ModuleNotFoundError:    # (a source tree without the installed package)
+        spec = None
+    if spec is not None and spec.submodule_search_locations:
+        for loc in spec.submodule_search_locations:
+            if (Path(loc) / "paper.toml").exists():
+                return Path(loc)
+    return Path(__file__).resolve().parent.parent / "scenarios" / "params"
+
+
+def resolve_params_path(name: str | Path) -> Path:
+    """A parameter file's path, or the name of a shipped preset (``paper`` -> scenarios/params/paper.toml)."""
+    p = Path(name)
+    if p.exists() or p.suffix == ".toml":
+        return p
+    cand = preset_dir() / f"{name}.toml"
+    if cand.exists():
+        return cand
+    known = sorted(x.stem for x in preset_dir().glob("*.toml") if x.stem != "ablation")
+    raise ValueError(f"{name}: no such parameter file, and not a shipped preset (known: {', '.join(known)})")
+
+
 def load_params(path: str | Path | None, base: PlannerParams | None = None) -> PlannerParams:
-    """Load PlannerParams overrides from a TOML file (``None`` gives the defaults)."""
+    """Load PlannerParams overrides from a TOML file or a shipped preset name (``None`` gives the defaults)."""
     if path is None:
         return base or PlannerParams()
-    path = Path(path)
+    path = resolve_params_path(path)
     data = read_toml(path, "parameter")
     return params_from_mapping(data, str(path), base)
+
+
+def paper_params() -> PlannerParams:
+    """The paper's literal readings (the ``paper`` preset)."""
+    return load_params("paper")
+
+
+def ablation_rows(path: str | Path | None = None) -> list[tuple[str, str, PlannerParams]]:
+    """The ablation's rows (name, description, PlannerParams), each the paper preset plus the overrides of
+    its row and of every row above it (``scenarios/params/ablation.toml``)."""
+    path = Path(path) if path is not None else preset_dir() / "ablation.toml"
+    data = read_toml(path, "ablation")
+    rows = data.get("row")
+    if not isinstance(rows, list) or not rows:
+        raise ValueError(f"{path}: expected [[row]] tables")
+    out, params = [], paper_params()
+    for i, row in enumerate(rows):
+        row = dict(row)
+        name, desc = row.pop("name", f"row {i}"), row.pop("description", "")
+        params = params_from_mapping(row, f"{path}: row {i} ({name})", params)
+        out.append((str(name), str(desc), params))
+    return out
 
 
 def validate_planner_params(p: PlannerParams, source: str = "<params>") -> None:
