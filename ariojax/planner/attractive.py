@@ -8,7 +8,12 @@ rotation vector of R(e_r) R(e_r_prev)^T. T_v is zero when the previous step had 
 dt <= 0 or dt > 4 dt_plan (a stale memory). Eq (3): S_attf = S_att + alpha T_v (V_n, the noise, is
 modelled in the simulated sensor); V_attf = S_attf / dt_plan, translation clipped to norm v_max and
 rotation to omega_max, directions kept. A target that is not found, or has a non-finite pixel centre
-or a non-positive / non-finite depth, gives zeros and an invalid state.
+or a non-positive / non-finite depth, gives zeros and an invalid state. With ``look_at`` theta_T is the
+target's bearing (``bearing``) instead of the measured tilt.
+
+Eq (2)'s finite differences are noisy (the visible part of a target changes as the camera moves); the
+velocity the decision follows is kept apart (``kept_velocity``): an alpha-beta filter of the target's
+position in B0 over the frames that measure it well.
 """
 
 from __future__ import annotations

@@ -6,7 +6,10 @@ are [linear velocity of E; angular velocity] in B0 (``ariojax.kinematics.jacobia
 
 Order of the constraints, as the paper: the pseudo-inverse solution, then one common factor so no joint
 exceeds its speed limit (direction kept), then a per-joint clip so that no joint leaves its range during
-the execution time ``dt_exec``.
+the execution time ``dt_exec``. The pseudo-inverse is taken of the weighted task (``joint_rates``): the
+gripper's yaw row weighted by ``yaw_weight`` and a row ``yaw_center`` that keeps the shoulder yaw centred
+(the base yaw and the shoulder yaw turn about vertical axes 0.1 m apart: a yaw the task leaves free would
+otherwise wind them up against each other).
 """
 
 from __future__ import annotations

@@ -1,41 +1,64 @@
 """Motion decision, Sec. III-C: eqs (7)-(10), the external command, the base motion and the phases.
 
-Poses are ``[p (3,), rotation vector (3,)]`` in B0; velocities ``[v (3,), omega (3,)]`` in B0.
+Poses are ``[p (3,), rotation vector (3,)]`` in B0; velocities ``[v (3,), omega (3,)]`` in B0. Each switch
+below is a PlannerParams field; its paper value (``scenarios/params/paper.toml``) gives the paper's reading.
+
+**Servo** (:func:`servo`): a displacement still to go ``s`` (6,) becomes the twist
+``att_gain (s - lat_comp min(alpha, dt_plan) V_prev) / dt_plan + vel_ff v_ff``, clipped (translation to
+v_max, rotation to omega_max): ``V_prev`` is the previous step's V_p (the command in flight during the
+latency), ``v_ff`` the target's kept velocity (``attractive.kept_velocity``, translation only). The paper
+(``att_gain`` 1, the rest 0) commands ``s / dt_plan``, which with one period of latency oscillates.
 
 Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
 
-- SEARCH: target not found; attraction from the external command, eq (9), toward ``P_ext`` (the
-  caller's ``obs.p_ext`` when ``has_p_ext``, else the home pose: ``robot.q_home`` through the
-  kinematics with the current base yaw), plus repulsion, eq (10).
-- APPROACH: target found; ``V_p = V_attf + [V_repf; 0]``, eq (10).
-- ESCAPE: the escape module reports a local minimum; ``V_p`` is its Table I vector (eqs 7, 8),
-  attraction ignored. The action is stored in the state and replayed for ``escape_hold_s`` (whatever
-  the target does meanwhile), then re-evaluated.
-- GRASP_APPROACH: target found, ``|D(T, E)| < d_g`` and the way is clear: ``d_min >= ga_clear
-  |D(T, E)|``, d_min the distance from E to the closest obstacle point of C (eq 6's closest point,
-  ``repulsive_vector``'s ``d_min``; NO_OBSTACLE_DIST when C minus T holds none). Then the grasp point
-  (the target-mask pixel's 3-D point closest to E, in B0) is fixed in the state and approached
-  open-loop (perception ignored, no repulsion, orientation held, base still). With an obstacle point
-  of C nearer to E than that (typically one between E and the target: the plates of a gap, a wall in
-  front of the target; any point of C counts, not only those on the line E-T), the phase stays
-  APPROACH / ESCAPE, with repulsion and the escape actions, until the obstacle is passed. Reading of the paper (DESIGN.md section 3): its grasp test
-  ``|V_p| < d_g`` (Sec. III-C) is taken as ``|D(T, E)| < d_g``; the blind approach it starts assumes
-  the remaining path is collision free, which the guard checks (``ga_clear`` = 0 gives the bare test).
-- GRASPED: E within ``grasp_tol`` of the grasp point: the gripper closes (the arm holds still on that
-  step) and stays closed for ever; then ``P_ext`` is executed without perception; without an external
-  command the default is lift (grasp point + [0, 0, LIFT_HEIGHT], orientation held) then home.
+- SEARCH: target not found; eq (9) toward ``P_ext`` (``obs.p_ext`` when ``has_p_ext``, else the home
+  pose: ``robot.q_home`` through the kinematics with the current base yaw), plus repulsion, eq (10).
+- APPROACH: target found; ``V_p = servo(S_attf) + [V_repf; 0]``, eq (10). With ``rep_hold`` the part of the
+  attraction toward the obstacle (against V_repf) is removed in proportion to |V_repf| (fully at V_m / 2).
+- ESCAPE: the escape module reports a local minimum; ``V_p`` is its Table I vector (eqs 7, 8), attraction
+  ignored. The paper: the vector is replayed for ``escape_hold_s``, then re-evaluated. ``lm_test`` = 1: a
+  ROTATE servoes the wrist to the gap's orientation (``hold_r``: turned by phi_gap about the optical axis
+  and, with ``gap_level``, its approach axis levelled) and ends there; UP / LEFT / RIGHT servo E to a goal
+  point (``esc_goal``, Table I's displacement from where the escape began) while the corridor is blocked,
+  UP turning the camera onto the target's bearing meanwhile; once the corridor is clear, E waits in
+  place (repulsion only) until it has been clear for ``clear_hold_s``; an escape lasts at most
+  ``escape_hold_s``. A ROTATE's orientation is then held (``hold_on``) through APPROACH and
+  GRASP_APPROACH until the camera (the back of the palm) is ``rot_pass`` past the plane of the nearest
+  blocking point, horizontally along the approach.
+- GRASP_APPROACH: entered when the target is found, ``|D(T, E)| < d_g`` (from E, or with ``dg_from_camera``
+  from the camera: E_D at depth 0), the way is clear and the target slower than ``ga_max_speed``. Clear:
+  ``d_min >= ga_clear |D(T, E)|`` (d_min: the closest obstacle point of C), or with ``lm_test`` = 1 the
+  corridor (``corridor``) not blocked. The grasp point is fixed in B0 on entry (:func:`grasp_point`: the
+  target point nearest E, or with ``grasp_aim`` a on the line of sight through the target's centre, a
+  target widths beyond its median depth); with ``ga_track`` it is re-measured while the target is seen
+  beyond d_min + TRACK_MARGIN and otherwise moved with the kept target velocity (``vel_ff`` dt_plan T_v per
+  step). E servoes to it with no repulsion, the base still; the orientation is held (the paper) or, with
+  ``lm_test`` = 1, servoed to ``grasp_r`` (the attraction's orientation when the target was last seen,
+  the gap's while ``hold_on``). With ``ga_abort`` the phase is left (for the phase the other inputs
+  give) when the target is out of view (no mask pixel), its seen centre has moved sideways from the
+  grasp point by more than ``ga_leave`` (at the grasp point's depth), the corridor is blocked
+  (``lm_test`` = 1) or after ``ga_timeout_s``.
+- GRASPED: E within ``grasp_tol`` of the grasp point (and, ``lm_test`` = 1, the wrist within
+  GRASP_ROT_TOL of grasp_r with no gap orientation held): the gripper closes (the arm holds still on that
+  step). Then, without perception: the paper executes ``P_ext``, without one lifts by LIFT_HEIGHT then
+  goes home. With ``retreat``: a lift by ``lift_height`` first in any case (up, or after a ROTATE up
+  within the gap's plane: without the part along ``gap_n``), then back along the recorded approach path
+  (``path_p``: E's positions in APPROACH / ESCAPE / GRASP_APPROACH every ``path_step``, shifted by the
+  base's commanded motion) raised by the lift, each waypoint reached within ``path_tol``, then ``P_ext``
+  if given, else the path's start; with ``mem_on`` the remembered obstacles repel meanwhile. With
+  ``regrasp``, a target seen (found) beyond E by REGRASP_MARGIN before the lift is done was missed:
+  GRASPED is left, the jaws open, the approach resumes.
 
-Transitions from GRASP_APPROACH on only go forward. ``V_p``'s translation is clipped to ``v_max``, its
-rotation to ``omega_max``.
+The arm-link repulsion (``repulsive.link_repulsion``, ``v_link``) is added to V_p in every phase. ``V_p``'s
+translation is clipped to ``v_max``, its rotation to ``omega_max``.
 
-Base motion: the expected gripper position (the predicted target position ``E_R + S_attf`` in
-APPROACH, else ``E_R + V_p dt_plan``) is compared with the arm's workspace radius around the arm mount
-(``robot.arm_mount`` rotated by the base yaw) on the xy-plane; the forward speed is ``k_base`` times
-the excess's component along the heading ``[cos yaw, sin yaw]``, clipped to ``[0, v_base_max]`` (only
-forward; a point behind the base gives 0 and the base yaw joint turns instead). The base drives in
-SEARCH, APPROACH and GRASPED; it stands still in ESCAPE and GRASP_APPROACH. The arm then solves for
-``V_p`` minus the gripper velocity the base motion causes (its translation), so base and arm do not add
-up twice.
+Base motion: the expected gripper position (the paper: ``E_R + S_attf`` in APPROACH, else ``E_R + V_p
+dt_plan``; ``base_goal``: the goal, i.e. the predicted target in APPROACH, the external goal in SEARCH and
+GRASPED) is compared with the arm's workspace radius around the arm mount (``robot.arm_mount`` rotated by
+the base yaw) on the xy-plane; the forward speed is ``k_base`` times the excess's component along the
+heading ``[cos yaw, sin yaw]``, clipped to ``[0, v_base_max]`` (only forward). The base drives in SEARCH,
+APPROACH and (without ``retreat``) GRASPED. The arm then solves for ``V_p`` minus the gripper velocity the
+base motion causes, so base and arm do not add up twice.
 """
 
 from __future__ import annotations

@@ -47,6 +47,24 @@ Reading (DESIGN.md section 3, "Local minimum and escape"):
   rotated into B0 by R_wrist, divided by dt_plan and clipped to v_max: ``V_p = [v, 0, 0, 0]``
   (eq 8). No obstacle pixel in the window gives zero distances (UP by zero).
 
+``lm_test`` = 1 (the shipped planner) changes four readings:
+
+- **Local minimum** = the gripper's corridor to the target (or to the grasp point) is blocked:
+  ``corridor.corridor_area`` >= ``lm_min_area``, the support surface's pixels left out, or a remembered
+  point the frame cannot show in the corridor of E or of the palm behind it
+  (``corridor.points_in_corridor``). The test runs every step.
+- **Gap analysis**: the support's pixels are no obstacles; the gap is the region holding the target's
+  centre pixel (the gap it is seen through), else the largest; its orientation comes from its walls
+  (``wall_gap``: the structure tensor of the obstacle pixels bordering it, robust to a gap the image cuts
+  short), w_gap from the region's spread across the walls and l_gap along them (``gap_length_px``).
+- **Table I**: ROTATE when the gripper's footprint turned onto the gap fits (w_gap > 2 c_gy, l_gap > 2
+  c_gx) and turning changes something (|phi_gap| > ROTATE_MIN); otherwise the shortest step round the
+  obstacle, UP (d_top + c_gy) against the nearer side (+ c_gx); an obstacle edge on the image border
+  is unseen (EDGE_UNSEEN).
+- **Displacements** (``escape_displacement``, by table: ``ESCAPE_DISPLACEMENT``): past the edge by the
+  footprint, scaled by ``line_scale`` (d_T - e_z) / (d_T - z_obs) so that E's line to the target clears
+  the edge at the obstacle's depth; ``EscapeResult.disp`` carries it (B0) for the decision's escape goal.
+
 Fixed shapes, no Python branching on traced values, never NaN; vmappable over inputs and params.
 """
 

@@ -11,8 +11,12 @@ radius along E->O, so eq (5) reads
 
 Eq (4): the point's vector is mag (e - o) / |e - o| (a point exactly at E adds nothing). Eq (6):
 the direction is the normalised sum of those vectors over C minus T, the magnitude is mag of the
-Euclidean-closest point (ties: the first in column-major pixel order). No point, or a sum that
-cancels (shorter than 1e-6 n_px V_m), gives the zero vector, never NaN.
+closest point: the Euclidean-closest (the paper), or with ``rep_closest_q`` the C-normalised closest
+(smallest q: a lateral point at C's edge, Euclidean-close, has almost no magnitude); ties: the first in
+column-major pixel order. No point, or a sum that cancels (shorter than 1e-6 n_px V_m), gives the zero
+vector, never NaN. The sums and the closest point of a point set are its ``Terms``: pixels
+(``repulsive_terms``) and remembered 3-D points (``point_terms``, the same rules) ``combine``; ``finish``
+gives eq (6). ``link_repulsion`` applies the same profile to remembered points near the arm's links.
 
 Implementation (shaped by XLA on CPU, where reductions are scalar loops but elementwise loops and
 matrix-vector products are vectorised): one fused pass computes every pixel's weight

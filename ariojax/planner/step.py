@@ -1,9 +1,14 @@
 """plan_step: the one entry point per frame (DESIGN.md section 2), composing Secs. III-A to IV.
 
-Order: sanitize the inputs -> forward kinematics (R_wrist, E_R) and the Jacobian -> attractive vector
-(eqs 1-3) -> repulsive vector (eqs 4-6) and pivot -> local-minimum escape (Table I) -> motion decision
-(eqs 7-10, phases, base motion) -> joint rates (eq 11, scaling, range clip) -> wheel speeds -> a final
-guard that replaces any non-finite command by zeros (gripper kept).
+Order: sanitize the inputs -> forward kinematics (R_wrist, E_R, the joint origins) and the Jacobian ->
+attractive vector (eqs 1-3) and the kept target velocity -> the support surface (``corridor``) and the
+obstacle memory (``memory``; frozen while the target is held) -> repulsive vector (eqs 4-6) over the
+frame's pixels and the remembered points it cannot show (only the memory once the target is held),
+pivot, and the arm-link repulsion from the memory -> local-minimum escape (Table I; the corridor ends at
+the grasp point during the grasp approach) -> motion decision (eqs 7-10, phases, base motion) -> joint
+rates (eq 11, weighted; scaling, range clip) -> wheel speeds -> a final guard that replaces any
+non-finite command by zeros (gripper kept). The target velocity the decision follows is the kept one,
+in the support's plane when a support was found and zero below TV_DEADBAND (``target_motion``).
 
 The camera: ``plan_step`` takes an optional ``camera`` (CameraParams, static sizes); when it is
 ``None`` it is ``camera_params(W, H)`` from the depth image's shape with the DS325 field of view
