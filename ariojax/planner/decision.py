@@ -44,7 +44,8 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
   goes home. With ``retreat``: a lift by ``lift_height`` first in any case (up, or after a ROTATE up
   within the gap's plane: without the part along ``gap_n``), then back along the recorded approach path
   (``path_p``: E's positions in APPROACH / ESCAPE / GRASP_APPROACH every ``path_step``, shifted by the
-  base's commanded motion) raised by the lift, each waypoint reached within ``path_tol``, then ``P_ext``
+  base's commanded motion, with the orientations ``path_r`` E had there) raised by the lift, each waypoint
+  reached within ``path_tol`` (its orientation restored on the way), then ``P_ext``
   if given, else the path's start; with ``mem_on`` the remembered obstacles repel meanwhile. With
   ``regrasp``, a target seen (found) beyond E by REGRASP_MARGIN before the lift is done was missed:
   GRASPED is left, the jaws open, the approach resumes.
@@ -101,6 +102,7 @@ class Decision:
     grasp_point: jnp.ndarray
     lifted: jnp.ndarray
     path_p: jnp.ndarray
+    path_r: jnp.ndarray
     path_n: jnp.ndarray
     path_i: jnp.ndarray
     hold_r: jnp.ndarray
@@ -382,6 +384,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     reached = _sumsq(wp - p_e) < params.path_tol ** 2
     i_path = jnp.where(lifted & grasped_before & retreat & reached & (i_path >= 0), i_path - 1, i_path)
     wp = state.path_p[jnp.clip(i_path, 0, n_path - 1)] + up
+    wp_r = so3_exp(state.path_r[jnp.clip(i_path, 0, n_path - 1)])   # the orientation E had there
     retracing = retreat & lifted & (i_path >= 0)
 
     def external():
@@ -389,7 +392,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
         hold = jnp.where(retreat, state.path_p[0] + up, home.p_grip)        # the retreat's end without P_ext
         goal_p = jnp.where(use_lift, lift_p, jnp.where(retracing, wp, jnp.where(has_p_ext, p_ext[:3], hold)))
         r_ext = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(retreat, kin.r_grip, home.r_grip))
-        goal_r = jnp.where(use_lift | retracing, kin.r_grip, r_ext)
+        goal_r = jnp.where(use_lift, kin.r_grip, jnp.where(retracing, wp_r, r_ext))
         return goal_p, twist_toward(goal_p, goal_r, p_e, kin.r_grip, params, state.v_prev)
 
     goal_ext, v_ext = jax.lax.cond(~found | (mode >= Mode.GRASP_APPROACH), external,
@@ -452,13 +455,14 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     add = approaching & ((state.path_n == 0) | (_sumsq(p_e - last) > params.path_step ** 2))
     slot = jnp.clip(state.path_n, 0, n_path - 1)
     path_p = jnp.where(add, path_p.at[slot].set(p_e), path_p)
+    path_r = jnp.where(add, state.path_r.at[slot].set(so3_log(kin.r_grip)), state.path_r)
     path_n = jnp.where(add, jnp.minimum(state.path_n + 1, n_path), state.path_n).astype(jnp.int32)
     path_n = jnp.where(new_mode == Mode.GRASPED, state.path_n, path_n)
     path_p = jnp.where(new_mode == Mode.GRASPED, state.path_p - shift, path_p)
 
     return Decision(mode=new_mode, v_p=v_p, v_arm=arm_share(v_p, v_base), v_fwd=v_fwd, v_base=v_base,
                     gripper=new_mode == Mode.GRASPED, escape_action=esc_action, escape_until=esc_until,
-                    escape_v_p=esc_v_p, grasp_point=gp, lifted=lifted, path_p=path_p, path_n=path_n,
+                    escape_v_p=esc_v_p, grasp_point=gp, lifted=lifted, path_p=path_p, path_r=path_r, path_n=path_n,
                     path_i=jnp.asarray(i_path, jnp.int32), hold_r=hold_r, hold_on=hold_on, pass_p=pass_p,
                     pass_u=pass_u, grasp_r=grasp_r, gap_n=gap_n,
                     blocked_t=jnp.where(blocked, t, state.blocked_t).astype(jnp.float32), esc_goal=esc_goal)

@@ -55,6 +55,7 @@ def init_state(robot: RobotParams) -> PlannerState:
         escape_until=f32(0.0), grasp_point=jnp.zeros(3, jnp.float32), step=jnp.asarray(0, jnp.int32),
         escape_v_p=jnp.zeros(6, jnp.float32), lifted=jnp.asarray(False), v_prev=jnp.zeros(6, jnp.float32),
         mode_t=f32(0.0), v_base_prev=jnp.zeros(2, jnp.float32), path_p=jnp.zeros((PATH_SLOTS, 3), jnp.float32),
+        path_r=jnp.zeros((PATH_SLOTS, 3), jnp.float32),
         path_n=jnp.asarray(0, jnp.int32), path_i=jnp.asarray(-1, jnp.int32), hold_r=jnp.zeros(3, jnp.float32),
         hold_on=jnp.asarray(False), pass_p=jnp.zeros(3, jnp.float32), pass_u=jnp.zeros(3, jnp.float32),
         grasp_r=jnp.zeros(3, jnp.float32), mem=empty_memory(), gap_n=jnp.zeros(3, jnp.float32),
@@ -186,7 +187,8 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
                              step=jnp.asarray(state.step, jnp.int32) + 1, escape_v_p=dec.escape_v_p,
                              lifted=dec.lifted, v_prev=jnp.where(jnp.all(jnp.isfinite(dec.v_p)), dec.v_p, 0.0),
                              mode_t=jnp.where(dec.mode != state.mode, t, state.mode_t).astype(jnp.float32),
-                             v_base_prev=dec.v_base, path_p=dec.path_p, path_n=dec.path_n, path_i=dec.path_i,
+                             v_base_prev=dec.v_base, path_p=dec.path_p, path_r=dec.path_r, path_n=dec.path_n,
+                             path_i=dec.path_i,
                              hold_r=dec.hold_r, hold_on=dec.hold_on, pass_p=dec.pass_p, pass_u=dec.pass_u,
                              grasp_r=dec.grasp_r, mem=mem, gap_n=dec.gap_n, blocked_t=dec.blocked_t,
                              esc_goal=dec.esc_goal)

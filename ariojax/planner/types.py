@@ -149,7 +149,8 @@ class PlannerState:
     v_prev (6,) the previous step's V_p in B0 (the command still in flight, for the latency predictor);
     mode_t () the time the current mode was entered, s; v_base_prev (2,) the previous step's base velocity
     command in B0 xy; path_p (P, 3) E's recorded approach path in B0 (path_n () int32 waypoints; shifted by
-    the base's commanded motion), path_i () int32 the retreat's current waypoint (-1: none); hold_r (3,)
+    the base's commanded motion; path_r (P, 3) E's orientation there, rotation vectors), path_i () int32 the
+    retreat's current waypoint (-1: none); hold_r (3,)
     the gripper orientation (rotation vector, B0) a ROTATE escape turns to and holds while hold_on () bool,
     until E passes the plane through pass_p (3,) normal to pass_u (3,); grasp_r (3,) the orientation the
     grasp approach turns to (rotation vector, B0); mem the obstacle memory (``memory.ObstacleMemory``);
@@ -172,6 +173,7 @@ class PlannerState:
     mode_t: Any = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     v_base_prev: Any = dataclasses.field(default_factory=lambda: jnp.zeros(2, jnp.float32))
     path_p: Any = dataclasses.field(default_factory=lambda: jnp.zeros((PATH_SLOTS, 3), jnp.float32))
+    path_r: Any = dataclasses.field(default_factory=lambda: jnp.zeros((PATH_SLOTS, 3), jnp.float32))
     path_n: Any = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.int32))
     path_i: Any = dataclasses.field(default_factory=lambda: jnp.asarray(-1, jnp.int32))
     hold_r: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
