@@ -1,8 +1,10 @@
 """NumPy reference of Sec. III-A, eqs (1)-(3): D(T, E), S_att, the target velocity T_v, V_attf.
 
-Float64, written from DESIGN.md section 3 and docs/architecture.md (not from the JAX code);
-rotations are composed as unit quaternions here (the JAX code uses rotation matrices).
-Same signatures as :mod:`ariojax.planner.attractive`, NumPy in and out.
+Float64, written from DESIGN.md section 3, docs/architecture.md and the docstrings of
+:mod:`ariojax.planner.attractive` (not from the JAX code); rotations are composed as unit quaternions
+here (the JAX code uses rotation matrices). The kept target velocity (``kept_velocity``) is the
+alpha-beta filter written out with plain branches. Same signatures as :mod:`ariojax.planner.attractive`,
+NumPy in and out.
 """
 
 from __future__ import annotations
@@ -11,6 +13,12 @@ import numpy as np
 
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import AttractiveState, TargetObs
+
+TV_MARGIN = 0.05
+TV_BLEND = 0.7
+TV_ALPHA = 0.5
+TV_BETA = 0.2
+TV_HOLD_S = 2.0
 
 
 def _quat_from_rotvec(w) -> np.ndarray:
@@ -57,8 +65,15 @@ def _target_found(target: TargetObs) -> bool:
     return bool(target.found) and bool(np.all(np.isfinite(uv))) and np.isfinite(d) and d > 0
 
 
-def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraParams) -> np.ndarray:
-    """Eq (1) and S_att: [R_wrist (t - e), R_wrist [0, theta_T, phi_T]] (6,) in B0; zeros if not found."""
+def bearing(target: TargetObs, camera: CameraParams) -> tuple[float, float]:
+    """(pitch, yaw) rad turning the optical axis onto the target's centre pixel (about camera x, camera y)."""
+    u, v = np.asarray(target.uv, dtype=np.float64)
+    return -np.arctan((v - float(camera.cy)) / float(camera.fy)), np.arctan((u - float(camera.cx)) / float(camera.fx))
+
+
+def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraParams, look_at=0.0) -> np.ndarray:
+    """Eq (1) and S_att: [R_wrist (t - e), R_wrist [0, theta_T, phi_T]] (6,) in B0; zeros if not found;
+    ``look_at`` > 0.5: theta_T is the target's bearing (yaw) instead of its measured tilt."""
     if not _target_found(target):
         return np.zeros(6)
     u, v = np.asarray(target.uv, dtype=np.float64)
@@ -70,7 +85,8 @@ def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraPar
     # phi_T: the roll that puts the jaws (camera x) across the target's major axis (at target.phi)
     wh = np.asarray(target.wh, dtype=np.float64)
     roll = (float(target.phi) - np.pi / 2 + np.pi / 2) % np.pi - np.pi / 2 if wh[0] > 1.2 * wh[1] else 0.0
-    r_cam = np.array([0.0, float(target.theta), roll])             # [psi_T = 0, theta_T, phi_T]
+    theta = bearing(target, camera)[1] if float(look_at) > 0.5 else float(target.theta)
+    r_cam = np.array([0.0, theta, roll])                           # [psi_T = 0, theta_T, phi_T]
     if not np.all(np.isfinite(r_cam)):
         r_cam = np.zeros(3)                                       # unknown angles: no rotation
     return np.concatenate([r @ d_te, r @ r_cam])
@@ -93,17 +109,57 @@ def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
     return x * (limit / n) if n > limit else x
 
 
+def kept_velocity(target: TargetObs, z, t_v, t, state: AttractiveState, shift, params: PlannerParams,
+                  camera: CameraParams):
+    """The kept target velocity -> (x_f (3,), t_v (6,), t_v_t, f_on).
+
+    A measurement: the target found, at depth >= d_min + TV_MARGIN, no mask pixel in the first or last
+    image column. Translation: an alpha-beta filter of the position z (3,) in B0, the kept position moved
+    by -shift first; restarted (at z, at rest) when the estimate is off or its last measurement is not in
+    (0, TV_HOLD_S] ago. Rotation: eq (2)'s, low-passed by TV_BLEND. Without a measurement the estimate is
+    kept for TV_HOLD_S, then dropped. Clipped to v_max and omega_max.
+    """
+    x_prev = np.asarray(state.x_f, np.float64) - np.asarray(shift, np.float64)
+    v_prev = np.asarray(state.t_v, np.float64)
+    t_last = float(state.t_v_t)
+    gap = float(t) - t_last
+    on = bool(state.f_on)
+    mask = None if getattr(target, "mask", None) is None else np.asarray(target.mask, bool)
+    whole = mask is None or not (mask[:, 0].any() or mask[:, -1].any())
+    measured = _target_found(target) and float(target.d) >= float(camera.d_min) + TV_MARGIN and whole
+    if measured:
+        z = np.asarray(z, np.float64)
+        if on and 0.0 < gap <= TV_HOLD_S:
+            pred = x_prev + v_prev[:3] * gap
+            x_f = pred + TV_ALPHA * (z - pred)
+            v = v_prev[:3] + TV_BETA * (z - pred) / gap
+        else:
+            x_f, v = z.copy(), np.zeros(3)
+        w = v_prev[3:] + TV_BLEND * (np.asarray(t_v, np.float64)[3:] - v_prev[3:])
+        t_m, f_on = float(t), True
+    else:
+        x_f, t_m = x_prev, t_last
+        f_on = on and gap <= TV_HOLD_S
+        v, w = (v_prev[:3].copy(), v_prev[3:].copy()) if f_on else (np.zeros(3), np.zeros(3))
+    return (x_f, np.concatenate([_clip_norm(v, float(params.v_max)), _clip_norm(w, float(params.omega_max))]),
+            t_m, f_on)
+
+
 def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: AttractiveState,
-                      params: PlannerParams, camera: CameraParams):
-    """Eq (3) -> (v_attf (6,), s_attf (6,), new AttractiveState)."""
+                      params: PlannerParams, camera: CameraParams, base_shift=None):
+    """Eq (3) -> (v_attf (6,), s_attf (6,), new AttractiveState with the kept velocity)."""
     e_r = np.asarray(e_r, dtype=np.float64)
-    if not _target_found(target):
-        return np.zeros(6), np.zeros(6), AttractiveState(s_att=np.zeros(6), e_r=e_r, t=float(t),
-                                                         valid=False)
-    s_att = attractive_displacement(target, e_cam, r_wrist, camera)
+    shift = np.zeros(3) if base_shift is None else np.asarray(base_shift, np.float64)
+    found = _target_found(target)
+    s_att = attractive_displacement(target, e_cam, r_wrist, camera, params.look_at) if found else np.zeros(6)
     t_v = target_velocity(s_att, e_r, t, state, params)
+    x_f, t_v_kept, t_m, f_on = kept_velocity(target, e_r[:3] + s_att[:3], t_v, t, state, shift, params, camera)
+    new = AttractiveState(s_att=s_att, e_r=e_r, t=float(t), valid=found, t_v=t_v_kept, t_v_t=t_m, x_f=x_f,
+                          f_on=f_on)
+    if not found:
+        return np.zeros(6), np.zeros(6), new
     s_attf = s_att + float(params.alpha) * t_v                   # eq (3), V_n lives in the sensor
     v = s_attf / float(params.dt_plan)
     v_attf = np.concatenate([_clip_norm(v[:3], float(params.v_max)),
                              _clip_norm(v[3:], float(params.omega_max))])
-    return v_attf, s_attf, AttractiveState(s_att=s_att, e_r=e_r, t=float(t), valid=True)
+    return v_attf, s_attf, new

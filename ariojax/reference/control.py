@@ -1,7 +1,9 @@
 """NumPy reference of Sec. IV (eq 11, velocity scaling, joint-range clip, differential drive), float64.
 
-Written from DESIGN.md section 3 "Control" and the paper, independently of ``ariojax.planner.control``:
-the pseudo-inverse through ``np.linalg.pinv`` (undamped) or the explicit damped normal equations.
+Written from DESIGN.md section 3 "Control", the paper and the docstring of ``ariojax.planner.control``,
+independently of its code: the pseudo-inverse through ``np.linalg.pinv`` (undamped) or the explicit damped
+normal equations, of the weighted task (the gripper's yaw row scaled by yaw_weight, a seventh row
+yaw_center qdot_1 = -yaw_center SHOULDER_RATE q_1).
 """
 
 from __future__ import annotations
@@ -9,10 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 
+SHOULDER_RATE = 1.0
+
+
 def manipulability(jac) -> float:
-    """w = sqrt(|det(J J^T)|)."""
+    """w = sqrt(|det(J J^T)|) for m <= n rows, sqrt(|det(J^T J)|) for a tall matrix (the product of the
+    singular values either way)."""
     jac = np.asarray(jac, np.float64)
-    return float(np.sqrt(abs(np.linalg.det(jac @ jac.T))))
+    gram = jac @ jac.T if jac.shape[0] <= jac.shape[1] else jac.T @ jac
+    return float(np.sqrt(abs(np.linalg.det(gram))))
 
 
 def dls_solve(jac, v, dls_lambda: float, dls_w0: float) -> tuple[np.ndarray, float]:
@@ -47,9 +54,24 @@ def clip_to_range(qdot, q, q_min, q_max, qdot_max, dt_exec) -> np.ndarray:
     return np.minimum(np.maximum(qdot, lower), upper)
 
 
+def weighted_task(jac, v_p, q, params) -> tuple[np.ndarray, np.ndarray]:
+    """Eq (11)'s weighted task (7, 6), (7,): [J; 0] and [V_p; 0] with the omega_z row times yaw_weight and a
+    seventh row yaw_center e_1^T, right-hand side -yaw_center SHOULDER_RATE q_1."""
+    jac = np.asarray(jac, np.float64)
+    v = np.asarray(v_p, np.float64)
+    wt = np.array([1.0, 1.0, 1.0, 1.0, 1.0, float(params.yaw_weight)])
+    row = np.zeros((1, jac.shape[1]))
+    row[0, 1] = float(params.yaw_center)
+    rhs = -float(params.yaw_center) * SHOULDER_RATE * float(np.asarray(q, np.float64)[1])
+    return np.concatenate([wt[:, None] * jac, row]), np.concatenate([wt * v, [rhs]])
+
+
 def joint_rates(jac, v_p, q, robot, params) -> tuple[np.ndarray, float]:
-    """Eq (11) -> scaling -> range clip, with the RobotParams / PlannerParams numbers."""
-    qdot, w = dls_solve(jac, v_p, float(params.dls_lambda), float(params.dls_w0))
+    """Eq (11) on the weighted task -> scaling -> range clip; the damping's w is the weighted task's, the
+    returned manipulability that of J."""
+    a, b = weighted_task(jac, v_p, q, params)
+    qdot, _ = dls_solve(a, b, float(params.dls_lambda), float(params.dls_w0))
+    w = manipulability(jac)
     qdot = scale_to_limits(qdot, np.asarray(robot.qdot_max))
     return clip_to_range(qdot, q, np.asarray(robot.q_min), np.asarray(robot.q_max),
                          np.asarray(robot.qdot_max), float(params.dt_exec)), w

@@ -3,24 +3,31 @@
 Used as the oracle of ``ariojax.planner.step.plan_step`` and as its speed baseline. Kinematics here
 are a plain NumPy chain over RobotParams, written from its docstring (body i at body_pos[i] /
 body_quat[i] in its parent, rotating about joint_axis[i] at its origin), with the geometric Jacobian
-``[a_i x (p_E - p_i); a_i]``; the sanitizing rules are those of the plan_step docstring.
+``[a_i x (p_E - p_i); a_i]``; the sanitizing rules and the order of the sections are those of the
+plan_step docstring. The state is a ``PlannerState`` with NumPy leaves (its ``mem`` the reference's
+``ObstacleMemory``), field for field the JAX planner's.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from types import SimpleNamespace
 
 import numpy as np
 
 from ariojax.params import CameraParams, PlannerParams, RobotParams, camera_params
-from ariojax.planner.types import (AttractiveState, Command, Mode, Observation, PivotState, PlannerState,
-                                   StepInfo, TargetObs)
+from ariojax.planner.types import (PATH_SLOTS, AttractiveState, Command, EscapeAction, Mode, Observation,
+                                   PivotState, PlannerState, StepInfo, TargetObs)
 from ariojax.reference import control as ref_control
+from ariojax.reference import corridor as ref_corridor
 from ariojax.reference import decision as ref_decision
+from ariojax.reference import memory as ref_memory
+from ariojax.reference import repulsive as ref_repulsive
 from ariojax.reference.attractive import attractive_vector
 from ariojax.reference.escape import escape
-from ariojax.reference.repulsive import pivot, repulsive_vector
+from ariojax.reference.so3 import axis_angle, quat_to_mat, rotvec_from_mat  # noqa: F401  (re-exported)
+
+TV_DEADBAND = 0.015
 
 
 @dataclass(frozen=True)
@@ -33,40 +40,6 @@ class Kinematics:
     r_cam: np.ndarray
     joint_pos: np.ndarray   # (6, 3)
     joint_axis: np.ndarray  # (6, 3) in B0
-
-
-def quat_to_mat(q) -> np.ndarray:
-    """wxyz unit quaternion -> rotation matrix."""
-    w, x, y, z = np.asarray(q, np.float64) / np.linalg.norm(q)
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
-
-
-def axis_angle(axis, angle: float) -> np.ndarray:
-    """Rotation by ``angle`` about unit ``axis`` (Rodrigues)."""
-    a = np.asarray(axis, np.float64) / np.linalg.norm(axis)
-    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
-
-
-def rotvec_from_mat(r) -> np.ndarray:
-    """Rotation matrix -> rotation vector (angle in [0, pi])."""
-    r = np.asarray(r, np.float64)
-    cos = np.clip((np.trace(r) - 1) / 2, -1.0, 1.0)
-    angle = np.arccos(cos)
-    vee = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
-    if angle < 1e-6:
-        return vee
-    if np.pi - angle < 1e-4:
-        m = (r + np.eye(3)) / 2
-        k = int(np.argmax(np.diag(m)))
-        axis = m[:, k] / np.sqrt(max(m[k, k], 1e-12))
-        axis = axis / np.linalg.norm(axis)
-        if np.dot(axis, vee) < 0:
-            axis = -axis
-        return angle * axis
-    return angle * vee / np.sin(angle)
 
 
 def forward_kinematics(q, robot: RobotParams) -> Kinematics:
@@ -100,15 +73,25 @@ def gripper_pose(q, robot: RobotParams) -> np.ndarray:
 
 
 def init_state() -> PlannerState:
-    """NumPy twin of ``ariojax.planner.step.init_state``."""
-    return PlannerState(att=AttractiveState(s_att=np.zeros(6), e_r=np.zeros(6), t=0.0, valid=False),
-                        pivot=PivotState(v_rep_r=np.zeros(3), t=0.0, valid=False), mode=int(Mode.SEARCH),
-                        escape_action=0, escape_until=0.0, grasp_point=np.zeros(3), step=0,
-                        escape_v_p=np.zeros(6), lifted=False)
+    """NumPy twin of ``ariojax.planner.step.init_state``: SEARCH, no memories, gripper open."""
+    return PlannerState(
+        att=AttractiveState(s_att=np.zeros(6), e_r=np.zeros(6), t=0.0, valid=False, t_v=np.zeros(6), t_v_t=0.0,
+                            x_f=np.zeros(3), f_on=False),
+        pivot=PivotState(v_rep_r=np.zeros(3), t=0.0, valid=False), mode=int(Mode.SEARCH),
+        escape_action=int(EscapeAction.NONE), escape_until=0.0, grasp_point=np.zeros(3), step=0,
+        escape_v_p=np.zeros(6), lifted=False, v_prev=np.zeros(6), mode_t=0.0, v_base_prev=np.zeros(2),
+        path_p=np.zeros((PATH_SLOTS, 3)), path_r=np.zeros((PATH_SLOTS, 3)), path_n=0, path_i=-1,
+        hold_r=np.zeros(3), hold_on=False,
+        pass_p=np.zeros(3), pass_u=np.zeros(3), grasp_r=np.zeros(3), mem=ref_memory.empty_memory(),
+        gap_n=np.zeros(3), blocked_t=-1e3, esc_goal=np.zeros(3))
 
 
 def sanitize(obs: Observation, state: PlannerState, robot: RobotParams, camera: CameraParams):
-    """(clean depth, target, q, t, p_ext, has_p_ext, flag) by the plan_step docstring's rules."""
+    """(depth, target, q, t, p_ext, has_p_ext, flag) by the plan_step docstring's rules: non-finite depth pixels
+    are invalid (set to 0 here; a depth sum past float32's range is flagged too); a non-finite joint -> its home
+    value; a non-finite time -> the previous step's; a non-finite P_ext -> none; a target with a non-finite
+    centre, depth, size or angle -> not found with neutral values (a non-positive depth: not found); the mask
+    is kept as given."""
     depth = np.asarray(obs.depth, np.float64)
     q = np.asarray(obs.q, np.float64)
     t = float(obs.t)
@@ -118,6 +101,8 @@ def sanitize(obs: Observation, state: PlannerState, robot: RobotParams, camera: 
     flag = False
     if not np.all(np.isfinite(depth)):
         depth, flag = np.where(np.isfinite(depth), depth, 0.0), True
+    elif abs(float(np.sum(depth))) > float(np.finfo(np.float32).max):
+        flag = True
     if not np.all(np.isfinite(q)):
         q, flag = np.where(np.isfinite(q), q, np.asarray(robot.q_home, np.float64)), True
     if not np.isfinite(t):
@@ -126,42 +111,100 @@ def sanitize(obs: Observation, state: PlannerState, robot: RobotParams, camera: 
         has_p_ext, flag = False, True
     if not has_p_ext:
         p_ext = np.zeros(6)
+    mask = np.asarray(tg.mask, bool)
     vals = [np.asarray(tg.uv, np.float64), float(tg.d), np.asarray(tg.wh, np.float64), float(tg.phi), float(tg.theta)]
     if all(np.all(np.isfinite(x)) for x in vals):
         found = bool(tg.found) and float(tg.d) > 0
-        target = TargetObs(found=found, uv=vals[0], d=vals[1], wh=vals[2], phi=vals[3], theta=vals[4],
-                           mask=np.asarray(tg.mask, bool) & found)
+        target = TargetObs(found=found, uv=vals[0], d=vals[1], wh=vals[2], phi=vals[3], theta=vals[4], mask=mask)
     else:
         flag = True
         target = TargetObs(found=False, uv=np.array([float(camera.cx), float(camera.cy)]), d=0.0, wh=np.zeros(2),
-                           phi=0.0, theta=0.0, mask=np.zeros(np.shape(tg.mask), bool))
+                           phi=0.0, theta=0.0, mask=mask)
     return depth, target, q, t, p_ext, has_p_ext, flag
+
+
+def target_motion(t_v, on_support, params: PlannerParams) -> np.ndarray:
+    """The target velocity the decision follows: T_v kept; with lm_test = 1 its translation in the support's
+    plane (vertical part dropped) when a support was found, and zero below TV_DEADBAND."""
+    t_v = np.asarray(t_v, np.float64)
+    v = t_v[:3].copy()
+    if float(params.lm_test) > 0.5:
+        if on_support:
+            v[2] = 0.0
+        if np.linalg.norm(v) < TV_DEADBAND:
+            v = np.zeros(3)
+    return np.concatenate([v, t_v[3:]])
+
+
+def _nonfinite_to_zero(obj):
+    """(obj with every non-finite float replaced by 0, whether any was): dataclasses, arrays and scalars."""
+    bad = False
+    if hasattr(obj, "__dataclass_fields__"):
+        out = {}
+        for f in fields(obj):
+            out[f.name], b = _nonfinite_to_zero(getattr(obj, f.name))
+            bad |= b
+        return type(obj)(**out), bad
+    a = np.asarray(obj)
+    if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+        a = np.where(np.isfinite(a), a, 0.0)
+        return (a if a.ndim else float(a)), True
+    return obj, False
 
 
 def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robot: RobotParams,
               camera: CameraParams | None = None) -> tuple[PlannerState, Command, StepInfo]:
-    """NumPy plan_step (same composition and camera default as the JAX one)."""
+    """NumPy plan_step (same composition, order and camera default as the JAX one)."""
     if camera is None:
         h, w = np.shape(obs.depth)
         camera = camera_params(w, h)
     depth, target, q, t, p_ext, has_p_ext, flag = sanitize(obs, state, robot, camera)
     e_cam = np.asarray(robot.e_cam, np.float64)
+    lm_test = float(params.lm_test) > 0.5
 
     kin = forward_kinematics(q, robot)
-    r_wrist = kin.r_cam
+    r_wrist, p_cam = kin.r_cam, kin.p_cam
     e_r = np.concatenate([kin.p_grip, rotvec_from_mat(kin.r_grip)])
     jac = jacobian(kin)
 
-    v_attf, s_attf, att = attractive_vector(target, e_cam, r_wrist, e_r, t, state.att, params, camera)
-    v_rep_cam, d_min, n_px = repulsive_vector(depth, target.mask, params, camera, e_cam)
-    v_repf, piv = pivot(r_wrist @ np.asarray(v_rep_cam, np.float64), t, state.pivot, params)
+    # attraction, and the kept target velocity (the base's commanded motion since the last step shifts it)
+    shift = np.concatenate([np.asarray(state.v_base_prev, np.float64) * float(params.dt_plan), [0.0]])
+    v_attf, s_attf, att = attractive_vector(target, e_cam, r_wrist, e_r, t, state.att, params, camera, shift)
+
+    # the support surface and the obstacle memory (frozen while the target is held)
+    live = int(state.mode) != Mode.GRASPED
+    support = ref_corridor.support_height(depth, target, r_wrist, p_cam, camera)
+    z_sup = support[0] if support[1] and lm_test else -np.inf
+    obstacle = ref_corridor.valid(depth, camera) & ~np.asarray(target.mask, bool)
+    mem = ref_memory.update(state.mem, depth, obstacle, z_sup, r_wrist, p_cam, t, live, shift, params, camera)
+    mem_cam = ref_memory.to_camera(mem, r_wrist, p_cam)
+    mem_hidden = ref_memory.hidden(mem, mem_cam, depth, camera) if live else np.asarray(mem.ok, bool)
+
+    # repulsion: this frame's pixels (none once the target is held) and the remembered points it cannot show
+    if live:
+        px = ref_repulsive.repulsive_terms(depth, target.mask, params, camera, e_cam,
+                                           target.found or float(params.mask_always) > 0.5)
+    else:
+        px = ref_repulsive.terms_of_points(np.zeros((0, 3)), params, e_cam)
+    terms = ref_repulsive.combine(px, ref_repulsive.point_terms(mem_cam, mem_hidden, params, e_cam))
+    v_rep_cam, d_min, n_px = ref_repulsive.finish(terms, params)
+    v_repf, piv = ref_repulsive.pivot(r_wrist @ np.asarray(v_rep_cam, np.float64), t, state.pivot, params)
+    v_link = ref_repulsive.link_repulsion(mem.p, mem.ok, kin.joint_pos[2:5], kin.joint_pos[3:6], params)
+
+    # the local minimum (the corridor ends at the grasp point during the grasp approach) and Table I
+    goal = None
+    if int(state.mode) == Mode.GRASP_APPROACH:
+        goal = r_wrist.T @ (np.asarray(state.grasp_point, np.float64) - kin.p_grip) + e_cam
     esc = SimpleNamespace(**escape(depth, target, v_repf, v_attf, r_wrist, e_cam, float(robot.gripper_width),
-                                   params, camera))
+                                   params, camera, p_cam=p_cam, support=support, mem_points=mem_cam,
+                                   mem_ok=mem_hidden & ~np.asarray(mem.sup, bool), goal=goal))
 
     home_q = np.asarray(robot.q_home, np.float64).copy()
     home_q[0] = q[0]
-    dec = ref_decision.decide(state, target, depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t, p_ext,
-                              has_p_ext, gripper_pose(home_q, robot), robot, params, camera, d_min=d_min)
+    home = forward_kinematics(home_q, robot)
+    dec = ref_decision.decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, has_p_ext,
+                              (home.p_grip, home.r_grip), robot, params, camera, d_min=d_min,
+                              t_v=target_motion(att.t_v, support[1], params), v_link=v_link)
     qdot, w = ref_control.joint_rates(jac, dec["v_arm"], q, robot, params)
     wheels = ref_control.wheel_speeds(dec["v_fwd"], qdot[0], float(robot.wheel_radius), float(robot.track))
     v_base = dec["v_base"]
@@ -169,10 +212,19 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
         qdot, wheels, v_base, flag = np.zeros(6), np.zeros(2), np.zeros(2), True
 
     command = Command(qdot=qdot, wheels=wheels, v_base=v_base, gripper=dec["gripper"], mode=dec["mode"])
-    new_state = PlannerState(att=att, pivot=piv, mode=dec["mode"], escape_action=dec["escape_action"],
-                             escape_until=dec["escape_until"], grasp_point=dec["grasp_point"],
-                             step=int(state.step) + 1, escape_v_p=dec["escape_v_p"], lifted=dec["lifted"])
-    info = StepInfo(v_att=v_attf, v_rep=v_repf, v_p=dec["v_p"], d_min=d_min, n_obstacle_px=n_px,
+    v_p = dec["v_p"]
+    new_state = PlannerState(
+        att=att, pivot=piv, mode=dec["mode"], escape_action=dec["escape_action"], escape_until=dec["escape_until"],
+        grasp_point=dec["grasp_point"], step=int(state.step) + 1, escape_v_p=dec["escape_v_p"], lifted=dec["lifted"],
+        v_prev=v_p if np.all(np.isfinite(v_p)) else np.zeros(6),
+        mode_t=t if dec["mode"] != int(state.mode) else float(state.mode_t), v_base_prev=v_base,
+        path_p=dec["path_p"], path_r=dec["path_r"], path_n=dec["path_n"], path_i=dec["path_i"], hold_r=dec["hold_r"],
+        hold_on=dec["hold_on"], pass_p=dec["pass_p"], pass_u=dec["pass_u"], grasp_r=dec["grasp_r"], mem=mem,
+        gap_n=dec["gap_n"], blocked_t=dec["blocked_t"], esc_goal=dec["esc_goal"])
+    new_state, bad_state = _nonfinite_to_zero(new_state)
+    info = StepInfo(v_att=v_attf, v_rep=v_repf, v_p=v_p, d_min=d_min, n_obstacle_px=n_px,
                     escape_action=dec["escape_action"], local_minimum=bool(esc.local_minimum),
-                    phi_gap=float(esc.phi_gap), w_gap=float(esc.w_gap), manipulability=w, sanitized=flag)
+                    phi_gap=float(esc.phi_gap), w_gap=float(esc.w_gap), manipulability=w, sanitized=False)
+    info, bad_info = _nonfinite_to_zero(info)
+    info = StepInfo(**{**info.__dict__, "sanitized": flag or bad_state or bad_info})
     return new_state, command, info
