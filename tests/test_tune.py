@@ -504,7 +504,8 @@ def test_api_doc_tune_example(cheap_run, cheap_metrics, tmp_path, capsys):
     ns = docblocks.run(["tune"], tmp_path)
     pd.testing.assert_frame_equal(ns["trials"], cheap_run[1])
     np.testing.assert_allclose(ns["trials"].success, tune.trial_objectives(m, setup.family, setup.horizon)["success"])
-    assert ns["best"].p_d_g == 0.09 and "best d_g = 0.09" in capsys.readouterr().out
+    best = tune.best_trial(cheap_run[1]).p_d_g
+    assert ns["best"].p_d_g == best and f"best d_g = {best}" in capsys.readouterr().out
 
 
 @pytest.fixture(scope="module")

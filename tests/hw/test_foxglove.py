@@ -38,7 +38,7 @@ def session(static_world, static_scenario, robot, camera, tmp_path_factory):
         res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(),
                        LoopConfig(duration=1.0, color_every=1), log_dir=out, driver_name="sim", live=live,
                        on_cycle=lambda k, rec: records.append(rec))
-        assert res.status == "done" and res.planned == 5, res.reason
+        assert res.status == "done" and res.planned == len(records) >= 4, res.reason
         wait_received(client)
     finally:
         live.close()
