@@ -1,7 +1,9 @@
-"""ariojax.params: the paper's defaults, TOML overrides and their errors, pytree structure."""
+"""ariojax.params: the shipped defaults, the paper preset and the ablation rows, TOML overrides and their
+errors, pytree structure."""
 
 import dataclasses
 import math
+import tomllib
 
 import jax
 import jax.numpy as jnp
@@ -11,13 +13,67 @@ import pytest
 from ariojax import params as P
 
 
-def test_defaults_are_the_papers_values():
+SWITCHES_ON = dict(lat_comp=1.0, vel_ff=1.0, look_at=1.0, rep_closest_q=1.0, mask_always=1.0, rep_hold=1.0,
+                   mem_on=1.0, lm_test=1.0, gap_level=1.0, dg_from_camera=1.0, ga_track=1.0, ga_abort=1.0,
+                   regrasp=1.0, retreat=1.0, base_goal=1.0)
+
+
+def test_defaults_are_the_shipped_planner():
+    """The paper's constants where the shipped planner keeps them (V_m, gamma, d_g), replanning at 10 Hz,
+    every 0/1 switch on."""
     p = P.PlannerParams()
     assert p.v_max == 0.25            # V_m = 25 cm/s
     assert p.gamma == 4.0
     assert p.d_g == 0.20              # grasp distance 20 cm
-    assert p.dt_plan == 0.25 and p.dt_exec == 0.30    # replans ~0.25 s, executes ~0.3 s
     assert p.pivot_blend == 1.0
+    assert (p.dt_plan, p.alpha, p.dt_exec) == (0.1, 0.1, 0.12)
+    assert (p.att_gain, p.yaw_weight, p.yaw_center, p.arm_rep) == (0.5, 0.3, 0.3, 0.3)
+    for name, value in SWITCHES_ON.items():
+        assert getattr(p, name) == value, name
+
+
+def test_paper_preset_is_the_papers_reading():
+    p = P.paper_params()
+    assert p.v_max == 0.25 and p.gamma == 4.0 and p.d_g == 0.20
+    assert p.dt_plan == 0.25 and p.dt_exec == 0.30 and p.alpha == 0.25    # replans ~0.25 s, executes ~0.3 s
+    assert p.att_gain == 1.0 and p.yaw_weight == 1.0 and p.yaw_center == 0.0 and p.arm_rep == 0.0
+    for name in SWITCHES_ON:
+        assert getattr(p, name) == 0.0, name
+
+
+def _paper_toml():
+    return tomllib.loads((P.preset_dir() / "paper.toml").read_text())["planner"]
+
+
+def test_paper_params_differ_from_the_defaults_only_where_paper_toml_says():
+    """Read independently of load_params: every field named in paper.toml has its value there and every
+    other field is the default's (and every key of the file is a PlannerParams field)."""
+    table = _paper_toml()
+    paper, default = P.paper_params(), P.PlannerParams()
+    names = {f.name for f in dataclasses.fields(P.PlannerParams)}
+    assert set(table) <= names
+    for name in names:
+        if name in table:
+            assert getattr(paper, name) == pytest.approx(float(table[name])), name
+        else:
+            assert getattr(paper, name) == getattr(default, name), name
+
+
+def test_ablation_rows_go_from_the_paper_to_the_defaults():
+    """Row 0 is paper_params(); each row is the one above plus its own keys (nothing else changes); the last
+    row equals PlannerParams() field for field."""
+    rows = P.ablation_rows()
+    raw = tomllib.loads((P.preset_dir() / "ablation.toml").read_text())["row"]
+    assert len(rows) == len(raw) >= 2
+    assert rows[0][2] == P.paper_params()
+    for (name, _, above), (_, _, here), spec in zip(rows, rows[1:], raw[1:]):
+        keys = set(spec) - {"name", "description"}
+        assert keys, spec["name"]
+        for f in dataclasses.fields(P.PlannerParams):
+            want = float(spec[f.name]) if f.name in keys else getattr(above, f.name)
+            assert getattr(here, f.name) == pytest.approx(want), (spec["name"], f.name)
+    assert rows[-1][2] == P.PlannerParams()
+    assert [r[0] for r in rows] == [r["name"] for r in raw]
 
 
 def test_default_camera_is_the_ds325():
