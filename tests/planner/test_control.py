@@ -10,14 +10,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ariojax.kinematics import jacobian
-from ariojax.params import PlannerParams, replace
+from ariojax.params import PlannerParams, paper_params, replace
 from ariojax.planner import control
 from ariojax.reference import control as ref
 from ariojax.reference.step import forward_kinematics as np_fk
 from ariojax.reference.step import jacobian as np_jac
 from ariojax.robot import load_robot_params
 
+from scenes import PARAM_SETS  # tests/planner is on sys.path
+
 PARAMS = PlannerParams()
+PAPER = paper_params()
 
 
 @pytest.fixture(scope="module")
@@ -52,9 +55,9 @@ def test_jacobian_oracle_agrees(robot, fns):
 
 @pytest.mark.parametrize("undamped", [False, True])
 def test_within_limits_j_qdot_reproduces_v_p(robot, fns, undamped):
-    """Non-singular q, a small V_p, no limit active: J qdot = V_p (w >= dls_w0 with the default damping,
-    or any w >= 1e-3 with dls_lambda = 0)."""
-    params = replace(PARAMS, dls_lambda=0.0) if undamped else PARAMS
+    """The paper's eq (11) (J^+ V_p, unweighted): non-singular q, a small V_p, no limit active: J qdot = V_p
+    (w >= dls_w0 with the default damping, or any w >= 1e-3 with dls_lambda = 0)."""
+    params = replace(PAPER, dls_lambda=0.0) if undamped else PAPER
     w_min = 1e-3 if undamped else 1.02 * float(PARAMS.dls_w0)
     rng = np.random.default_rng(1)
     checked = 0
@@ -162,6 +165,76 @@ def test_finite_and_bounded_at_and_near_singularities(robot, fns, name, eps):
                 assert np.linalg.norm(np.asarray(raw)) <= np.linalg.norm(v) / (2 * np.sqrt(lam2)) * 1.01
     if eps == 0.0 and name.startswith("stretched"):
         assert float(control.manipulability(j)) < 1e-4
+
+
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
+def test_joint_rates_equal_the_reference(robot, fns, pname):
+    """Eq (11) on the weighted task, scaling and clip against the reference, random q (a few near-singular)
+    and V_p (some beyond the joint limits)."""
+    params = PARAM_SETS[pname]
+    rng = np.random.default_rng(4)
+    for q in _random_q(rng, robot, 25, margin=0.05):
+        j = np_jac(np_fk(q, robot))
+        v = np.concatenate([rng.normal(size=3) * 0.2, rng.normal(size=3) * 0.6])
+        want, w_ref = ref.joint_rates(j, v, q, robot, params)
+        got, w = fns["rates"](jnp.asarray(j, jnp.float32), jnp.asarray(v, jnp.float32), jnp.asarray(q, jnp.float32),
+                              params)
+        np.testing.assert_allclose(np.asarray(got), want, atol=2e-3)
+        np.testing.assert_allclose(float(w), w_ref, rtol=2e-3, atol=1e-6)
+
+
+def _weighted_lstsq(j, v, q, yaw_weight, yaw_center):
+    """The weighted eq (11) solved by hand: least squares of [W J; mu e_1^T] qdot = [W v; -mu q_1]."""
+    wt = np.diag([1, 1, 1, 1, 1, yaw_weight])
+    a = np.vstack([wt @ j, yaw_center * np.eye(6)[1]])
+    b = np.concatenate([wt @ v, [-yaw_center * control.SHOULDER_RATE * q[1]]])
+    return np.linalg.lstsq(a, b, rcond=None)[0]
+
+
+@pytest.fixture(scope="module")
+def q_regular(robot):
+    q = np.asarray(robot.q_home, float) + np.array([0.0, 0.4, 0.2, -0.3, 0.1, 0.2])
+    assert ref.manipulability(np_jac(np_fk(q, robot))) > 1e-3       # regular (the tests below solve undamped)
+    return q
+
+
+def test_yaw_weight_lowers_the_gripper_yaw_rows_influence(robot, fns, q_regular):
+    """A pure gripper yaw about B0's z, with the centring row on: a lower yaw_weight leaves more of the yaw
+    undone (the task trades it for the centred shoulder); each solution is the hand-built weighted least
+    squares (undamped: dls_lambda = 0)."""
+    q = q_regular
+    j = np_jac(np_fk(q, robot))
+    v = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.1])       # small: no joint reaches its speed limit
+    err = {}
+    for yw in (1.0, 0.3):
+        p = replace(PARAMS, yaw_weight=yw, yaw_center=0.3, dls_lambda=0.0)
+        qd = np.asarray(fns["rates"](jnp.asarray(j, jnp.float32), jnp.asarray(v, jnp.float32),
+                                     jnp.asarray(q, jnp.float32), p)[0], float)
+        np.testing.assert_allclose(qd, _weighted_lstsq(j, v, q, yw, 0.3), atol=2e-4)
+        err[yw] = abs((j @ qd)[5] - v[5])
+    assert err[0.3] > 2.0 * err[1.0]
+    # the paper's J^+ V_p meets the yaw exactly
+    qd = np.asarray(fns["rates"](jnp.asarray(j, jnp.float32), jnp.asarray(v, jnp.float32),
+                                 jnp.asarray(q, jnp.float32), replace(PAPER, dls_lambda=0.0))[0], float)
+    np.testing.assert_allclose(j @ qd, v, atol=1e-4)
+
+
+def test_yaw_center_turns_the_shoulder_yaw_back(robot, fns, q_regular):
+    """V_p = 0 with the shoulder yawed by 0.4 rad: the centring row turns the shoulder back toward 0 and the
+    base yaw takes the gripper's yaw over (they turn the same way about parallel axes); the paper's eq (11)
+    commands nothing (undamped: dls_lambda = 0)."""
+    q = q_regular
+    j = np_jac(np_fk(q, robot))
+    zero = jnp.zeros(6, jnp.float32)
+    qd = np.asarray(fns["rates"](jnp.asarray(j, jnp.float32), zero, jnp.asarray(q, jnp.float32),
+                                 replace(PARAMS, dls_lambda=0.0))[0], float)
+    np.testing.assert_allclose(qd, _weighted_lstsq(j, np.zeros(6), q, float(PARAMS.yaw_weight),
+                                                   float(PARAMS.yaw_center)), atol=2e-4)
+    assert qd[1] < -0.02                       # back toward 0 from q_1 = +0.4
+    assert qd[0] > 0.5 * abs(qd[1])            # the base turns on (the shoulder's yaw handed to the base)
+    assert np.linalg.norm((j @ qd)[:3]) < 0.02 * abs(qd[1])   # ... E nearly still
+    qd = np.asarray(fns["rates"](jnp.asarray(j, jnp.float32), zero, jnp.asarray(q, jnp.float32), PAPER)[0], float)
+    np.testing.assert_allclose(qd, 0.0, atol=1e-7)
 
 
 def test_wheel_speeds_hand_values(robot):
