@@ -9,10 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ariojax.params import PlannerParams, camera_params, replace
+from ariojax.kinematics import forward_kinematics
+from ariojax.params import PlannerParams, camera_params, paper_params, replace
 from ariojax.planner import repulsive as rep
 from ariojax.planner.types import NO_OBSTACLE_DIST, PivotState
 from ariojax.reference import repulsive as ref
+from ariojax.robot import load_robot_params
+
+from scenes import PARAM_SETS  # tests/planner is on sys.path
 
 E_AXIS = np.array([0.0, 0.0, 0.12], np.float32)      # E on the optical axis, 12 cm ahead
 CAM_ODD = camera_params(41, 31)                       # odd size: pixel (20, 15) lies on the axis
@@ -47,11 +51,12 @@ def _random_scene(rng, camera):
     return depth.astype(np.float32), mask, e
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_random_images_match_reference(seed):
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
+@pytest.mark.parametrize("seed", range(4))
+def test_random_images_match_reference(seed, pname):
     rng = np.random.default_rng(seed)
     depth, mask, e = _random_scene(rng, CAM_RAND)
-    params = replace(PlannerParams(), gamma=float(rng.uniform(1.0, 10.0)), v_max=float(rng.uniform(0.1, 0.5)))
+    params = replace(PARAM_SETS[pname], gamma=float(rng.uniform(1.0, 10.0)), v_max=float(rng.uniform(0.1, 0.5)))
     v, d_min, n = _run(depth, mask, params, CAM_RAND, e)
     v_ref, d_ref, n_ref = ref.repulsive_vector(depth, mask, params, CAM_RAND, e)
     assert n_ref > 20                                  # the scene really has obstacle points in C
@@ -188,10 +193,10 @@ def test_culled_pass_equals_the_dense_pass_and_the_reference(camera):
     pixel count must equal the dense pass's and the reference's exactly, for few near tiles (the tile
     loop, overhanging last tiles on 41x31) and for many (the single dense pass it falls back to)."""
     rng = np.random.default_rng(11)
-    params = PlannerParams()
     grid = rep.tile_grid(camera.height, camera.width)
     fractions = []
-    for n_blobs in (0, 1, 2, 3, 6, 40):
+    for n_blobs, pname in zip((0, 1, 2, 3, 6, 40, 3, 40), ["default"] * 6 + ["paper"] * 2):
+        params = PARAM_SETS[pname]
         depth, mask, e = _sparse_scene(rng, camera, n_blobs)
         active = rep.near_tiles(jnp.asarray(depth), jnp.asarray(mask), params, camera, jnp.asarray(e), grid)
         fractions.append(float(np.mean(np.asarray(active))))
@@ -203,6 +208,7 @@ def test_culled_pass_equals_the_dense_pass_and_the_reference(camera):
         np.testing.assert_allclose(v, v_d, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(v, v_ref, rtol=1e-4, atol=1e-6 * max(np.linalg.norm(v_ref), 1e-3))
         assert d_min == pytest.approx(float(d_d), rel=1e-6) and d_min == pytest.approx(d_ref, rel=1e-5)
+    params = PlannerParams()
     if camera is CAM_ODD:   # a blob over the bottom-right corner, where the last tiles overhang
         depth = np.full((camera.height, camera.width), 0.9, np.float32)
         depth[18:, 24:] = 0.16
@@ -220,8 +226,8 @@ def test_culled_pass_equals_the_dense_pass_and_the_reference(camera):
 @pytest.mark.parametrize("later_nearer_by", [0.004, -0.004])
 def test_culled_pass_takes_the_closest_point_of_all_tiles(later_nearer_by):
     """Two obstacle points in different tile columns at nearly the same distance, one beside E and one
-    straight ahead: eq (5)'s magnitude comes from the closest point, and differs between the two, so
-    the tile loop must keep the nearer one whichever tile it visits first."""
+    straight ahead: eq (5)'s magnitude comes from the closest point (Euclidean: the paper's reading), and
+    differs between the two, so the tile loop must keep the nearer one whichever tile it visits first."""
     cam = CAM_RAND
     grid = rep.tile_grid(cam.height, cam.width)
     depth = np.full((cam.height, cam.width), 0.9, np.float32)
@@ -233,8 +239,8 @@ def test_culled_pass_takes_the_closest_point_of_all_tiles(later_nearer_by):
     depth[v_mid, u_ahead] = np.float32(e[2] + np.linalg.norm(r_side) - later_nearer_by)
     assert u_side // grid[1] != u_ahead // grid[1]
     none = np.zeros_like(depth, bool)
-    v, d_min, n = _run(depth, none, PlannerParams(), cam, e)
-    v_ref, d_ref, n_ref = ref.repulsive_vector(depth, none, PlannerParams(), cam, e)
+    v, d_min, n = _run(depth, none, paper_params(), cam, e)
+    v_ref, d_ref, n_ref = ref.repulsive_vector(depth, none, paper_params(), cam, e)
     assert n == n_ref == 2
     np.testing.assert_allclose(v, v_ref, rtol=1e-4)
     assert d_min == pytest.approx(d_ref, rel=1e-5)
@@ -280,6 +286,136 @@ def test_found_gates_the_target_mask(camera):
             np.testing.assert_allclose(np.asarray(v), v_ref, rtol=1e-4, atol=1e-6 * max(np.linalg.norm(v_ref), 1e-3))
             assert float(d_min) == pytest.approx(d_ref, rel=1e-5)
     assert ref.repulsive_vector(depth, mask, params, camera, e)[2] < n_ref      # the mask did hide points
+
+
+# ------------------------------------------------------- the closest point's metric, point sets, links
+
+def _lateral_and_ahead():
+    """A 41x31 image with two obstacle pixels: one beside E at E's depth, near C's edge (Euclidean-close,
+    q ~ 0.93), one straight ahead (farther, q = 0.25); E on the axis 15 cm ahead (E_LAT). Returns (depth,
+    r_lateral, r_ahead) with r = o - e."""
+    cam = CAM_ODD
+    depth = np.zeros((cam.height, cam.width), np.float32)
+    depth[15, 34] = 0.15
+    depth[15, 20] = 0.25
+    r_lat = np.array([np.float32(14 * np.float32(0.15) / cam.fx), 0.0, 0.0])
+    r_ahead = np.array([0.0, 0.0, 0.10])
+    return depth, r_lat, r_ahead
+
+
+E_LAT = np.array([0.0, 0.0, 0.15], np.float32)
+
+
+def _eq5(r, params):
+    """Eq (5) by hand for o - e = r: V_m / (1 + exp((2 |r| / C(O) - 1) gamma)), C(O) the radius along r."""
+    a = np.array([params.c_ax, params.c_ay, params.c_az])
+    c_o = np.linalg.norm(r) / math.sqrt(np.sum((r / a) ** 2))
+    return params.v_max / (1 + math.exp((2 * np.linalg.norm(r) / c_o - 1) * params.gamma))
+
+
+def test_c_normalised_closest_point_takes_the_nearest_in_q():
+    """rep_closest_q = 0 (the paper): the Euclidean-closest point, the lateral one at C's edge, sets eq (6)'s
+    magnitude, and it is almost nothing; rep_closest_q = 1: the point nearest in q (ahead) sets it, the
+    magnitude of that point. The direction (the sum of both eq (4) vectors) and n are the same."""
+    depth, r_lat, r_ahead = _lateral_and_ahead()
+    none = np.zeros(depth.shape, bool)
+    paper, shipped = paper_params(), PlannerParams()
+    assert np.sum((r_lat / [0.08, 0.08, 0.2]) ** 2) > 0.9 and np.linalg.norm(r_lat) < np.linalg.norm(r_ahead)
+    v_e, d_e, n_e = _run(depth, none, paper, CAM_ODD, E_LAT)
+    v_q, d_q, n_q = _run(depth, none, shipped, CAM_ODD, E_LAT)
+    assert n_e == n_q == 2
+    assert np.linalg.norm(v_e) == pytest.approx(_eq5(r_lat, paper), rel=1e-4)
+    assert np.linalg.norm(v_q) == pytest.approx(_eq5(r_ahead, shipped), rel=1e-4)
+    assert np.linalg.norm(v_e) < 0.1 * np.linalg.norm(v_q)
+    assert d_e == pytest.approx(np.linalg.norm(r_lat), rel=1e-5) and d_q == pytest.approx(0.10, rel=1e-5)
+    np.testing.assert_allclose(v_e / np.linalg.norm(v_e), v_q / np.linalg.norm(v_q), atol=1e-6)
+    for params, v in ((paper, v_e), (shipped, v_q)):
+        np.testing.assert_allclose(v, ref.repulsive_vector(depth, none, params, CAM_ODD, E_LAT)[0], rtol=1e-5)
+
+
+point_terms_jit = jax.jit(rep.point_terms)
+finish_jit = jax.jit(lambda px, pts, params: rep.finish(rep.combine(px, pts), params))
+terms_jit = jax.jit(rep.repulsive_terms)
+
+
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
+def test_point_terms_and_combine_equal_the_union(pname):
+    """Remembered 3-D points (some nearer than E: the occlusion rule) added to a frame's pixels: the Terms of
+    the union give the reference's eq (6) over all the points (pixels then points; ties: the pixels')."""
+    params = PARAM_SETS[pname]
+    rng = np.random.default_rng(3)
+    depth, mask, e = _random_scene(rng, CAM_RAND)
+    pts = e + rng.normal(scale=[0.05, 0.05, 0.1], size=(48, 3))
+    ok = rng.random(48) < 0.7
+    px = terms_jit(jnp.asarray(depth), jnp.asarray(mask), params, CAM_RAND, jnp.asarray(e))
+    pt = point_terms_jit(jnp.asarray(pts, jnp.float32), jnp.asarray(ok), params, jnp.asarray(e))
+    v, d_min, n = finish_jit(px, pt, params)
+    r_px = ref.repulsive_terms(depth, mask, params, CAM_RAND, e)
+    r_pt = ref.point_terms(pts, ok, params, e)
+    assert int(pt.n) == r_pt.n > 5 and int(n) == r_px.n + r_pt.n
+    v_ref, d_ref, _ = ref.finish(ref.combine(r_px, r_pt), params)
+    np.testing.assert_allclose(np.asarray(v), v_ref, rtol=1e-4, atol=1e-7)
+    assert float(d_min) == pytest.approx(d_ref, rel=1e-5)
+    occluded = np.array(pts)
+    occluded[:, 2] = np.maximum(occluded[:, 2], e[2])
+    np.testing.assert_allclose(np.asarray(pt.total), ref.terms_of_points(occluded[ok], params, e).total, rtol=1e-4,
+                               atol=1e-7)
+    # points alone: nothing from the pixels, the same rules
+    empty = terms_jit(jnp.zeros_like(jnp.asarray(depth)), jnp.asarray(mask), params, CAM_RAND, jnp.asarray(e))
+    v_pts, _, n_pts = finish_jit(empty, pt, params)
+    assert int(n_pts) == r_pt.n
+    np.testing.assert_allclose(np.asarray(v_pts), ref.finish(r_pt, params)[0], rtol=1e-4, atol=1e-7)
+
+
+link_jit = jax.jit(rep.link_repulsion)
+
+
+@pytest.fixture(scope="module")
+def links():
+    """The arm's link segments (upper arm, forearm, wrist) at the home pose, B0: (starts (3, 3), ends (3, 3))."""
+    robot = load_robot_params()
+    joints = np.asarray(forward_kinematics(robot.q_home, robot).p_joints, float)
+    return joints[2:5], joints[3:6]
+
+
+def test_link_repulsion_pushes_the_forearm_away_from_a_point(links):
+    """A remembered point 2 cm (clearance) beside the forearm's middle, off its vertical plane: the push is
+    along the segment's normal from the point toward the arm, arm_rep x eq (5)'s profile over c / arm_margin;
+    one beyond arm_margin adds nothing; arm_rep = 0 (the paper) is off."""
+    starts, ends = links
+    params = PlannerParams()
+    mid = 0.5 * (starts[1] + ends[1])
+    side = np.array([0.0, 1.0, 0.0])                   # the arm lies in the x-z plane at the home pose
+    assert abs(np.dot(ends[1] - starts[1], side)) < 1e-9
+    c = 0.02
+    pts = np.zeros((48, 3))
+    ok = np.zeros(48, bool)
+    pts[5], ok[5] = mid + side * (params.arm_radius + c), True
+    pts[9], ok[9] = mid - side * (params.arm_radius + params.arm_margin + 0.01), True     # beyond the margin
+    v = np.asarray(link_jit(jnp.asarray(pts, jnp.float32), jnp.asarray(ok), jnp.asarray(starts, jnp.float32),
+                            jnp.asarray(ends, jnp.float32), params))
+    mag = params.v_max / (1 + math.exp((2 * c / params.arm_margin - 1) * params.gamma))
+    np.testing.assert_allclose(v, -side * mag * params.arm_rep, atol=1e-5)
+    np.testing.assert_allclose(v, ref.link_repulsion(pts, ok, starts, ends, params), atol=1e-6)
+    off = np.asarray(link_jit(jnp.asarray(pts, jnp.float32), jnp.asarray(ok), jnp.asarray(starts, jnp.float32),
+                              jnp.asarray(ends, jnp.float32), paper_params()))
+    np.testing.assert_array_equal(off, 0.0)
+
+
+def test_link_repulsion_matches_the_reference_on_random_points(links):
+    starts, ends = links
+    rng = np.random.default_rng(8)
+    params = replace(PlannerParams(), arm_rep=1.0, arm_margin=0.08)
+    for _ in range(5):
+        k = rng.integers(0, 3, 48)
+        s = rng.uniform(-0.1, 1.1, 48)
+        pts = starts[k] + s[:, None] * (ends[k] - starts[k]) + rng.normal(scale=0.06, size=(48, 3))
+        ok = rng.random(48) < 0.6
+        v = link_jit(jnp.asarray(pts, jnp.float32), jnp.asarray(ok), jnp.asarray(starts, jnp.float32),
+                     jnp.asarray(ends, jnp.float32), params)
+        want = ref.link_repulsion(pts, ok, starts, ends, params)
+        assert np.linalg.norm(want) > 0.01
+        np.testing.assert_allclose(np.asarray(v), want, rtol=1e-4, atol=1e-6)
 
 
 # ------------------------------------------------------------------------------------------ pivot
