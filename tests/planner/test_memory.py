@@ -7,7 +7,6 @@ the camera looking along B0 z), hand-derived positions, and the NumPy reference 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from ariojax.params import PlannerParams, camera_params, paper_params, replace
 from ariojax.planner import memory as mem
