@@ -1,8 +1,10 @@
 """Sec. III-C / Table I: local-minimum test, gap analysis, escape action.
 
 Oracles: the OpenCV/NumPy reference (ariojax.reference.escape: connectedComponentsWithStats,
-findContours + moments by Green's formula), cv2.moments of the filled region, cv2.connectedComponents,
-and hand values from the constructed scenes (gap angle and width, edge distances, Table I vectors).
+findContours + moments by Green's formula, cv2.filter2D gradients of the walls), cv2.moments of the filled
+region, cv2.connectedComponents, and hand values from the constructed scenes (gap angle and width, edge
+distances, Table I vectors). The paper's reading (lm_test = 0) first, then the shipped one (lm_test = 1):
+the corridor test on ray-cast scenes, the gap from its walls, the footprint rule, the displacement table.
 """
 
 import math
@@ -15,13 +17,19 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ariojax.params import PlannerParams, camera_params, replace
+from ariojax.params import PlannerParams, camera_params, paper_params, replace
 from ariojax.planner import escape as esc
 from ariojax.planner.types import EscapeAction, TargetObs
 from ariojax.reference import escape as ref
+from ariojax.reference.corridor import target_centre
+from ariojax.reference.step import forward_kinematics
+from ariojax.robot import load_robot_params
+
+import scenes  # tests/planner is on sys.path
 
 F32 = jnp.float32
-PARAMS = PlannerParams()
+PARAMS = paper_params()          # the paper reading (lm_test = 0); the shipped one: SHIPPED
+SHIPPED = PlannerParams()
 CAM = camera_params(160, 120)          # coarse labelling block 4
 E_CAM = np.array([0.0, 0.0, 0.10])     # gripper centre on the optical axis, as in ario.xml
 Z_T = 0.7                               # target depth behind the obstacles
@@ -470,10 +478,12 @@ def test_vmap_over_inputs_and_params_equals_single_calls():
     assert actions == [EscapeAction.LEFT, EscapeAction.UP, EscapeAction.UP]   # d_e = 0.2 turns RIGHT into UP
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@pytest.mark.parametrize("pname", ["paper", "default"])
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2 ** 31 - 1), target_d=st.sampled_from([0.7, 0.0, -1.0, float("nan"), float("inf")]),
        uv=st.sampled_from([(79.5, 59.5), (0.0, 0.0), (float("nan"), 3.0), (1e9, -1e9)]))
-def test_garbage_inputs_finite(seed, target_d, uv):
+def test_garbage_inputs_finite(pname, seed, target_d, uv):
+    params = PARAMS if pname == "paper" else SHIPPED
     rng = np.random.default_rng(seed)
     depth = rng.uniform(-0.5, 1.5, (CAM.height, CAM.width)).astype(np.float32)
     bad = rng.random(depth.shape)
@@ -483,11 +493,246 @@ def test_garbage_inputs_finite(seed, target_d, uv):
     tmask = rng.random(depth.shape) < 0.1
     t = _target(CAM, tmask, d=target_d, uv=uv)
     out = _escape(jnp.asarray(depth), t, jnp.asarray([0.0, 0.0, -0.2], F32), jnp.asarray([0, 0, 0.2, 0, 0, 0], F32),
-                  jnp.eye(3, dtype=F32), jnp.asarray(E_CAM, F32), jnp.asarray(0.08, F32), PARAMS, CAM)
+                  jnp.eye(3, dtype=F32), jnp.asarray(E_CAM, F32), jnp.asarray(0.08, F32), params, CAM)
     for leaf in jax.tree.leaves(out):
         assert np.all(np.isfinite(np.asarray(leaf, float)))
-    if target_d == 0.7:   # many random valid pixels of C lie in front of the target: the gap path ran
+    # many random valid pixels of C lie in front of the target (the paper), in its corridor (lm_test = 1, a
+    # target centred in the image): the gap path ran
+    if target_d == 0.7 and (pname == "paper" or uv == (79.5, 59.5)):
         assert bool(out.local_minimum)
     assert np.linalg.norm(np.asarray(out.v_p[:3])) <= PARAMS.v_max + 1e-6
     assert np.linalg.norm(np.asarray(out.v_p[3:])) <= PARAMS.omega_max + 1e-6
     assert 0 <= int(out.action) <= 4
+
+
+# ----------------------------------------------------------------------------- lm_test = 1 (the shipped reading)
+
+_escape_full = jax.jit(esc.escape)
+_wall = jax.jit(esc.wall_gap)
+_region = jax.jit(esc.gap_region, static_argnums=(1, 2))
+_table_i = jax.jit(esc.table_i_action)
+_extent = jax.jit(esc.obstacle_extent)
+_disp = jax.jit(esc.escape_displacement)
+
+
+@pytest.fixture(scope="module")
+def home():
+    robot = jax.tree.map(np.asarray, load_robot_params())
+    return robot, forward_kinematics(robot.q_home, robot)
+
+
+def _scene_boxes(name):
+    target, table = scenes.box((0.74, 0.0, 0.745), (0.05, 0.05, 0.09)), scenes.table(0.70)
+    extra = {
+        "post": [scenes.box((0.62, 0.0, 0.78), (0.01, 0.03, 0.06))],
+        "post_left": [scenes.box((0.62, 0.012, 0.78), (0.01, 0.03, 0.06))],       # B0 +y is the image's left
+        "post_right": [scenes.box((0.62, -0.012, 0.78), (0.01, 0.03, 0.06))],
+        "plate_left": [scenes.box((0.62, 0.075, 0.78), (0.01, 0.12, 0.3))],
+        "plate_right": [scenes.box((0.62, -0.075, 0.78), (0.01, 0.12, 0.3))],
+        "low_plate": [scenes.box((0.62, 0.0, 0.73), (0.01, 0.5, 0.06))],
+        "bars": [scenes.box((0.62, 0.1, 0.80), (0.01, 0.08, 0.5)), scenes.box((0.62, -0.1, 0.80), (0.01, 0.08, 0.5))],
+    }[name]
+    return [target, table, *extra]
+
+
+def _shipped_escape(home, boxes, params=SHIPPED, mem_points=None, mem_ok=None):
+    """escape() as plan_step calls it (camera pose, remembered points, the corridor's end), and the reference."""
+    robot, kin = home
+    depth, mask = scenes.render(boxes, kin.p_cam, kin.r_cam, CAM)
+    target = scenes.perceive(depth, mask, CAM)
+    mem_points = np.zeros((48, 3)) if mem_points is None else mem_points
+    mem_ok = np.zeros(48, bool) if mem_ok is None else mem_ok
+    goal = target_centre(target, CAM)
+    out = _escape_full(jnp.asarray(depth), jax.tree.map(jnp.asarray, target), jnp.zeros(3, F32), jnp.zeros(6, F32),
+                       jnp.asarray(kin.r_cam, F32), jnp.asarray(robot.e_cam, F32), jnp.asarray(0.08, F32), params, CAM,
+                       p_cam=jnp.asarray(kin.p_cam, F32), mem_points=jnp.asarray(mem_points, F32),
+                       mem_ok=jnp.asarray(mem_ok), goal=jnp.asarray(goal, F32))
+    r = ref.escape(depth, target, np.zeros(3), np.zeros(6), kin.r_cam, robot.e_cam, 0.08, params, CAM, p_cam=kin.p_cam,
+                   mem_points=mem_points, mem_ok=mem_ok, goal=goal)
+    return out, r, target
+
+
+@pytest.mark.parametrize("name, action", [
+    ("post", EscapeAction.LEFT), ("post_left", EscapeAction.RIGHT), ("post_right", EscapeAction.LEFT),
+    ("plate_left", EscapeAction.RIGHT), ("plate_right", EscapeAction.LEFT), ("low_plate", EscapeAction.UP),
+    ("bars", EscapeAction.ROTATE)])
+def test_shipped_escape_on_scenes_equals_the_reference(home, name, action):
+    """The corridor test, the gap the target is seen through (its walls), the footprint rule and the shortest
+    step round the obstacle, on ray-cast scenes from the home pose: the hand-labelled action and every field of
+    the reference (eqs 7, 8 and the escape goal's displacement)."""
+    out, r, _ = _shipped_escape(home, _scene_boxes(name))
+    assert bool(out.blocked) and bool(out.local_minimum) and r["blocked"]
+    assert int(out.action) == r["action"] == action
+    np.testing.assert_allclose([float(out.d_top), float(out.d_left), float(out.d_right)],
+                               [r["d_top"], r["d_left"], r["d_right"]], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(out.v_p), r["v_p"], atol=1e-4)
+    np.testing.assert_allclose(np.asarray(out.disp), r["disp"], rtol=1e-4, atol=1e-5)
+    assert float(out.z_block) == pytest.approx(r["z_block"], abs=1e-5)
+    if action == EscapeAction.ROTATE:   # a vertical gap between the bars, 0.12 m wide at their depth
+        assert float(out.phi_gap) == pytest.approx(np.pi / 2, abs=0.02) == r["phi_gap"]
+        assert float(out.w_gap) == pytest.approx(0.12, rel=0.06) and float(out.w_gap) == pytest.approx(r["w_gap"],
+                                                                                                         rel=0.02)
+    else:
+        assert np.linalg.norm(np.asarray(out.disp)) > 0
+
+
+def test_a_remembered_point_blocks_the_corridor(home):
+    """A clear corridor in the image, one remembered point (the frame cannot show it) on E's line to the
+    target: blocked, at that point's depth; the same point not remembered: clear."""
+    robot, kin = home
+    boxes = [scenes.box((0.74, 0.0, 0.745), (0.05, 0.05, 0.09)), scenes.table(0.70)]
+    out, r, target = _shipped_escape(home, boxes)
+    assert not bool(out.blocked) and not r["blocked"] and not bool(out.local_minimum)
+    pts = np.zeros((48, 3))
+    e = np.asarray(robot.e_cam, float)
+    pts[7] = e + 0.4 * (target_centre(target, CAM) - e)
+    ok = np.zeros(48, bool)
+    ok[7] = True
+    out, r, _ = _shipped_escape(home, boxes, mem_points=pts, mem_ok=ok)
+    assert bool(out.blocked) and r["blocked"] and bool(out.local_minimum)
+    assert float(out.z_block) == pytest.approx(pts[7, 2], abs=1e-5) == r["z_block"]
+    assert int(out.action) == r["action"]
+    # the paper's test ignores the corridor
+    out, _, _ = _shipped_escape(home, boxes, params=PARAMS, mem_points=pts, mem_ok=ok)
+    assert not bool(out.blocked)
+
+
+def _cut_bars(theta_deg, w_px, v_end=25, thick=60.0):
+    """Two parallel bars at theta (from +u toward +v) with a gap of w_px through (80, 12), running off the
+    image's top border and ending at row v_end: the visible gap is shorter than it is wide."""
+    u, v = _pixels(CAM)
+    th = math.radians(theta_deg)
+    x, y = u - 80.0, v - 12.0
+    across = -math.sin(th) * x + math.cos(th) * y
+    return (np.abs(across) >= w_px / 2) & (np.abs(across) < w_px / 2 + thick) & (v <= v_end)
+
+
+@pytest.mark.parametrize("theta", [90.0, 80.0, -45.0])
+def test_gap_orientation_from_its_walls_on_a_gap_cut_by_the_border(theta):
+    """A gap the image cuts short (wider than its visible length): the region's moments put its axis across
+    the gap, its walls give the walls' direction (and the width across them); against the constructed angle
+    and width and against the OpenCV reference (cv2 labelling, cv2.filter2D gradients): exactly at block 1,
+    closely at the default block."""
+    obs = _cut_bars(theta, 40.0)
+    win = np.ones_like(obs)
+    cand = np.asarray(jax.jit(esc.gap_candidates)(jnp.asarray(obs), jnp.asarray(win)))
+    at = jnp.asarray([80.0, 12.0], F32)
+    want = ref.wall_gap(obs, ref.gap_region(cand, (80.0, 12.0)))
+    assert want["found"] and _angle_diff_deg(want["phi_gap"], math.radians(theta)) < 2.5
+    for block in (1, esc.cc_block(SHIPPED, CAM)):
+        region = _region(jnp.asarray(cand), SHIPPED.cc_iters, block, at, True)
+        moments = esc.moments_to_gap(esc.region_moments(region), (CAM.width - 1) / 2, (CAM.height - 1) / 2)
+        walls = _wall(jnp.asarray(obs), region)
+        assert bool(walls.found)
+        assert _angle_diff_deg(float(moments.phi_gap), math.radians(theta)) > 30.0     # the moments: across it
+        assert _angle_diff_deg(float(walls.phi_gap), math.radians(theta)) < 2.5
+        assert float(walls.w_px) == pytest.approx(40.0, rel=0.05)
+        tol = 1e-4 if block == 1 else 0.2
+        assert _angle_diff_deg(float(walls.phi_gap), want["phi_gap"]) < math.degrees(tol) + 1e-6
+        assert float(walls.w_px) == pytest.approx(want["w_px"], rel=1e-5 if block == 1 else 0.01)
+        if block == 1:
+            np.testing.assert_array_equal(np.asarray(region), ref.gap_region(cand, (80.0, 12.0)))
+
+
+def test_gap_region_prefers_the_gap_the_target_is_seen_through():
+    """Two slots in a wall, the target behind the smaller one: lm_test = 1 takes the target's slot, the
+    paper the larger one; the reference labels the same pixels (block 1)."""
+    u, v = _pixels(CAM)
+    obs = np.ones((CAM.height, CAM.width), bool)
+    small = (np.abs(u - 40) <= 6) & (np.abs(v - 60) <= 30)
+    large = (np.abs(u - 110) <= 12) & (np.abs(v - 60) <= 30)
+    obs[small | large] = False
+    cand = np.asarray(jax.jit(esc.gap_candidates)(jnp.asarray(obs), jnp.asarray(np.ones_like(obs))))
+    at = jnp.asarray([40.0, 60.0], F32)
+    for block in (1, 4):
+        pick = np.asarray(_region(jnp.asarray(cand), SHIPPED.cc_iters, block, at, True))
+        big = np.asarray(_region(jnp.asarray(cand), SHIPPED.cc_iters, block, at, False))
+        np.testing.assert_array_equal(pick, small)
+        np.testing.assert_array_equal(big, large)
+    np.testing.assert_array_equal(ref.gap_region(cand, (40.0, 60.0)), small)
+    np.testing.assert_array_equal(ref.gap_region(cand), large)
+
+
+@pytest.mark.parametrize("pname", ["paper", "default"])
+def test_table_i_choice_equals_the_reference_on_a_grid(pname):
+    """Every combination of gap found / width / length / angle and edge distances around the thresholds."""
+    params = PARAMS if pname == "paper" else SHIPPED
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        found = bool(rng.random() < 0.7)
+        w_gap, l_gap = rng.uniform(0.03, 0.2, 2)
+        phi = rng.uniform(-1.6, 1.6)
+        d_top, d_left, d_right = rng.choice([rng.uniform(0, 0.4), esc.EDGE_UNSEEN], 3, p=[0.8, 0.2])
+        got = int(_table_i(jnp.asarray(found), jnp.float32(w_gap), jnp.float32(d_top), jnp.float32(d_left),
+                           jnp.float32(d_right), jnp.float32(0.08), params, jnp.float32(l_gap), jnp.float32(phi)))
+        assert got == ref.table_i_action(found, w_gap, d_top, d_left, d_right, 0.08, params, l_gap, phi)
+
+
+def test_table_i_footprint_and_shortest_step_by_hand():
+    """lm_test = 1: ROTATE needs the footprint turned onto the gap to fit (w > 2 c_gy, l > 2 c_gx) and a turn
+    worth making (|phi| > ROTATE_MIN); otherwise UP when d_top + c_gy is no longer than the nearer side's
+    step (+ c_gx), else that side. The paper's rule on the same numbers differs."""
+    gy, gx = SHIPPED.c_gy, SHIPPED.c_gx
+
+    def act(found, w, l, phi, top, left, right, params=SHIPPED):
+        return int(_table_i(jnp.asarray(found), jnp.float32(w), jnp.float32(top), jnp.float32(left),
+                            jnp.float32(right), jnp.float32(0.08), params, jnp.float32(l), jnp.float32(phi)))
+    assert act(True, 2 * gy + 0.005, 2 * gx + 0.01, 0.8, 0.1, 0.1, 0.1) == EscapeAction.ROTATE
+    assert act(True, 2 * gy - 0.005, 2 * gx + 0.01, 0.8, 0.1, 0.2, 0.2) == EscapeAction.UP      # too narrow
+    assert act(True, 2 * gy + 0.005, 2 * gx - 0.01, 0.8, 0.1, 0.2, 0.2) == EscapeAction.UP      # too short
+    assert act(True, 2 * gy + 0.005, 2 * gx + 0.01, 0.1, 0.1, 0.2, 0.2) == EscapeAction.UP      # no turn needed
+    assert act(False, 0.0, 0.0, 0.0, 0.10, 0.10 + gy - gx + 0.001, 0.3) == EscapeAction.UP      # up: the shorter
+    assert act(False, 0.0, 0.0, 0.0, 0.10, 0.10 + gy - gx - 0.001, 0.3) == EscapeAction.LEFT
+    assert act(False, 0.0, 0.0, 0.0, 0.10, 0.3, 0.10 + gy - gx - 0.001) == EscapeAction.RIGHT
+    assert act(False, 0.0, 0.0, 0.0, esc.EDGE_UNSEEN, 0.05, 0.05) == EscapeAction.LEFT           # a tie: left
+    # the paper: d_top < d_e -> UP although a side is nearer; its gap rule knows nothing of the footprint
+    assert act(False, 0.0, 0.0, 0.0, 0.10, 0.01, 0.3, PARAMS) == EscapeAction.UP
+    assert act(True, 0.095, 0.05, 0.1, 0.1, 0.1, 0.1, PARAMS) == EscapeAction.ROTATE
+
+
+def test_obstacle_edges_on_the_image_border_are_unseen():
+    """An obstacle reaching the left and top borders: with open edges (lm_test = 1) those distances are
+    EDGE_UNSEEN, the right edge is measured; without (the paper) all three are measured."""
+    u, v = _pixels(CAM)
+    obs = (u <= 100) & (v >= 0) & (v <= 90)
+    depth = np.where(obs, 0.3, 0.9).astype(np.float32)
+    win = np.ones_like(obs)
+    e = jnp.asarray(E_CAM, F32)
+    closed = [float(x) for x in _extent(jnp.asarray(depth), jnp.asarray(obs), jnp.asarray(win), e, CAM)]
+    opened = [float(x) for x in _extent(jnp.asarray(depth), jnp.asarray(obs), jnp.asarray(win), e, CAM, None, True)]
+    u_e, v_e = CAM.cx, CAM.cy
+    np.testing.assert_allclose(closed, [0.3, v_e * 0.3 / CAM.fy, u_e * 0.3 / CAM.fx, (100 - u_e) * 0.3 / CAM.fx],
+                               rtol=1e-5)
+    np.testing.assert_allclose(opened, [0.3, esc.EDGE_UNSEEN, esc.EDGE_UNSEEN, closed[3]], rtol=1e-5)
+    np.testing.assert_allclose(opened, ref.obstacle_extent(depth, obs, win, E_CAM, CAM, open_edges=True), rtol=1e-5)
+
+
+def test_escape_displacements_by_the_table_over_every_action():
+    """ESCAPE_DISPLACEMENT has one entry per EscapeAction, and so has the reference's; each action's
+    translation (camera frame turned into B0) is Table I's, past the edge by the footprint with lm_test = 1."""
+    assert set(esc.ESCAPE_DISPLACEMENT) == set(EscapeAction) == set(ref.ESCAPE_DISPLACEMENT)
+    d_top, d_left, d_right = 0.07, 0.11, 0.05
+    hand = {EscapeAction.NONE: [0, 0, 0], EscapeAction.ROTATE: [0, 0, 0], EscapeAction.UP: [0, -d_top, 0],
+            EscapeAction.LEFT: [-d_left, 0, 0], EscapeAction.RIGHT: [d_right, 0, 0]}
+    pad = {EscapeAction.NONE: [0, 0, 0], EscapeAction.ROTATE: [0, 0, 0], EscapeAction.UP: [0, -SHIPPED.c_gy, 0],
+           EscapeAction.LEFT: [-SHIPPED.c_gx, 0, 0], EscapeAction.RIGHT: [SHIPPED.c_gx, 0, 0]}
+    for action in EscapeAction:
+        for params, extra in ((PARAMS, 0.0), (SHIPPED, 1.0)):
+            got = np.asarray(_disp(jnp.int32(action), jnp.float32(d_top), jnp.float32(d_left), jnp.float32(d_right),
+                                   jnp.asarray(R_TILT, F32), params))
+            want = R_TILT @ (np.asarray(hand[action], float) + extra * np.asarray(pad[action], float))
+            np.testing.assert_allclose(got, want, atol=1e-6, err_msg=str(action))
+            np.testing.assert_allclose(got, ref.escape_displacement(action, d_top, d_left, d_right, R_TILT, params),
+                                       atol=1e-6)
+
+
+@pytest.mark.parametrize("d_t, z_obs, want", [(0.6, 0.3, 0.5 / 0.3), (0.6, 0.5, 3.0), (0.6, 0.05, 1.0),
+                                              (0.3, 0.4, 3.0)])
+def test_line_scale_by_hand(d_t, z_obs, want):
+    """(d_T - e_z) / (d_T - z_obs) in [1, LINE_SCALE_MAX] (e_z = 0.1), LINE_SCALE_MAX for an obstacle beyond
+    the target; 1 with lm_test = 0."""
+    t = _target(CAM, np.zeros((CAM.height, CAM.width), bool), d=d_t)
+    assert float(esc.line_scale(t, jnp.float32(z_obs), jnp.asarray(E_CAM, F32), SHIPPED)) == pytest.approx(want,
+                                                                                                        rel=1e-5)
+    assert ref.line_scale(d_t, z_obs, 0.1, SHIPPED) == pytest.approx(want, rel=1e-9)
+    assert float(esc.line_scale(t, jnp.float32(z_obs), jnp.asarray(E_CAM, F32), PARAMS)) == 1.0
