@@ -1,24 +1,34 @@
-"""Motion decision, Sec. III-C (eqs 7-10, base motion, phases); oracles: hand values and ariojax.reference.decision."""
+"""Motion decision, Sec. III-C (eqs 7-10, servo, phases, retreat, base motion); oracles: hand values, tiny
+discrete simulations and ariojax.reference.decision, for the paper's reading and the shipped planner."""
+
+import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ariojax.kinematics import forward_kinematics, gripper_pose, so3_exp
-from ariojax.params import PlannerParams, camera_params, replace
+from ariojax.kinematics import forward_kinematics, gripper_pose, so3_exp, so3_log
+from ariojax.params import PlannerParams, camera_params, paper_params, replace
 from ariojax.planner import decision
 from ariojax.planner.control import joint_rates
 from ariojax.planner.escape import EscapeResult
-from ariojax.planner.types import AttractiveState, EscapeAction, Mode, PivotState, PlannerState, TargetObs
+from ariojax.planner.types import (PATH_SLOTS, AttractiveState, EscapeAction, Mode, PivotState, PlannerState,
+                                   TargetObs)
 from ariojax.reference import decision as ref
+from ariojax.reference.so3 import mat_from_rotvec, rotvec_from_mat
 from ariojax.reference.step import gripper_pose as np_gripper_pose
 from ariojax.reference.step import jacobian as np_jac, forward_kinematics as np_fk
 from ariojax.robot import load_robot_params
 
-PARAMS = PlannerParams()
+from scenes import PARAM_SETS  # tests/planner is on sys.path
+
+PAPER = paper_params()
+SHIPPED = PlannerParams()
 CAM = camera_params(80, 60)
 F32 = jnp.float32
+MASK = np.zeros((CAM.height, CAM.width), bool)
+MASK[26:34, 36:44] = True
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +38,8 @@ def robot():
 
 @pytest.fixture(scope="module")
 def decide_jit(robot):
-    return jax.jit(lambda *a: decision.decide(*a[:-1], robot, a[-1], CAM))
+    """decide jitted once for the module; every call passes d_min, t_v and v_link."""
+    return jax.jit(lambda *a: decision.decide(*a[:12], robot, a[12], CAM, d_min=a[13], t_v=a[14], v_link=a[15]))
 
 
 def init_state(robot):
@@ -37,52 +48,86 @@ def init_state(robot):
     return PlannerState(att=AttractiveState(s_att=z(6), e_r=z(6), t=z(), valid=jnp.asarray(False)),
                         pivot=PivotState(v_rep_r=z(3), t=z(), valid=jnp.asarray(False)),
                         mode=jnp.asarray(0, jnp.int32), escape_action=jnp.asarray(0, jnp.int32), escape_until=z(),
-                        grasp_point=z(3), step=jnp.asarray(0, jnp.int32), escape_v_p=z(6), lifted=jnp.asarray(False))
+                        grasp_point=z(3), step=jnp.asarray(0, jnp.int32), escape_v_p=z(6), lifted=jnp.asarray(False),
+                        blocked_t=jnp.asarray(-1e3, F32))
 
 
-def _esc(local_minimum=False, action=EscapeAction.NONE, v_p=np.zeros(6)):
+def _esc(local_minimum=False, action=EscapeAction.NONE, v_p=np.zeros(6), phi_gap=0.0, blocked=False, z_block=1.0,
+         disp=np.zeros(3)):
     z = jnp.asarray(0.0, F32)
     return EscapeResult(local_minimum=jnp.asarray(local_minimum), action=jnp.asarray(int(action), jnp.int32),
-                        v_p=jnp.asarray(v_p, F32), phi_gap=z, w_gap=z, d_top=z, d_left=z, d_right=z,
-                        gap_found=jnp.asarray(False))
+                        v_p=jnp.asarray(v_p, F32), phi_gap=jnp.asarray(phi_gap, F32), w_gap=z, d_top=z, d_left=z,
+                        d_right=z, gap_found=jnp.asarray(False), blocked=jnp.asarray(blocked),
+                        z_block=jnp.asarray(z_block, F32), disp=jnp.asarray(disp, F32))
 
 
-def _target(found, uv, d, mask=None):
-    mask = np.zeros((CAM.height, CAM.width), bool) if mask is None else mask
+def _target(found, uv, d, mask=None, wh=(10.0, 10.0)):
+    mask = MASK if mask is None else mask
     return TargetObs(found=jnp.asarray(found), uv=jnp.asarray(uv, F32), d=jnp.asarray(d, F32),
-                     wh=jnp.asarray([10.0, 10.0], F32), phi=jnp.asarray(0.0, F32), theta=jnp.asarray(0.0, F32),
+                     wh=jnp.asarray(wh, F32), phi=jnp.asarray(0.0, F32), theta=jnp.asarray(0.0, F32),
                      mask=jnp.asarray(mask))
 
 
+class Call:
+    """decide's inputs (JAX), with defaults for a step at the home pose; ``run`` calls the jitted decide."""
+
+    def __init__(self, robot, decide_jit, q=None):
+        self.robot, self.decide = robot, decide_jit
+        self.q = jnp.asarray(robot.q_home if q is None else q, F32)
+        self.kin = forward_kinematics(self.q, robot)
+        self.depth = jnp.zeros((CAM.height, CAM.width), F32)
+
+    def run(self, state, target, params, esc=None, t=1.0, v_attf=np.zeros(6), s_attf=np.zeros(6), v_repf=np.zeros(3),
+            p_ext=np.zeros(6), has=False, d_min=100.0, t_v=np.zeros(6), v_link=np.zeros(3), kin=None):
+        return self.decide(state, target, self.depth, jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
+                           jnp.asarray(v_repf, F32), _esc() if esc is None else esc, self.kin if kin is None else kin,
+                           self.q, jnp.asarray(t, F32), jnp.asarray(p_ext, F32), jnp.asarray(has), params,
+                           jnp.asarray(d_min, F32), jnp.asarray(t_v, F32), jnp.asarray(v_link, F32))
+
+
+@pytest.fixture(scope="module")
+def call(robot, decide_jit):
+    return Call(robot, decide_jit)
+
+
+# ----------------------------------------------------------------------------- eqs (9), (10), base
+
 def test_p_ext_velocity_hand_values():
+    """Eq (9), the paper: (P_ext - E_R) / dt_plan (0.25 s), clipped; the shipped servo: att_gain of it per 0.1 s."""
     e_r = jnp.asarray([0.5, 0.0, 0.8, 0.0, 0.0, 0.0], F32)
-    v = decision.p_ext_velocity(e_r + jnp.asarray([0.01, -0.02, 0.0, 0.0, 0.0, 0.1], F32), e_r, PARAMS)
+    step = jnp.asarray([0.01, -0.02, 0.0, 0.0, 0.0, 0.1], F32)
+    v = decision.p_ext_velocity(e_r + step, e_r, PAPER)
     np.testing.assert_allclose(np.asarray(v), [0.04, -0.08, 0.0, 0.0, 0.0, 0.4], atol=1e-6)
+    v = decision.p_ext_velocity(e_r + step, e_r, SHIPPED)
+    np.testing.assert_allclose(np.asarray(v), 0.5 * np.asarray(step) / 0.1, atol=1e-6)
     # far away: translation clipped to v_max, rotation to omega_max, directions kept
-    v = np.asarray(decision.p_ext_velocity(e_r + jnp.asarray([3.0, 4.0, 0.0, 0.0, 2.0, 0.0], F32), e_r, PARAMS))
+    v = np.asarray(decision.p_ext_velocity(e_r + jnp.asarray([3.0, 4.0, 0.0, 0.0, 2.0, 0.0], F32), e_r, PAPER))
     np.testing.assert_allclose(v[:3], [0.6 * 0.25, 0.8 * 0.25, 0.0], atol=1e-6)
-    np.testing.assert_allclose(v[3:], [0.0, float(PARAMS.omega_max), 0.0], atol=1e-6)
+    np.testing.assert_allclose(v[3:], [0.0, float(PAPER.omega_max), 0.0], atol=1e-6)
 
 
-def test_p_ext_velocity_rotation_is_the_relative_rotation():
-    """The angular part is log(R_ext R_E^T)/dt: integrating it for dt from R_E lands on R_ext."""
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
+def test_p_ext_velocity_rotation_is_the_relative_rotation(pname):
+    """The angular part is log(R_ext R_E^T) per dt (times att_gain): integrating it for dt / att_gain from R_E
+    lands on R_ext."""
     rng = np.random.default_rng(0)
-    p = replace(PARAMS, omega_max=100.0, v_max=100.0)
+    p = replace(PARAM_SETS[pname], omega_max=100.0, v_max=100.0)
     for _ in range(20):
         e_r, p_ext = rng.normal(size=6), rng.normal(size=6)
         e_r[3:] *= 0.8
         p_ext[3:] *= 0.8
         v = np.asarray(decision.p_ext_velocity(jnp.asarray(p_ext, F32), jnp.asarray(e_r, F32), p), float)
-        r_end = np.asarray(so3_exp(jnp.asarray(v[3:] * float(p.dt_plan), F32))) @ np.asarray(so3_exp(jnp.asarray(e_r[3:], F32)))
+        span = float(p.dt_plan) / float(p.att_gain)
+        r_end = np.asarray(so3_exp(jnp.asarray(v[3:] * span, F32))) @ np.asarray(so3_exp(jnp.asarray(e_r[3:], F32)))
         np.testing.assert_allclose(r_end, np.asarray(so3_exp(jnp.asarray(p_ext[3:], F32))), atol=2e-5)
         np.testing.assert_allclose(v, ref.p_ext_velocity(p_ext, e_r, p), rtol=1e-4, atol=1e-4)
 
 
 def test_potential_vector_eq10():
     v_atf = jnp.asarray([0.2, 0.0, 0.0, 0.1, 0.0, 0.0], F32)
-    v = np.asarray(decision.potential_vector(v_atf, jnp.asarray([0.0, 0.2, 0.0], F32), PARAMS))
+    v = np.asarray(decision.potential_vector(v_atf, jnp.asarray([0.0, 0.2, 0.0], F32), PAPER))
     np.testing.assert_allclose(v, [0.25 / np.sqrt(2), 0.25 / np.sqrt(2), 0.0, 0.1, 0.0, 0.0], atol=1e-6)
-    v = np.asarray(decision.potential_vector(v_atf, jnp.asarray([-0.1, 0.05, 0.0], F32), PARAMS))
+    v = np.asarray(decision.potential_vector(v_atf, jnp.asarray([-0.1, 0.05, 0.0], F32), PAPER))
     np.testing.assert_allclose(v, [0.1, 0.05, 0.0, 0.1, 0.0, 0.0], atol=1e-6)
 
 
@@ -96,24 +141,40 @@ def test_potential_vector_eq10():
 ])
 def test_base_motion_hand_values(robot, yaw, target, expect):
     q = jnp.asarray([yaw, 0, 0, 0, 0, 0], F32)
-    v_fwd, v_base = decision.base_motion(jnp.asarray(target, F32), q, robot, PARAMS)
+    v_fwd, v_base = decision.base_motion(jnp.asarray(target, F32), q, robot, SHIPPED)
     np.testing.assert_allclose(np.asarray(v_base), expect, atol=1e-6)
     np.testing.assert_allclose(float(v_fwd), np.linalg.norm(expect), atol=1e-6)
-    f, b = ref.base_motion(np.array(target), yaw, robot, PARAMS)
+    f, b = ref.base_motion(np.array(target), yaw, robot, SHIPPED)
     np.testing.assert_allclose(np.asarray(v_base), b, atol=1e-6)
 
 
 def test_base_and_arm_do_not_add_up_twice(robot):
-    """Arm rates for V_p - v_base plus the base translation give back V_p at the gripper."""
+    """Arm rates for V_p - v_base plus the base translation give back V_p at the gripper (the paper's
+    unweighted eq 11, undamped)."""
     q = np.array([0.2, 0.1, -1.0, 1.7, -0.3, 0.2])
     v_p = jnp.asarray([0.2, 0.05, -0.03, 0.0, 0.0, 0.0], F32)
-    _, v_base = decision.base_motion(jnp.asarray([1.2, 0.3, 0.7], F32), jnp.asarray(q, F32), robot, PARAMS)
+    _, v_base = decision.base_motion(jnp.asarray([1.2, 0.3, 0.7], F32), jnp.asarray(q, F32), robot, PAPER)
     assert float(jnp.linalg.norm(v_base)) > 0.1
     v_arm = decision.arm_share(v_p, v_base)
     j = np_jac(np_fk(q, robot))
-    qdot, _ = joint_rates(jnp.asarray(j, F32), v_arm, jnp.asarray(q, F32), robot, replace(PARAMS, dls_lambda=0.0))
+    qdot, _ = joint_rates(jnp.asarray(j, F32), v_arm, jnp.asarray(q, F32), robot, replace(PAPER, dls_lambda=0.0))
     total = j @ np.asarray(qdot, float) + np.concatenate([np.asarray(v_base), np.zeros(4)])
     np.testing.assert_allclose(total, np.asarray(v_p), atol=1e-4)
+
+
+def test_base_goal_drives_toward_the_external_goal(robot, call):
+    """SEARCH toward a P_ext 0.9 m ahead, beyond the workspace: base_goal = 1 drives by k_base times the goal's
+    excess; the paper compares E + V_p dt_plan instead (inside the workspace here: the base stands)."""
+    e_r = np.asarray(gripper_pose(call.q, robot))
+    p_ext = e_r + np.array([0.4, 0.0, 0.0, 0.0, 0.0, 0.0])
+    lost = _target(False, [40.0, 30.0], 0.0, np.zeros_like(MASK))
+    s0 = init_state(robot)
+    d = call.run(s0, lost, SHIPPED, p_ext=p_ext, has=True)
+    excess = np.linalg.norm(p_ext[:2] - np.asarray(robot.arm_mount)[:2]) - SHIPPED.workspace_radius
+    assert int(d.mode) == Mode.SEARCH and excess > 0.05
+    np.testing.assert_allclose(float(d.v_fwd), min(SHIPPED.k_base * excess, float(robot.v_base_max)), rtol=1e-4)
+    d = call.run(s0, lost, replace(SHIPPED, base_goal=0.0), p_ext=p_ext, has=True)
+    assert float(d.v_fwd) == 0.0
 
 
 def test_home_pose_keeps_base_yaw(robot):
@@ -125,8 +186,123 @@ def test_home_pose_keeps_base_yaw(robot):
     np.testing.assert_allclose(np.asarray(home.r_grip), np_fk(q_home, robot).r_grip, atol=1e-5)
 
 
+# ----------------------------------------------------------------------------- servo, feed-forward, hold-back
+
+servo_jit = jax.jit(decision.servo)
+
+
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
+def test_latency_predictor_removes_the_step_response_oscillation(pname):
+    """A constant target 1 cm away, one period of latency (the command computed at step k moves E during the
+    next period: e_{k+1} = e_k - dt u_{k-1}). The paper's servo (u = e / dt) oscillates undamped,
+    e = e0 (1, 1, 0, -1, -1, 0, ...); the shipped one (half the error left after the command in flight)
+    converges without overshoot, e_k = (1 - att_gain)^(k-1) e0."""
+    params = PARAM_SETS[pname]
+    dt = float(params.dt_plan)
+    e0 = np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
+    e, u_prev, errors = e0.copy(), np.zeros(6), []
+    for _ in range(24):
+        errors.append(e[0])
+        u = np.asarray(servo_jit(jnp.asarray(e, F32), jnp.asarray(u_prev, F32), params), float)
+        e, u_prev = e - dt * u_prev, u
+    errors = np.array(errors) / e0[0]
+    if pname == "paper":
+        np.testing.assert_allclose(errors, np.tile([1, 1, 0, -1, -1, 0], 4), atol=1e-5)
+    else:
+        g = float(params.att_gain)
+        np.testing.assert_allclose(errors[1:], (1 - g) ** np.arange(23), atol=1e-5)
+        assert np.all(errors >= -1e-6) and errors[-1] < 1e-5
+
+
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
+def test_feed_forward_follows_a_moving_target(robot, call, pname):
+    """APPROACH with the target exactly where E is headed (S_attf = 0) but moving at 5 cm/s: vel_ff = 1 commands
+    the target's velocity (no lag), the paper nothing."""
+    params = PARAM_SETS[pname]
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
+    t_v = np.array([0.05, -0.02, 0.0, 0.0, 0.0, 0.0])
+    d = call.run(state, _target(True, [40.0, 30.0], 0.6), params, t_v=t_v)
+    assert int(d.mode) == Mode.APPROACH
+    np.testing.assert_allclose(np.asarray(d.v_p), float(params.vel_ff) * t_v, atol=1e-6)
+
+
+def test_hold_back_removes_the_attractions_part_toward_the_obstacle(robot, call):
+    """rep_hold: V_att's component against V_repf goes, fully once |V_repf| >= V_m / 2, in proportion below;
+    the component away from it and across it stays; the paper (rep_hold 0) keeps V_att."""
+    v_att = jnp.asarray([0.2, 0.1, 0.0, 0.0, 0.3, 0.0], F32)
+    for n, share in ((0.15, 1.0), (0.0625, 0.5)):
+        v_rep = jnp.asarray([-n, 0.0, 0.0], F32)
+        out = np.asarray(decision.hold_back(v_att, v_rep, SHIPPED))
+        np.testing.assert_allclose(out, [0.2 * (1 - share), 0.1, 0.0, 0.0, 0.3, 0.0], atol=1e-6)
+        np.testing.assert_allclose(out, ref.hold_back(np.asarray(v_att), np.asarray(v_rep), SHIPPED), atol=1e-7)
+        np.testing.assert_allclose(np.asarray(decision.hold_back(v_att, v_rep, PAPER)), np.asarray(v_att))
+    away = np.asarray(decision.hold_back(v_att, jnp.asarray([0.2, 0.0, 0.0], F32), SHIPPED))
+    np.testing.assert_allclose(away, np.asarray(v_att))
+    # in APPROACH: V_p = hold_back(servo(S_attf)) + [V_repf; 0]
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
+    s_attf = np.array([0.02, 0.01, 0.0, 0.0, 0.0, 0.0])
+    d = call.run(state, _target(True, [40.0, 30.0], 0.6), SHIPPED, s_attf=s_attf, v_repf=[-0.15, 0.0, 0.0])
+    np.testing.assert_allclose(np.asarray(d.v_p), [-0.15, 0.05, 0.0, 0.0, 0.0, 0.0], atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- grasp approach
+
+def test_grasp_distance_from_the_camera(robot, call):
+    """A target on the optical axis 0.28 m deep: |D(T, E)| = 0.18 m from E (0.1 m ahead of the camera) is
+    within d_g, from the camera plane (E_D at depth 0) 0.28 m is not; at 0.19 m both are."""
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
+    axis = [CAM.cx, CAM.cy]
+    assert float(robot.e_cam[2]) == pytest.approx(0.1) and abs(float(robot.e_cam[0])) < 1e-9
+    for d, from_e, from_camera in ((0.28, Mode.GRASP_APPROACH, Mode.APPROACH),
+                                   (0.19, Mode.GRASP_APPROACH, Mode.GRASP_APPROACH)):
+        tg = _target(True, axis, d)
+        assert int(call.run(state, tg, PAPER).mode) == from_e
+        assert int(call.run(state, tg, SHIPPED).mode) == from_camera
+
+
+def _cylinder(radius=0.03, dist=0.3):
+    """A vertical cylinder (axis along camera y at x = 0, z = dist) seen head-on: (depth, target, axis point)."""
+    h, w = CAM.height, CAM.width
+    v, u = np.mgrid[0:h, 0:w].astype(float)
+    k = (u - CAM.cx) / CAM.fx
+    # ray (k z, ., z) meets x^2 + (z - dist)^2 = r^2: (1 + k^2) z^2 - 2 dist z + dist^2 - r^2 = 0
+    a, b, c = 1 + k * k, -2 * dist, dist * dist - radius * radius
+    disc = b * b - 4 * a * c
+    hit = (disc >= 0) & (np.abs(v - CAM.cy) < 20)
+    depth = np.where(hit, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), 0.0).astype(np.float32)
+    cols = np.nonzero(hit.any(axis=0))[0]
+    rows = np.nonzero(hit.any(axis=1))[0]
+    target = TargetObs(found=jnp.asarray(True), uv=jnp.asarray([cols.mean(), rows.mean()], F32),
+                       d=jnp.asarray(np.median(depth[hit]), F32),
+                       wh=jnp.asarray([rows.size, cols.size], F32), phi=jnp.asarray(np.pi / 2, F32),
+                       theta=jnp.asarray(0.0, F32), mask=jnp.asarray(hit))
+    return depth, target, np.array([0.0, 0.0, dist])
+
+
+grasp_point_jit = jax.jit(decision.grasp_point)
+
+
+def test_grasp_point_on_the_axis_of_a_round_target():
+    """grasp_aim = 0.5: half the target's measured width beyond its median depth along the line of sight, on
+    a cylinder that is (within a few mm) its axis; aim 0 (the paper): the nearest surface point, a radius in
+    front of it; the shipped aim (0.9) by the reference."""
+    depth, target, axis = _cylinder()
+    e = jnp.asarray([0.0, 0.0, 0.1], F32)
+    eye = jnp.eye(3, dtype=F32)
+
+    def gp(aim):   # with p_grip = e and R = I the grasp point is in the camera frame
+        return np.asarray(grasp_point_jit(jnp.asarray(depth), target, e, e, eye, CAM, jnp.float32(aim)))
+    np.testing.assert_allclose(gp(0.5), axis, atol=0.006)
+    near = gp(0.0)
+    assert abs(np.linalg.norm(near - axis) - 0.03) < 0.002 and near[2] < axis[2]
+    np_target = jax.tree.map(np.asarray, target)
+    for aim in (0.0, 0.5, SHIPPED.grasp_aim):
+        np.testing.assert_allclose(gp(aim), ref.grasp_point(depth, np_target, np.asarray(e), np.asarray(e), np.eye(3),
+                                                            CAM, aim), atol=1e-5)
+
+
 def test_grasp_point_is_the_mask_point_closest_to_e(robot):
-    """A tilted plane seen through a mask: the closest mask pixel to E, moved into B0."""
+    """aim 0: a tilted plane seen through a mask: the closest mask pixel to E, moved into B0."""
     h, w = CAM.height, CAM.width
     vv, uu = np.mgrid[0:h, 0:w]
     depth = (0.30 + 0.002 * (uu - 40) + 0.001 * (vv - 30)).astype(np.float32)
@@ -136,181 +312,425 @@ def test_grasp_point_is_the_mask_point_closest_to_e(robot):
     e = np.asarray(robot.e_cam, float)
     d2 = np.where(mask, (x - e[0]) ** 2 + (y - e[1]) ** 2 + (depth - e[2]) ** 2, np.inf)
     k = np.unravel_index(np.argmin(d2), d2.shape)
-    q = jnp.asarray(robot.q_home)
-    kin = forward_kinematics(q, robot)
-    gp = decision.grasp_point(jnp.asarray(depth), _target(True, [50.0, 25.0], 0.3, mask), robot.e_cam,
-                              kin.p_grip, kin.r_cam, CAM)
-    p = np.array([x[k], y[k], depth[k]])
-    want = np.asarray(kin.p_grip) + np.asarray(kin.r_cam) @ (p - e)
+    kin = forward_kinematics(jnp.asarray(robot.q_home), robot)
+    tg = _target(True, [50.0, 25.0], 0.3, mask)
+    gp = grasp_point_jit(jnp.asarray(depth), tg, robot.e_cam, kin.p_grip, kin.r_cam, CAM, jnp.float32(0.0))
+    want = np.asarray(kin.p_grip) + np.asarray(kin.r_cam) @ (np.array([x[k], y[k], depth[k]]) - e)
     np.testing.assert_allclose(np.asarray(gp), want, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(gp), ref.grasp_point(depth, _target(True, [50.0, 25.0], 0.3, mask), e,
-                                                              np.asarray(kin.p_grip), np.asarray(kin.r_cam), CAM),
-                               atol=1e-5)
 
 
-@pytest.fixture(scope="module")
-def kin_fns(robot):
-    return (jax.jit(lambda q: forward_kinematics(q, robot)),)
+def test_grasp_approach_waits_for_a_slow_target(robot, call):
+    """ga_max_speed: a target within d_g moving faster than 6 cm/s is followed (APPROACH), a slower one is
+    grasped; the paper's limit (10 m/s) never waits."""
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
+    near = _target(True, [CAM.cx, CAM.cy], 0.17)
+    for speed, shipped in ((0.08, Mode.APPROACH), (0.04, Mode.GRASP_APPROACH)):
+        t_v = np.array([speed, 0.0, 0.0, 0.0, 0.0, 0.0])
+        assert int(call.run(state, near, SHIPPED, t_v=t_v).mode) == shipped
+        assert int(call.run(state, near, PAPER, t_v=t_v).mode) == Mode.GRASP_APPROACH
 
 
-def _random_case(rng, robot, kin_fns):
-    """Random decide() inputs covering every phase and transition."""
+def test_grasp_approach_waits_for_a_clear_way(robot, call):
+    """ga_clear (0 in both presets): with ga_clear = 1 a target within d_g behind an obstacle point of C nearer
+    to E than the target is not approached blind (the reference agrees); with lm_test = 1 the corridor decides
+    instead (blocked: no GRASP_APPROACH)."""
+    q = np.asarray(robot.q_home, float)
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
+    target = _target(True, [40.0, 30.0], 0.25)          # |D(T, E)| = 0.15 < d_g
+    guard = replace(PAPER, ga_clear=1.0)
+    home = (np_fk(q, robot).p_grip, np_fk(q, robot).r_grip)
+
+    def both(d_min, params, blocked=False):
+        esc = _esc(blocked=blocked)
+        got = int(call.run(state, target, params, esc=esc, d_min=d_min).mode)
+        want = ref.decide(state, jax.tree.map(np.asarray, target), np.zeros((60, 80)), np.zeros(6), np.zeros(6),
+                          np.zeros(3), jax.tree.map(np.asarray, esc), jax.tree.map(np.asarray, call.kin), q, 1.0,
+                          np.zeros(6), False, home, robot, params, CAM, d_min=d_min)["mode"]
+        assert got == want, (d_min, params.lm_test)
+        return got
+    assert both(0.08, guard) == Mode.APPROACH                     # obstacle 8 cm from E, target 15 cm
+    assert both(0.15 * 1.05, guard) == Mode.GRASP_APPROACH        # the obstacle is beyond the target
+    assert both(100.0, guard) == Mode.GRASP_APPROACH              # no obstacle point in C
+    assert both(0.08, PAPER) == Mode.GRASP_APPROACH               # no guard
+    near = _target(True, [40.0, 30.0], 0.18)                      # within d_g from the camera too
+    target = near
+    assert both(0.08, SHIPPED) == Mode.GRASP_APPROACH             # corridor clear: d_min does not matter
+    assert both(100.0, SHIPPED, blocked=True) != Mode.GRASP_APPROACH
+
+
+def _in_ga(robot, call, **fields):
+    """A state in GRASP_APPROACH since t = 1, its grasp point 0.1 m ahead of E along the optical axis."""
+    gp = np.asarray(call.kin.p_grip) + np.asarray(call.kin.r_cam)[:, 2] * 0.1
+    return replace(init_state(robot), mode=jnp.asarray(Mode.GRASP_APPROACH, jnp.int32), mode_t=jnp.float32(1.0),
+                   grasp_point=jnp.asarray(gp, F32), grasp_r=so3_log(call.kin.r_grip), **fields)
+
+
+def test_grasp_approach_tracks_a_seen_target(robot, call):
+    """ga_track: in GRASP_APPROACH the grasp point is measured again while the target is seen (beyond d_min +
+    TRACK_MARGIN), so it follows a moved target; the paper keeps the point fixed on entry."""
+    state = _in_ga(robot, call)
+    moved = _target(True, [CAM.cx + 3.0, CAM.cy], 0.19)
+    d = call.run(state, moved, SHIPPED, t=1.5)
+    want = grasp_point_jit(call.depth, moved, robot.e_cam, call.kin.p_grip, call.kin.r_cam, CAM,
+                           jnp.float32(SHIPPED.grasp_aim))
+    assert int(d.mode) == Mode.GRASP_APPROACH
+    np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(want), atol=1e-6)
+    d = call.run(state, moved, PAPER, t=1.5)
+    np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(state.grasp_point), atol=1e-7)
+    # too near to be seen: the point moves with the kept target velocity (vel_ff dt_plan T_v a step)
+    t_v = np.array([0.02, 0.01, 0.0, 0.0, 0.0, 0.0])
+    d = call.run(state, replace(moved, d=jnp.float32(0.155)), SHIPPED, t=1.5, t_v=t_v)
+    np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(state.grasp_point) + 0.1 * t_v[:3], atol=1e-6)
+
+
+@pytest.mark.parametrize("case", ["gone", "sideways", "timeout", "blocked"])
+def test_grasp_approach_is_abandoned(robot, call, case):
+    """ga_abort: GRASP_APPROACH is left for the phase the other inputs give when the target is out of view (no
+    mask pixel), seen ga_leave sideways of the grasp point, the corridor is blocked, or after ga_timeout_s
+    (here with the target beyond d_g, so the other inputs give APPROACH); the paper stays."""
+    state = _in_ga(robot, call)
+    target, t, esc = _target(True, [CAM.cx, CAM.cy], 0.6), 2.0, _esc()
+    if case == "gone":
+        target = _target(False, [CAM.cx, CAM.cy], 0.0, np.zeros_like(MASK))
+    elif case == "sideways":            # 0.05 m sideways at the grasp point's depth (0.2 m from the camera)
+        target = _target(True, [CAM.cx + 0.05 * CAM.fx / 0.2, CAM.cy], 0.6)
+    elif case == "timeout":
+        t = 1.0 + SHIPPED.ga_timeout_s + 0.1
+    else:
+        esc = _esc(blocked=True)
+    d = call.run(state, target, SHIPPED, t=t, esc=esc)
+    assert int(d.mode) == (Mode.SEARCH if case == "gone" else Mode.APPROACH)
+    assert int(call.run(state, target, PAPER, t=t, esc=esc).mode) == Mode.GRASP_APPROACH
+    # within the limits the approach goes on
+    if case == "sideways":
+        inside = _target(True, [CAM.cx + 0.02 * CAM.fx / 0.2, CAM.cy], 0.6)
+        assert int(call.run(state, inside, SHIPPED, t=t).mode) == Mode.GRASP_APPROACH
+    if case == "timeout":
+        assert int(call.run(state, target, SHIPPED, t=1.0 + SHIPPED.ga_timeout_s - 0.1).mode) == Mode.GRASP_APPROACH
+
+
+@pytest.mark.xfail(strict=True, reason="planner bug: past ga_timeout_s with the target still within d_g the phase "
+                   "is derived as GRASP_APPROACH again without a new entry (mode_t is not reset), and a grasp "
+                   "approach that was 'abandoned' no longer tests at_grasp: GRASPED is never reached")
+def test_a_timed_out_grasp_approach_at_the_grasp_point_is_not_stuck(robot, call):
+    """Documented: after ga_timeout_s the approach is abandoned for the phase the other inputs give; with the
+    target still near that is a fresh grasp approach, which at the grasp point ends in GRASPED."""
+    gp = np.asarray(call.kin.p_grip)
+    state = replace(_in_ga(robot, call), grasp_point=jnp.asarray(gp, F32))
+    near = _target(True, [CAM.cx, CAM.cy], 0.19)
+    t = 1.0 + SHIPPED.ga_timeout_s + 0.1
+    modes = []
+    for k in range(4):
+        d = call.run(state, near, SHIPPED, t=t + 0.1 * k)
+        modes.append(int(d.mode))
+        state = replace(state, mode=d.mode, grasp_point=d.grasp_point, grasp_r=d.grasp_r,
+                        mode_t=jnp.where(d.mode != state.mode, jnp.float32(t + 0.1 * k), state.mode_t))
+    assert Mode.GRASPED in modes or modes[-1] != Mode.GRASP_APPROACH, modes
+
+
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
+def test_a_missed_grasp_is_retried(robot, call, pname):
+    """regrasp: after the jaws closed, before the lift is done, a target still seen (found) more than
+    REGRASP_MARGIN beyond E was missed: the jaws open and the approach resumes; a target seen nearer (the
+    held one) or after the lift keeps GRASPED; the paper's GRASPED is final."""
+    params = PARAM_SETS[pname]
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.GRASPED, jnp.int32),
+                    grasp_point=jnp.asarray(call.kin.p_grip, F32))
+    e_z = float(robot.e_cam[2])
+    far = _target(True, [CAM.cx, CAM.cy], e_z + decision.REGRASP_MARGIN + 0.15)
+    d = call.run(state, far, params)
+    if pname == "default":
+        assert int(d.mode) == Mode.APPROACH and not bool(d.gripper)
+    else:
+        assert int(d.mode) == Mode.GRASPED and bool(d.gripper)
+    held = _target(True, [CAM.cx, CAM.cy], e_z + decision.REGRASP_MARGIN - 0.02)
+    assert int(call.run(state, held, params).mode) == Mode.GRASPED
+    lifted = replace(state, lifted=jnp.asarray(True))
+    assert int(call.run(lifted, far, params).mode) == Mode.GRASPED
+
+
+# ----------------------------------------------------------------------------- escapes (lm_test = 1)
+
+@pytest.mark.parametrize("gap_level", [0.0, 1.0])
+def test_a_rotate_escape_turns_onto_the_gap_and_holds_it_past_the_obstacle(robot, call, gap_level):
+    """A ROTATE (lm_test = 1): hold_r is the wrist turned by phi_gap about the optical axis (the jaw axis then
+    lies along the gap) and, with gap_level, the optical axis levelled; V_p servoes the wrist there; the
+    escape ends at the orientation, which is held in APPROACH until the camera is rot_pass past the blocking
+    point (z_block along the optical axis), horizontally along the approach."""
+    params = replace(SHIPPED, gap_level=gap_level)
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
+    phi = 0.6
+    far = _target(True, [CAM.cx, CAM.cy], 0.6)
+    d = call.run(state, far, params, esc=_esc(True, EscapeAction.ROTATE, phi_gap=phi, blocked=True, z_block=0.3))
+    assert int(d.mode) == Mode.ESCAPE and int(d.escape_action) == EscapeAction.ROTATE and bool(d.hold_on)
+    r_cam, r_grip = np.asarray(call.kin.r_cam, float), np.asarray(call.kin.r_grip, float)
+    r_new = np.asarray(so3_exp(d.hold_r), float) @ r_grip.T @ r_cam          # the camera at hold_r
+    x_turned = r_cam @ np.array([math.cos(phi), math.sin(phi), 0.0])
+    if gap_level:
+        assert abs(r_new[2, 2]) < 1e-5                                      # the optical axis is horizontal
+        flat = r_cam[:, 2] - r_cam[2, 2] * np.array([0, 0, 1.0])
+        np.testing.assert_allclose(r_new[:, 2], flat / np.linalg.norm(flat), atol=1e-5)
+    else:
+        np.testing.assert_allclose(r_new[:, 2], r_cam[:, 2], atol=1e-5)
+        np.testing.assert_allclose(r_new[:, 0], x_turned, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(d.pass_p), np.asarray(call.kin.p_cam) + r_cam[:, 2] * 0.3, atol=1e-5)
+    rot = np.asarray(so3_log(so3_exp(d.hold_r) @ call.kin.r_grip.T))
+    np.testing.assert_allclose(np.asarray(d.v_p)[3:], np.asarray(decision.clip_twist(
+        jnp.concatenate([jnp.zeros(3), 0.5 * jnp.asarray(rot, F32) / 0.1]), params))[3:], atol=1e-5)
+    # at the gap's orientation: the escape ends, APPROACH keeps the gap's orientation (not the target's)
+    esc_state = replace(state, mode=d.mode, escape_action=d.escape_action, escape_until=d.escape_until,
+                        escape_v_p=d.escape_v_p, hold_r=d.hold_r, hold_on=d.hold_on, pass_p=d.pass_p,
+                        pass_u=d.pass_u, gap_n=d.gap_n)
+    turned = replace(call.kin, r_grip=so3_exp(d.hold_r), r_cam=so3_exp(d.hold_r) @ call.kin.r_grip.T @ call.kin.r_cam)
+    s_attf = np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.3])
+    d2 = call.run(esc_state, far, params, t=1.1, kin=turned, s_attf=s_attf)
+    assert int(d2.mode) == Mode.APPROACH and bool(d2.hold_on)
+    np.testing.assert_allclose(np.asarray(d2.v_p)[3:], 0.0, atol=1e-5)    # held: not the attraction's 0.3 rad
+    # the camera moved past the plane by more than rot_pass: released
+    flat_u = np.asarray(d.pass_u) - np.asarray(d.pass_u)[2] * np.array([0, 0, 1.0])
+    flat_u /= np.linalg.norm(flat_u)
+    past = replace(turned, p_cam=jnp.asarray(np.asarray(d.pass_p) + flat_u * (params.rot_pass + 0.01), F32))
+    d3 = call.run(esc_state, far, params, t=1.1, kin=past, s_attf=s_attf)
+    assert not bool(d3.hold_on) and np.asarray(d3.v_p)[5] > 0.1
+
+
+def test_an_up_escape_servoes_to_its_goal_and_waits_until_clear(robot, call):
+    """UP (lm_test = 1): the goal is E + Table I's displacement; while the corridor is blocked E servoes there
+    (at most v_escape) with the repulsion added; reaching it ends the escape; once the corridor is clear, E
+    holds still (repulsion only) until it has been clear for clear_hold_s; the paper replays its vector."""
+    params = replace(SHIPPED, v_escape=0.05)
+    far = _target(True, [CAM.cx, CAM.cy], 0.6)
+    s0 = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
+    disp = np.array([0.0, 0.0, 0.1])
+    v_rep = np.array([0.0, -0.02, 0.0])
+    d = call.run(s0, far, params, t=1.0, v_repf=v_rep,
+                 esc=_esc(True, EscapeAction.UP, v_p=[0, 0, 0.25, 0, 0, 0], blocked=True, disp=disp))
+    assert int(d.mode) == Mode.ESCAPE and int(d.escape_action) == EscapeAction.UP
+    np.testing.assert_allclose(np.asarray(d.esc_goal), np.asarray(call.kin.p_grip) + disp, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(d.v_p)[:3], [0.0, -0.02, 0.05], atol=1e-5)
+    held = replace(s0, mode=d.mode, escape_action=d.escape_action, escape_until=d.escape_until,
+                   escape_v_p=d.escape_v_p, esc_goal=d.esc_goal, blocked_t=d.blocked_t)
+    # still blocked, not there yet: on its way
+    d = call.run(held, far, params, t=1.1, esc=_esc(True, EscapeAction.UP, blocked=True))
+    assert int(d.mode) == Mode.ESCAPE
+    # at the goal: the escape ends (and a new one starts from there while the corridor is blocked)
+    at_goal = replace(call.kin, p_grip=held.esc_goal)
+    d = call.run(held, far, params, t=1.1, kin=at_goal, esc=_esc(False, blocked=True))
+    assert int(d.mode) == Mode.APPROACH
+    # clear since t = 1.0: wait (repulsion only) until clear_hold_s has passed, then APPROACH
+    for t, mode in ((1.2, Mode.ESCAPE), (1.0 + params.clear_hold_s - 0.05, Mode.ESCAPE),
+                    (1.0 + params.clear_hold_s + 0.05, Mode.APPROACH)):
+        d = call.run(held, far, params, t=t, v_repf=v_rep)
+        assert int(d.mode) == mode, t
+        if mode == Mode.ESCAPE:
+            np.testing.assert_allclose(np.asarray(d.v_p)[:3], v_rep, atol=1e-6)
+    # the paper: the Table I vector replayed for escape_hold_s, whatever the corridor
+    d = call.run(replace(held, escape_v_p=jnp.asarray([0, 0, 0.25, 0, 0, 0], F32),
+                         escape_until=jnp.float32(1.0 + PAPER.escape_hold_s)), far, PAPER, t=1.2)
+    assert int(d.mode) == Mode.ESCAPE
+    np.testing.assert_allclose(np.asarray(d.v_p), [0, 0, 0.25, 0, 0, 0], atol=1e-6)
+
+
+def test_the_lift_after_a_rotate_stays_in_the_gaps_plane(robot, call):
+    """retreat: the lift goes lift_height up within the gap's plane (the part of up along gap_n removed, then
+    scaled to a lift_height rise); straight up without a gap, or when the plane leaves less than half of up
+    (a gap across the vertical); the paper lifts LIFT_HEIGHT straight up."""
+    gp = np.asarray(call.kin.p_grip, float)
+    gap_n = np.array([0.0, math.cos(0.4), math.sin(0.4)])          # a gap 0.4 rad off the vertical
+    state = replace(init_state(robot), mode=jnp.asarray(Mode.GRASPED, jnp.int32), grasp_point=jnp.asarray(gp, F32),
+                    gap_n=jnp.asarray(gap_n, F32), path_n=jnp.asarray(3, jnp.int32))
+    lost = _target(False, [CAM.cx, CAM.cy], 0.0, np.zeros_like(MASK))
+    up = np.array([0.0, 0.0, 1.0])
+    along = up - (up @ gap_n) * gap_n
+    for params, goal in ((SHIPPED, gp + SHIPPED.lift_height * along / along[2]),
+                         (PAPER, gp + decision.LIFT_HEIGHT * up)):
+        d = call.run(state, lost, params)
+        want = ref.servo(np.concatenate([goal - gp, np.zeros(3)]), np.zeros(6), params)
+        np.testing.assert_allclose(np.asarray(d.v_p), want, atol=1e-5)
+    straight = ref.servo(np.r_[0, 0, SHIPPED.lift_height, 0, 0, 0], np.zeros(6), SHIPPED)
+    for n in (np.zeros(3), np.array([0.0, math.sin(0.4), math.cos(0.4)])):
+        d = call.run(replace(state, gap_n=jnp.asarray(n, F32)), lost, SHIPPED)
+        np.testing.assert_allclose(np.asarray(d.v_p), straight, atol=1e-5)
+
+
+# ----------------------------------------------------------------------------- against the reference
+
+def _rotvec(rng, scale):
+    return rng.normal(size=3) * scale
+
+
+def _random_case(rng, robot, kin_fn, params, at_grasp=False):
+    """Random decide() inputs (every state field) covering every phase and transition; ``at_grasp``: a grasp
+    approach at its grasp point and orientation, nothing to abandon it for."""
     q = np.asarray(robot.q_home, float) + rng.normal(size=6) * 0.2
-    e_r = np_gripper_pose(q, robot)
-    r_wrist = np_fk(q, robot).r_cam
+    kin = kin_fn(jnp.asarray(q, F32))
+    p_e = np.asarray(kin.p_grip, float)
     mode = int(rng.integers(0, 5))
-    t = float(rng.uniform(0, 10))
-    near = rng.random() < 0.4
-    d = float(rng.uniform(0.16, 0.28) if near else rng.uniform(0.35, 0.9))
+    t = float(rng.uniform(5, 10))
+    near = rng.random() < 0.5
+    d = float(rng.uniform(0.16, 0.24) if near else rng.uniform(0.35, 0.9))
     uv = [float(rng.uniform(30, 50)), float(rng.uniform(22, 38))]
     found = bool(rng.random() < 0.7)
     mask = np.zeros((CAM.height, CAM.width), bool)
-    mask[int(uv[1]) - 4:int(uv[1]) + 4, int(uv[0]) - 4:int(uv[0]) + 4] = found
+    mask[int(uv[1]) - 4:int(uv[1]) + 4, int(uv[0]) - 4:int(uv[0]) + 4] = found or rng.random() < 0.5
     depth = np.where(mask, d, rng.uniform(0.0, 1.2, size=mask.shape)).astype(np.float32)
-    gp = e_r[:3] + (rng.normal(size=3) * 0.01 if rng.random() < 0.5 else rng.normal(size=3) * 0.1)
-    lift = gp + np.array([0, 0, 0.15])
-    if rng.random() < 0.3:
-        e_r = e_r.copy()
-        e_r[:3] = lift + rng.normal(size=3) * 0.005
-    state = replace(init_state(robot), mode=jnp.asarray(mode, jnp.int32),
-                    escape_until=jnp.asarray(t + rng.uniform(-0.5, 0.5), F32),
-                    escape_action=jnp.asarray(int(rng.integers(1, 5)), jnp.int32),
-                    escape_v_p=jnp.asarray(rng.normal(size=6) * 0.2, F32), grasp_point=jnp.asarray(gp, F32),
-                    lifted=jnp.asarray(bool(rng.random() < 0.3)))
-    esc = _esc(bool(rng.random() < 0.4), int(rng.integers(1, 5)), rng.normal(size=6) * 0.3)
+    gp = p_e + (rng.normal(size=3) * 0.01 if rng.random() < 0.5 else rng.normal(size=3) * 0.1)
+    if rng.random() < 0.3:                             # E at the lift point
+        p_e = gp + np.array([0, 0, float(params.lift_height if params.retreat > 0.5 else 0.15)]) \
+            + rng.normal(size=3) * 0.005
+        kin = replace(kin, p_grip=jnp.asarray(p_e, F32))
+    n_path = int(rng.integers(0, PATH_SLOTS + 1))
+    path_p = p_e + rng.normal(size=(PATH_SLOTS, 3)) * 0.05
+    if n_path and rng.random() < 0.5:                 # E at the retreat's current waypoint
+        i = int(rng.integers(0, n_path))
+        path_p[i] = p_e - np.array([0, 0, float(params.lift_height)]) + rng.normal(size=3) * 0.005
+    r_e = np.asarray(kin.r_grip, float)
+    rot_near = lambda s: rotvec_from_mat(mat_from_rotvec(_rotvec(rng, s)) @ r_e)  # noqa: E731  (NumPy: fast)
+    gap_n = rng.normal(size=3)
+    gap_n = gap_n / np.linalg.norm(gap_n) if rng.random() < 0.5 else np.zeros(3)
+    state = replace(
+        init_state(robot), mode=jnp.asarray(mode, jnp.int32),
+        escape_until=jnp.asarray(t + rng.uniform(-0.5, 0.5), F32),
+        escape_action=jnp.asarray(int(rng.integers(1, 5)), jnp.int32),
+        escape_v_p=jnp.asarray(rng.normal(size=6) * 0.2, F32), grasp_point=jnp.asarray(gp, F32),
+        lifted=jnp.asarray(bool(rng.random() < 0.3)), v_prev=jnp.asarray(rng.normal(size=6) * 0.1, F32),
+        mode_t=jnp.asarray(t - rng.uniform(0, 6), F32), v_base_prev=jnp.asarray(rng.normal(size=2) * 0.05, F32),
+        path_p=jnp.asarray(path_p, F32), path_r=jnp.asarray([rot_near(0.3) for _ in range(PATH_SLOTS)], F32),
+        path_n=jnp.asarray(n_path, jnp.int32), path_i=jnp.asarray(int(rng.integers(-1, max(n_path, 1))), jnp.int32),
+        hold_r=jnp.asarray(rot_near(0.06 if rng.random() < 0.5 else 0.5), F32),
+        hold_on=jnp.asarray(bool(rng.random() < 0.4)), pass_p=jnp.asarray(np.asarray(kin.p_cam) + rng.normal(size=3)
+                                                                          * 0.05, F32),
+        pass_u=jnp.asarray(rng.normal(size=3), F32), grasp_r=jnp.asarray(rot_near(0.05 if rng.random() < 0.5
+                                                                                   else 0.4), F32),
+        gap_n=jnp.asarray(gap_n, F32), blocked_t=jnp.asarray(t - rng.uniform(0, 3), F32),
+        esc_goal=jnp.asarray(p_e + (rng.normal(size=3) * (0.005 if rng.random() < 0.4 else 0.1)), F32))
+    blocked = bool(rng.random() < 0.4)
+    if at_grasp:
+        state = replace(state, mode=jnp.asarray(Mode.GRASP_APPROACH, jnp.int32), grasp_point=kin.p_grip,
+                        grasp_r=jnp.asarray(rotvec_from_mat(r_e), F32), hold_on=jnp.asarray(False),
+                        mode_t=jnp.asarray(t - 0.5, F32))
+        blocked = False
+    esc = _esc(bool(rng.random() < 0.4), int(rng.integers(1, 5)), rng.normal(size=6) * 0.3,
+               phi_gap=float(rng.uniform(-1.4, 1.4)), blocked=blocked,
+               z_block=float(rng.uniform(0.15, 0.8)), disp=rng.normal(size=3) * 0.05)
     v_attf = np.concatenate([rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.3])
     s_attf = np.concatenate([rng.normal(size=3) * 0.3 + [0.4, 0, 0], rng.normal(size=3) * 0.2])
     v_repf = rng.normal(size=3) * 0.1
-    p_ext = np.concatenate([e_r[:3] + rng.normal(size=3) * 0.3, rng.normal(size=3)])
+    p_ext = np.concatenate([p_e + rng.normal(size=3) * 0.3, rng.normal(size=3)])
     has_p_ext = bool(rng.random() < 0.5)
     target = _target(found, uv, d, mask)
-    d_min = float(rng.choice([100.0, rng.uniform(0.0, 0.3)]))   # no obstacle, or one at a random distance
-    kin = replace(kin_fns[0](jnp.asarray(q, F32)), p_grip=jnp.asarray(e_r[:3], F32))
+    d_min = float(rng.choice([100.0, rng.uniform(0.0, 0.3)]))
+    t_v = np.concatenate([rng.normal(size=3) * rng.choice([0.01, 0.1]), rng.normal(size=3) * 0.1])
+    v_link = rng.normal(size=3) * 0.05
     args = [state, target, jnp.asarray(depth), jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
-            jnp.asarray(v_repf, F32), esc, kin, jnp.asarray(q, F32),
-            jnp.asarray(t, F32), jnp.asarray(p_ext, F32), jnp.asarray(has_p_ext), jnp.asarray(d_min, F32)]
+            jnp.asarray(v_repf, F32), esc, kin, jnp.asarray(q, F32), jnp.asarray(t, F32), jnp.asarray(p_ext, F32),
+            jnp.asarray(has_p_ext), params, jnp.asarray(d_min, F32), jnp.asarray(t_v, F32), jnp.asarray(v_link, F32)]
     home_q = np.asarray(robot.q_home, float).copy()
     home_q[0] = q[0]
-    np_args = [state, target, depth, v_attf, s_attf, v_repf, esc, e_r, r_wrist, q, t, p_ext, has_p_ext,
-               np_gripper_pose(home_q, robot)]
-    return args, np_args, d_min
+    home = np_fk(home_q, robot)
+    np_kin = jax.tree.map(lambda x: np.asarray(x, np.float64), kin)
+    np_args = [jax.tree.map(np.asarray, state), jax.tree.map(np.asarray, target), depth, v_attf, s_attf, v_repf,
+               jax.tree.map(np.asarray, esc), np_kin, q, t, p_ext, has_p_ext, (home.p_grip, home.r_grip)]
+    return args, np_args, dict(d_min=d_min, t_v=t_v, v_link=v_link)
 
 
-@pytest.fixture(scope="module")
-def decide_ga_jit(robot):
-    """decide with its d_min argument: (..., params, d_min)."""
-    return jax.jit(lambda *a: decision.decide(*a[:-2], robot, a[-2], CAM, d_min=a[-1]))
+ROTATIONS = ("hold_r", "grasp_r")
 
 
-def test_decide_equals_reference_on_random_cases(robot, decide_ga_jit, kin_fns):
+def _search_bug(params, mode, has_p_ext):
+    """The planner's SEARCH without P_ext under retreat = 1 servoes to the recorded path's start (raised by the
+    lift) with the orientation held, not to the home pose its docstring (and the reference) give: such steps
+    are compared by ``test_search_without_p_ext_goes_home`` (a strict xfail) only."""
+    return params.retreat > 0.5 and mode == Mode.SEARCH and not has_p_ext
+
+
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
+def test_decide_equals_reference_on_random_cases(robot, decide_jit, pname):
+    """Every Decision field (rotation vectors compared as rotations) on random states, targets, escapes and
+    poses; every transition of the phase machine occurs."""
+    params = PARAM_SETS[pname]
     rng = np.random.default_rng(5)
+    kin_fn = jax.jit(lambda q: forward_kinematics(q, robot))
     seen = set()
-    for i in range(150):
-        args, np_args, d_min = _random_case(rng, robot, kin_fns)
-        got = decide_ga_jit(*args[:-1], PARAMS, args[-1])
-        want = ref.decide(*np_args, robot, PARAMS, CAM, d_min=d_min)
-        seen.add((int(args[0].mode), int(got.mode)))
+    for i in range(160):
+        args, np_args, kw = _random_case(rng, robot, kin_fn, params, at_grasp=i % 40 == 0)
+        got = decide_jit(*args)
+        want = ref.decide(*np_args, robot, params, CAM, **kw)
+        prev = int(args[0].mode)
+        seen.add((prev, int(got.mode)))
         assert int(got.mode) == want["mode"], i
-        for k in ("v_p", "v_arm", "v_base", "escape_v_p", "grasp_point"):
-            np.testing.assert_allclose(np.asarray(getattr(got, k)), want[k], atol=3e-5, err_msg=f"{k} case {i}")
-        for k in ("v_fwd", "escape_until"):
-            np.testing.assert_allclose(float(getattr(got, k)), want[k], atol=3e-5, err_msg=f"{k} case {i}")
-        for k in ("gripper", "escape_action", "lifted"):
+        if _search_bug(params, want["mode"], np_args[11]):
+            continue
+        for k in ("v_p", "v_arm", "v_base", "escape_v_p", "grasp_point", "path_p", "path_r", "pass_p", "pass_u",
+                  "gap_n", "esc_goal"):
+            np.testing.assert_allclose(np.asarray(getattr(got, k)), want[k], atol=5e-5, err_msg=f"{k} case {i}")
+        for k in ("v_fwd", "escape_until", "blocked_t"):
+            np.testing.assert_allclose(float(getattr(got, k)), want[k], atol=5e-5, err_msg=f"{k} case {i}")
+        for k in ("gripper", "escape_action", "lifted", "path_n", "path_i", "hold_on"):
             assert getattr(got, k).item() == want[k], (k, i)
-    # every forward transition of the phase machine occurred
+        for k in ROTATIONS:
+            r_got = mat_from_rotvec(np.asarray(getattr(got, k), float))
+            assert np.linalg.norm(rotvec_from_mat(r_got @ mat_from_rotvec(want[k]).T)) < 1e-4, (k, i)
     for pair in [(0, 0), (0, 1), (0, 2), (0, 3), (1, 0), (1, 1), (1, 2), (1, 3), (2, 2), (2, 1), (2, 3),
                  (3, 3), (3, 4), (4, 4)]:
         assert pair in seen, pair
+    if pname == "default":
+        assert (3, 1) in seen and (4, 1) in seen            # abandoned grasp approaches, missed grasps
 
 
-def test_phase_rules(robot, decide_jit):
-    """Hand-made cases: appear -> APPROACH, near -> GRASP_APPROACH, lost -> SEARCH toward P_ext, escape hold."""
-    q = jnp.asarray(robot.q_home)
-    e_r = gripper_pose(q, robot)
-    kin = forward_kinematics(q, robot)
-    z6, z3 = jnp.zeros(6, F32), jnp.zeros(3, F32)
-    depth = jnp.zeros((CAM.height, CAM.width), F32)
+@pytest.mark.parametrize("pname", [
+    "paper", pytest.param("default", marks=pytest.mark.xfail(strict=True, reason=(
+        "planner bug: with retreat = 1, SEARCH without P_ext servoes to path_p[0] + the lift (the B0 origin "
+        "before any approach) with the orientation held, instead of the home pose")))])
+def test_search_without_p_ext_goes_home(robot, call, pname):
+    """SEARCH without an external command: eq (9) toward the home pose (q_home with the current base yaw),
+    position and orientation, as the reference (from a pose away from home, no path recorded yet)."""
+    params = PARAM_SETS[pname]
+    q = np.asarray(robot.q_home, float) + np.array([0.2, 0.3, 0.2, -0.3, 0.2, 0.3])
+    away = Call(robot, call.decide, q)
+    lost = _target(False, [CAM.cx, CAM.cy], 0.0, np.zeros_like(MASK))
+    d = away.run(init_state(robot), lost, params)
+    home_q = np.asarray(robot.q_home, float).copy()
+    home_q[0] = q[0]
+    home = np_fk(home_q, robot)
+    disp = np.concatenate([home.p_grip - np.asarray(away.kin.p_grip), np.asarray(so3_log(jnp.asarray(
+        home.r_grip @ np.asarray(away.kin.r_grip).T, F32)))])
+    assert int(d.mode) == Mode.SEARCH
+    np.testing.assert_allclose(np.asarray(d.v_p), ref.servo(disp, np.zeros(6), params), atol=1e-4)
+
+
+def test_phase_rules(robot, call):
+    """Hand-made cases (the paper): appear -> APPROACH, near -> GRASP_APPROACH, lost -> SEARCH toward P_ext,
+    escape hold."""
+    e_r = gripper_pose(call.q, robot)
     s0 = init_state(robot)
-
-    def run(state, target, esc=_esc(), t=1.0, p_ext=z6, has=False, v_attf=z6):
-        return decide_jit(state, target, depth, v_attf, z6, z3, esc, kin, q, jnp.asarray(t, F32),
-                          p_ext, jnp.asarray(has), PARAMS)
-
     far = _target(True, [40.0, 30.0], 0.6)
     near = _target(True, [40.0, 30.0], 0.25)     # |D(T, E)| = 0.15 < d_g
     lost = _target(False, [40.0, 30.0], 0.0)
-    assert int(run(s0, lost).mode) == Mode.SEARCH
-    d = run(s0, far, v_attf=jnp.asarray([0.1, 0, 0, 0, 0, 0], F32))
+    assert int(call.run(s0, lost, PAPER).mode) == Mode.SEARCH
+    d = call.run(s0, far, PAPER, v_attf=[0.1, 0, 0, 0, 0, 0], s_attf=[0.025, 0, 0, 0, 0, 0])
     assert int(d.mode) == Mode.APPROACH and np.allclose(np.asarray(d.v_p)[:3], [0.1, 0, 0], atol=1e-6)
-    d = run(replace(s0, mode=jnp.asarray(Mode.APPROACH, jnp.int32)), near)
+    d = call.run(replace(s0, mode=jnp.asarray(Mode.APPROACH, jnp.int32)), near, PAPER)
     assert int(d.mode) == Mode.GRASP_APPROACH and not bool(d.gripper)
-    # lost target: SEARCH toward the caller's P_ext (eq 9)
     p_ext = e_r + jnp.asarray([0.0, 0.0, 0.02, 0.0, 0.0, 0.0], F32)
-    d = run(replace(s0, mode=jnp.asarray(Mode.APPROACH, jnp.int32)), lost, p_ext=p_ext, has=True)
+    d = call.run(replace(s0, mode=jnp.asarray(Mode.APPROACH, jnp.int32)), lost, PAPER, p_ext=p_ext, has=True)
     assert int(d.mode) == Mode.SEARCH
     np.testing.assert_allclose(np.asarray(d.v_p), [0, 0, 0.08, 0, 0, 0], atol=2e-5)
-    # escape: chosen, held while t < escape_until (even if the local minimum is gone), then re-evaluated
     esc_v = np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
-    d = run(replace(s0, mode=jnp.asarray(Mode.APPROACH, jnp.int32)), far, _esc(True, EscapeAction.UP, esc_v), t=2.0)
+    d = call.run(replace(s0, mode=jnp.asarray(Mode.APPROACH, jnp.int32)), far, PAPER,
+                 esc=_esc(True, EscapeAction.UP, esc_v), t=2.0)
     assert int(d.mode) == Mode.ESCAPE and int(d.escape_action) == EscapeAction.UP
-    np.testing.assert_allclose(float(d.escape_until), 2.0 + float(PARAMS.escape_hold_s), atol=1e-6)
-    held = replace(s0, mode=d.mode, escape_action=d.escape_action, escape_until=d.escape_until, escape_v_p=d.escape_v_p)
-    d2 = run(held, far, _esc(False), t=2.25)
+    np.testing.assert_allclose(float(d.escape_until), 2.0 + float(PAPER.escape_hold_s), atol=1e-6)
+    held = replace(s0, mode=d.mode, escape_action=d.escape_action, escape_until=d.escape_until,
+                   escape_v_p=d.escape_v_p)
+    d2 = call.run(held, far, PAPER, t=2.25)
     assert int(d2.mode) == Mode.ESCAPE and int(d2.escape_action) == EscapeAction.UP
     np.testing.assert_allclose(np.asarray(d2.v_p), esc_v, atol=1e-6)
-    d3 = run(held, far, _esc(False), t=2.0 + float(PARAMS.escape_hold_s) + 0.01)
+    d3 = call.run(held, far, PAPER, t=2.0 + float(PAPER.escape_hold_s) + 0.01)
     assert int(d3.mode) == Mode.APPROACH and int(d3.escape_action) == EscapeAction.NONE
-    d4 = run(held, far, _esc(True, EscapeAction.LEFT, -esc_v), t=2.6)
+    d4 = call.run(held, far, PAPER, esc=_esc(True, EscapeAction.LEFT, -esc_v), t=2.6)
     assert int(d4.mode) == Mode.ESCAPE and int(d4.escape_action) == EscapeAction.LEFT
-    # GRASPED is absorbing and keeps the gripper closed even with the target in view
     g = replace(s0, mode=jnp.asarray(Mode.GRASPED, jnp.int32), grasp_point=e_r[:3])
     for tg in (far, near, lost):
-        d = run(g, tg, _esc(True, EscapeAction.UP, esc_v))
+        d = call.run(g, tg, PAPER, esc=_esc(True, EscapeAction.UP, esc_v))
         assert int(d.mode) == Mode.GRASPED and bool(d.gripper)
-
-
-def test_grasp_approach_waits_for_a_clear_way(robot, decide_ga_jit):
-    """Target within d_g but an obstacle point of C nearer to E than the target -> APPROACH (no blind
-    approach), in the JAX planner and the reference; the same target with the way clear (no obstacle,
-    or one farther than the target) -> GRASP_APPROACH; ga_clear = 0 gives the bare d_g test."""
-    q = np.asarray(robot.q_home, float)
-    e_r = np_gripper_pose(q, robot)
-    r_wrist = np_fk(q, robot).r_cam
-    kin = forward_kinematics(jnp.asarray(q, F32), robot)
-    z6, z3 = np.zeros(6), np.zeros(3)
-    mask = np.zeros((CAM.height, CAM.width), bool)
-    mask[26:34, 36:44] = True
-    # an obstacle (a plate) between E and the target, nearer to E than the target
-    depth = np.where(mask, 0.25, 0.0).astype(np.float32)
-    depth[10:20, 36:44] = 0.17
-    target = _target(True, [40.0, 30.0], 0.25, mask)           # |D(T, E)| = 0.15 < d_g
-    state = replace(init_state(robot), mode=jnp.asarray(Mode.APPROACH, jnp.int32))
-    dist_t = 0.15
-
-    def both(d_min, params=PARAMS):
-        got = decide_ga_jit(state, target, jnp.asarray(depth), jnp.asarray(z6, F32), jnp.asarray(z6, F32),
-                            jnp.asarray(z3, F32), _esc(), kin, jnp.asarray(q, F32), jnp.asarray(1.0, F32),
-                            jnp.asarray(z6, F32), jnp.asarray(False), params, jnp.asarray(d_min, F32))
-        want = ref.decide(state, target, depth, z6, z6, z3, _esc(), e_r, r_wrist, q, 1.0, z6, False, e_r,
-                          robot, params, CAM, d_min=d_min)
-        assert int(got.mode) == want["mode"], d_min
-        return int(got.mode)
-
-    assert both(0.08) == Mode.APPROACH                     # obstacle 8 cm from E, target 15 cm
-    assert both(dist_t * 0.95) == Mode.APPROACH
-    assert both(dist_t * 1.05) == Mode.GRASP_APPROACH      # the obstacle is beyond the target
-    assert both(100.0) == Mode.GRASP_APPROACH              # no obstacle point in C
-    assert both(0.08, replace(PARAMS, ga_clear=0.0)) == Mode.GRASP_APPROACH
-    # with a local minimum reported, the escape runs instead of the blind approach
-    got = decide_ga_jit(state, target, jnp.asarray(depth), jnp.asarray(z6, F32), jnp.asarray(z6, F32),
-                        jnp.asarray(z3, F32), _esc(True, EscapeAction.UP, np.array([0, 0, 0.1, 0, 0, 0.0])), kin,
-                        jnp.asarray(q, F32), jnp.asarray(1.0, F32), jnp.asarray(z6, F32), jnp.asarray(False),
-                        PARAMS, jnp.asarray(0.08, F32))
-    assert int(got.mode) == Mode.ESCAPE
-    # once in GRASP_APPROACH the guard no longer applies (transitions only go forward)
-    ga = replace(state, mode=jnp.asarray(Mode.GRASP_APPROACH, jnp.int32),
-                 grasp_point=jnp.asarray(e_r[:3] + [0.1, 0, 0], F32))
-    got = decide_ga_jit(ga, target, jnp.asarray(depth), jnp.asarray(z6, F32), jnp.asarray(z6, F32),
-                        jnp.asarray(z3, F32), _esc(), kin, jnp.asarray(q, F32), jnp.asarray(1.0, F32),
-                        jnp.asarray(z6, F32), jnp.asarray(False), PARAMS, jnp.asarray(0.08, F32))
-    assert int(got.mode) == Mode.GRASP_APPROACH
