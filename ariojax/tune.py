@@ -14,18 +14,20 @@ A search evaluates trials (parameter sets) on the scenes of one or more scenario
   (samplers tpe, random, nsga2, cmaes) with batched ask/tell: ask K trials, evaluate them in one
   batched evaluation, tell K results. The sampler is re-seeded from (seed, trials finished) before
   each batch, so an interrupted search that is resumed asks exactly the trials an uninterrupted one asks.
-- Objectives of a trial (pooled over all its episodes): ``success`` rate (maximise), ``collision``
-  rate (gripper or rest of the robot against an obstacle; minimise), ``time`` = mean time to grasp
-  with a failed episode counted as its horizon (minimise; a censored time, so failing never looks
-  fast), ``clearance`` = mean per-episode minimum gripper-centre clearance, each clipped at
-  CLEARANCE_CAP (an episode without obstacles counts as the cap; maximise). Without ``--objective``
-  Optuna searches the four jointly (multi-objective); with ``--objective success=1,collision=-1,...``
-  it maximises the weighted sum ``score``. The best trial is the highest score (default weights when
-  none are given; with weights signed in each objective's direction it lies on the Pareto front).
+- Objectives of a trial (pooled over all its episodes): ``clean_success`` rate (grasped and lifted
+  with no robot contact before the grasp; maximise), ``success`` rate (grasped and lifted),
+  ``collision`` rate (gripper or rest of the robot against an obstacle; minimise), ``time`` = mean
+  time to grasp with a failed episode counted as its horizon (minimise; a censored time, so failing
+  never looks fast), ``clearance`` = mean per-episode minimum gripper-centre clearance, each clipped
+  at CLEARANCE_CAP (an episode without obstacles counts as the cap; maximise). Without
+  ``--objective`` Optuna searches MULTI_OBJECTIVES jointly; with ``--objective
+  clean_success=1,collision=-1,...`` it maximises the weighted sum ``score``. The best trial is the
+  highest score (DEFAULT_WEIGHTS when none are given; with weights signed in each objective's
+  direction it lies on the Pareto front).
 - Outputs in ``out``: ``trials.parquet`` (one row a trial: number, the full parameter set as ``p_*``
   columns, objectives, per-family success, score), ``best_params.toml`` (readable by ``--params``),
-  ``report.md`` with ``success_heatmap.png`` (gamma x one threshold) and ``pareto.png`` (success
-  against clearance), and the base parameters' own evaluation on the same scenes as the baseline.
+  ``report.md`` with ``success_heatmap.png`` (gamma x one threshold) and ``pareto.png`` (clean
+  success against clearance), and the base parameters' own evaluation on the same scenes as the baseline.
 - Resume: each batch's trial rows are one atomic Parquet chunk; Optuna's study lives in a
   JournalStorage file (``optuna.journal``). Rerunning the same command skips the finished batches
   (grid) or continues the study (optuna; trials asked but never told are evaluated first), and a
@@ -60,6 +62,7 @@ from ariojax.params import PlannerParams, params_to_toml
 OBJECTIVES = (("clean_success", "maximize"), ("success", "maximize"), ("collision", "minimize"), ("time", "minimize"),
               ("clearance", "maximize"))
 DEFAULT_WEIGHTS = {"clean_success": 1.0, "success": 0.0, "collision": -0.5, "time": -0.005, "clearance": 0.05}
+MULTI_OBJECTIVES = ("clean_success", "collision", "time", "clearance")   # the Pareto search's (success is in clean_success)
 CLEARANCE_CAP = 0.5     # m: per-episode clearance is clipped here (and "no obstacle" counts as this)
 STRATEGIES = ("grid", "optuna")
 SAMPLERS = ("tpe", "random", "nsga2", "cmaes")
@@ -115,7 +118,7 @@ class TuneConfig:
             raise ValueError("--storage: a shared study needs --strategy optuna (a grid is split with --out per host)")
         if self.strategy == "optuna" and self.sampler == "cmaes" and self.objective is None:
             raise ValueError("--sampler cmaes optimises one objective: give --objective weights "
-                             "(e.g. success=1,collision=-1)")
+                             "(e.g. clean_success=1,collision=-1)")
 
     @property
     def weights(self) -> dict[str, float]:
@@ -417,7 +420,7 @@ def open_study(out: Path, sampler: str, seed: int, batch: int, multi: bool, stor
         store = optuna.storages.journal.JournalStorage(backend)
     else:
         store = rdb_storage(storage)
-    directions = [d for _, d in OBJECTIVES] if multi else ["maximize"]
+    directions = [dict(OBJECTIVES)[n] for n in MULTI_OBJECTIVES] if multi else ["maximize"]
     return optuna.create_study(study_name=name, storage=store, load_if_exists=True,
                                directions=directions, sampler=make_sampler(sampler, seed % 2**31, batch))
 
@@ -433,7 +436,7 @@ def study_rows(study) -> pd.DataFrame:
 
 
 def _told_values(rows: pd.DataFrame, multi: bool) -> list[list[float]]:
-    cols = [n for n, _ in OBJECTIVES] if multi else ["score"]
+    cols = list(MULTI_OBJECTIVES) if multi else ["score"]
     return rows[cols].to_numpy(float).tolist()
 
 
@@ -787,7 +790,7 @@ def add_tune_arguments(p) -> None:
     p.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna sampler")
     p.add_argument("--batch", type=positive_int, default=None, help="trials per batched evaluation (ask/tell batch)")
     p.add_argument("--objective", default=None,
-                   help="scalar objective weights, e.g. success=1,collision=-1,time=-0.01 (default: multi-objective)")
+                   help="scalar objective weights, e.g. clean_success=1,collision=-1,time=-0.01 (default: multi-objective)")
     p.add_argument("--params", type=Path, default=None, help="base PlannerParams (TOML); the space overrides it")
     p.add_argument("--resolution", default="80x60", help="depth resolution WxH")
     p.add_argument("--horizon", type=positive_float, default=None, help="episode length override, s")

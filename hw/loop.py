@@ -1,8 +1,8 @@
 """The on-robot loop: the jitted ``plan_step`` run single-step against a :class:`~hw.driver.RobotDriver`.
 
-Schedule (driver clock, from the session start t0): planner ticks at ``t0 + k dt_plan`` (4 Hz by
-default) and execution ticks at ``t0 + m dt_exec`` (about 3.3 Hz), as in the paper ("re-plans about
-every 0.25 s, executes each motion about every 0.3 s"). A planner tick reads the newest frame,
+Schedule (driver clock, from the session start t0): planner ticks at ``t0 + k dt_plan`` (10 Hz by
+default) and execution ticks at ``t0 + m dt_exec`` (about 8.3 Hz by default; the paper's preset
+re-plans about every 0.25 s and executes each motion about every 0.3 s). A planner tick reads the newest frame,
 joints and odometry, runs perception and ``plan_step`` and stores the command; an execution tick
 sends the newest stored command to the actuators, which hold it until the next execution tick. When
 both fall on the same instant the planner goes first. Ticks missed because the loop ran late are

@@ -17,7 +17,7 @@ import pytest
 
 from ariojax import search_space as ss
 from ariojax import tune
-from ariojax.params import PlannerParams, load_params
+from ariojax.params import PlannerParams, load_params, paper_params, replace
 
 
 def _space(text, tmp_path, name="space.toml"):
@@ -106,10 +106,14 @@ def test_trial_objectives_hand_derived():
          "gripper_contact": np.array([[0, 1, 0, 0], [1, 1, 0, 0]], bool),
          "robot_contact": np.array([[0, 1, 0, 1], [0, 0, 0, 0]], bool),
          "min_clearance": np.array([[0.02, -0.01, 0.9, 100.0], [0.1, 0.2, 0.3, 0.4]]),
-         "escapes_triggered": np.array([[0, 2, 0, 0], [1, 1, 1, 1]])}
+         "escapes_triggered": np.array([[0, 2, 0, 0], [1, 1, 1, 1]]),
+         "clean_success": np.array([[1, 0, 0, 0], [0, 0, 0, 0]], bool)}
     fam = np.array(["a", "a", "b", "b"])
     o = tune.trial_objectives(m, fam, np.array([10.0, 10.0, 20.0, 20.0]))
     np.testing.assert_allclose(o["success"], [0.5, 0.0])
+    np.testing.assert_allclose(o["clean_success"], [0.25, 0.0])
+    np.testing.assert_allclose(o["clean_success_a"], [0.5, 0.0])
+    np.testing.assert_allclose(o["clean_success_b"], [0.0, 0.0])
     np.testing.assert_allclose(o["collision"], [0.5, 0.5])
     np.testing.assert_allclose(o["time"], [(2 + 10 + 4 + 20) / 4, (10 + 10 + 20 + 20) / 4])
     np.testing.assert_allclose(o["clearance"], [(0.02 - 0.01 + 0.5 + 0.5) / 4, 0.25])
@@ -119,7 +123,7 @@ def test_trial_objectives_hand_derived():
     np.testing.assert_allclose(o["success_b"], [0.5, 0.0])
     np.testing.assert_allclose(o["clearance_min_m"], [-0.01, 0.1])
     w = dict(tune.parse_weights("success=1, collision=-2"))
-    assert w == {"success": 1.0, "collision": -2.0, "time": 0.0, "clearance": 0.0}
+    assert w == {"clean_success": 0.0, "success": 1.0, "collision": -2.0, "time": 0.0, "clearance": 0.0}
     np.testing.assert_allclose(tune.score(o, w), [0.5 - 1.0, -1.0])
 
 
@@ -152,7 +156,7 @@ def _analytic_rows(calls):
         g = np.array([float(p.gamma) for p in params])
         de = np.array([float(p.d_e) for p in params])
         succ = np.exp(-((np.log(g) - math.log(GAMMA_OPT)) / 0.4) ** 2 - ((de - DE_OPT) / 0.05) ** 2)
-        df = pd.DataFrame({"trial": numbers, "p_gamma": g, "p_d_e": de, "success": succ,
+        df = pd.DataFrame({"trial": numbers, "p_gamma": g, "p_d_e": de, "success": succ, "clean_success": succ,
                            "collision": 1 / (1 + g), "time": 5 + g, "clearance": 0.01 * g})
         df["score"] = df.success
         return df
@@ -222,7 +226,7 @@ def test_optuna_multi_objective_samplers(tmp_path, sampler):
     assert [d.name for d in study.directions] == ["MAXIMIZE", "MINIMIZE", "MINIMIZE", "MAXIMIZE"]
     t = study.trials[0]
     row = tune.gather_trials(out).iloc[0]
-    assert t.values == [row.success, row.collision, row.time, row.clearance]
+    assert t.values == [row.clean_success, row.collision, row.time, row.clearance]
 
 
 def test_cmaes_scalar_only():
@@ -323,7 +327,6 @@ def test_run_tune_with_storage_reports_every_workers_trials(tmp_path):
 
 
 def replace_params(gamma, d_e):
-    from ariojax.params import replace
     return replace(PlannerParams(), gamma=float(gamma), d_e=float(d_e))
 
 
@@ -360,7 +363,9 @@ def test_report_heatmap_and_pareto_on_a_two_dimensional_search(tmp_path):
 #
 # scenarios/tune_known_optimum.toml: a bottle sliding at 1.5 cm/s; d_g too small -> the target drops
 # below the camera's 0.15 m minimum range before the grasp phase (never grasped); d_g too large -> the
-# grasp point is fixed early and the open-loop approach closes beside the slid bottle (missed).
+# grasp point is fixed early and the open-loop approach closes beside the slid bottle (missed). Both
+# effects are those of the paper's reading (the grasp point fixed once, approached open-loop), so these
+# tests search around the paper preset (BASE); the shipped planner tracks the grasp point instead.
 
 KNOWN = "scenarios/tune_known_optimum.toml"
 W, H, HORIZON, N_SCENES, CHUNK = 40, 30, 5.0, 4, 12
@@ -369,6 +374,11 @@ GRID = (0.05, 0.07, 0.09, 0.12, 0.15, 0.2, 0.3)
 REGION = (0.06, 0.18)                     # where the grid (the oracle) must put the best region
 TOL = 0.25                                # success within TOL of the grid's best: one scene of 4
 SEARCH_TRIALS, SEARCH_BATCH = 12, 6
+BASE = paper_params()
+
+
+def _dg(v):
+    return replace(BASE, d_g=float(v))
 
 
 def _write_space(path, text):
@@ -392,13 +402,13 @@ def spaces(tmp_path_factory):
 @pytest.fixture(scope="module")
 def evaluator(spaces):
     """One evaluator (one compiled batched rollout, 12 episodes a call) for every MJX test of this file."""
-    return tune.make_evaluator(_cfg(spaces["cheap"]), PlannerParams(), log=lambda s: None)
+    return tune.make_evaluator(_cfg(spaces["cheap"]), BASE, log=lambda s: None)
 
 
 @pytest.fixture(scope="module")
 def cheap_metrics(evaluator):
     evaluate, setup, _ = evaluator
-    return evaluate([PlannerParams(d_g=v) for v in CHEAP]), setup
+    return evaluate([_dg(v) for v in CHEAP]), setup
 
 
 def test_batched_trials_equal_separate_evaluations(cheap_metrics, evaluator):
@@ -407,7 +417,7 @@ def test_batched_trials_equal_separate_evaluations(cheap_metrics, evaluator):
     evaluate, _, _ = evaluator
     m, _ = cheap_metrics
     assert m["success"].shape == (len(CHEAP), N_SCENES)
-    alone = evaluate([PlannerParams(d_g=CHEAP[1])])        # another slot, other trials around it
+    alone = evaluate([_dg(CHEAP[1])])        # another slot, other trials around it
     for col, arr in m.items():
         np.testing.assert_array_equal(alone[col][0], arr[1], err_msg=col)
     # the parameter sets really behave differently on these scenes (the comparison is not vacuous)
@@ -429,7 +439,7 @@ def test_batched_trials_equal_one_sweep_per_parameter_set(cheap_metrics, tmp_pat
     m, _ = cheap_metrics
     cfg = SweepConfig(families=(KNOWN,), n=N_SCENES, seed=0, width=W, height=H, chunk=N_SCENES, horizon_s=HORIZON)
     for k, v in enumerate(CHEAP):
-        df = run_sweep(cfg, tmp_path / f"sweep{k}", PlannerParams(d_g=v), progress=False, log=lambda s: None)
+        df = run_sweep(cfg, tmp_path / f"sweep{k}", _dg(v), progress=False, log=lambda s: None)
         assert np.allclose(df.p_d_g, v) and set(DISCRETE) | {"path_length", "min_clearance",
                                                              "min_gripper_clearance"} == set(m)
         for col, arr in m.items():
@@ -459,7 +469,7 @@ def test_known_optimum_mechanisms(cheap_metrics):
 def cheap_run(evaluator, spaces, tmp_path_factory):
     """The cheap grid run with run_tune: (run directory, trial table)."""
     out = tmp_path_factory.mktemp("cheap") / "t"
-    return out, tune.run_tune(_cfg(spaces["cheap"]), out, progress=False, log=lambda s: None, evaluator=evaluator)
+    return out, tune.run_tune(_cfg(spaces["cheap"]), out, BASE, progress=False, log=lambda s: None, evaluator=evaluator)
 
 
 def test_run_tune_outputs_and_resume(evaluator, spaces, cheap_run, cheap_metrics):
@@ -471,7 +481,7 @@ def test_run_tune_outputs_and_resume(evaluator, spaces, cheap_run, cheap_metrics
     best = tune.best_trial(df)
     assert best.p_d_g == 0.09
     p = load_params(out / "best_params.toml")                          # --params accepts it
-    assert p == ss.apply(ss.load_space(spaces["cheap"]), PlannerParams(), {"d_g": 0.09})
+    assert p == ss.apply(ss.load_space(spaces["cheap"]), BASE, {"d_g": 0.09})
     for f in ("trials.parquet", "report.md", "success_heatmap.png", "pareto.png", "manifest.json"):
         assert (out / f).stat().st_size > 0
     assert "Pareto front" in (out / "report.md").read_text()
@@ -484,11 +494,11 @@ def test_run_tune_outputs_and_resume(evaluator, spaces, cheap_run, cheap_metrics
         calls.append(len(params))
         return evaluator[0](params)
 
-    df2 = tune.run_tune(cfg, out, progress=False, log=lambda s: None, evaluator=(counting,) + evaluator[1:])
+    df2 = tune.run_tune(cfg, out, BASE, progress=False, log=lambda s: None, evaluator=(counting,) + evaluator[1:])
     assert calls == [] and mtimes == {q: q.stat().st_mtime_ns for q in (out / "chunks").glob("*.parquet")}
     pd.testing.assert_frame_equal(df, df2)
     with pytest.raises(ValueError, match="another configuration"):
-        tune.run_tune(dataclasses.replace(cfg, seed=1), out, progress=False, log=lambda s: None, evaluator=evaluator)
+        tune.run_tune(dataclasses.replace(cfg, seed=1), out, BASE, progress=False, log=lambda s: None, evaluator=evaluator)
 
 
 def test_api_doc_tune_example(cheap_run, cheap_metrics, tmp_path, capsys):
@@ -511,7 +521,7 @@ def test_api_doc_tune_example(cheap_run, cheap_metrics, tmp_path, capsys):
 @pytest.fixture(scope="module")
 def grid_run(evaluator, spaces, tmp_path_factory):
     out = tmp_path_factory.mktemp("grid")
-    df = tune.run_tune(_cfg(spaces["grid"]), out, progress=False, log=lambda s: None, evaluator=evaluator)
+    df = tune.run_tune(_cfg(spaces["grid"]), out, BASE, progress=False, log=lambda s: None, evaluator=evaluator)
     print(df[["trial", "p_d_g", "success", "collision", "time"]].to_string())
     return out, df
 
@@ -547,7 +557,7 @@ def test_optuna_search_lands_in_the_known_region(grid_run, evaluator, spaces, tm
     best_grid, _, lo, hi = _region(grid)
     cfg = _cfg(spaces["search"], strategy="optuna", sampler="tpe", trials=SEARCH_TRIALS, batch=SEARCH_BATCH,
                objective=tune.parse_weights("success=1,collision=-1,time=-0.01"))
-    df = tune.run_tune(cfg, tmp_path / "search", progress=False, log=lambda s: None, evaluator=evaluator)
+    df = tune.run_tune(cfg, tmp_path / "search", BASE, progress=False, log=lambda s: None, evaluator=evaluator)
     assert len(df) == SEARCH_TRIALS
     best = tune.best_trial(df)
     assert best.success >= best_grid - TOL and best.collision == 0.0

@@ -389,9 +389,11 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
 
     def external():
         home = jax.lax.cond(has_p_ext, lambda: kin, lambda: home_kinematics(q, robot))
-        hold = jnp.where(retreat, state.path_p[0] + up, home.p_grip)        # the retreat's end without P_ext
+        # the retreat's end without P_ext (after a grasp only: SEARCH goes home)
+        at_end = retreat & (new_mode == Mode.GRASPED)
+        hold = jnp.where(at_end, state.path_p[0] + up, home.p_grip)
         goal_p = jnp.where(use_lift, lift_p, jnp.where(retracing, wp, jnp.where(has_p_ext, p_ext[:3], hold)))
-        r_ext = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(retreat, kin.r_grip, home.r_grip))
+        r_ext = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(at_end, kin.r_grip, home.r_grip))
         goal_r = jnp.where(use_lift, kin.r_grip, jnp.where(retracing, wp_r, r_ext))
         return goal_p, twist_toward(goal_p, goal_r, p_e, kin.r_grip, params, state.v_prev)
 

@@ -4,9 +4,9 @@ Timing (the paper: re-plan about every 0.25 s, execute each motion about every 0
 latency alpha). A command computed at planner tick t_i is queued with start time t_i + latency and
 is executed (held constant) on [start, start + dt_exec). At any instant the executing command is the
 most recent one whose start has passed; once its window has expired and no newer one has started,
-the joints and wheels stop (zero velocity). With the defaults (dt_plan 0.25 s, dt_exec 0.3 s) a new
-command arrives before the old one expires, so each command is in fact executed for dt_plan and then
-replaced. The gripper keeps the state of the most recent started command (open before the first).
+the joints and wheels stop (zero velocity). Whenever dt_exec > dt_plan (the defaults: 0.1 s and
+0.12 s; the paper's reading: 0.25 s and 0.3 s) a new command arrives before the old one expires, so
+each command is in fact executed for dt_plan and then replaced. The gripper keeps the state of the most recent started command (open before the first).
 
 Actuators (``scenarios/ario.xml``): velocity servos track the rates and the base; the base turns the
 wheel speeds into forward speed v = r (left + right) / 2 and yaw rate w = r (right - left) / b

@@ -18,8 +18,8 @@ planner is traced once. One tick at time t_i = i dt_plan:
    first frame);
 4. ``plan_step`` (never reimplemented here); its command is queued to start after the command
    latency (Scene.cmd_latency, or PlannerParams.alpha when negative) and held for dt_exec
-   (``actuation``; with dt_exec 0.3 s > dt_plan 0.25 s a new command replaces the old one at the
-   next tick);
+   (``actuation``; with dt_exec > dt_plan, as in both the shipped defaults and the paper's
+   reading, a new command replaces the old one at the next tick);
 5. n_sub physics substeps (``mjx.step``, implicitfast, dt 0.01 from the model): controls from the
    executing command, mocap poses from the scripted paths (or the gripper, once the target is
    attached: ``grasp``), then grasp test, contacts, clearances and path length (``metrics``).
@@ -65,7 +65,7 @@ class RolloutConfig:
     """
 
     horizon_s: float = 20.0
-    dt_plan: float = 0.25
+    dt_plan: float = 0.1
     max_delay_ticks: int = 2
     cmd_slots: int = 4
     record_every: int = 1
