@@ -637,13 +637,6 @@ def _random_case(rng, robot, kin_fn, params, at_grasp=False):
 ROTATIONS = ("hold_r", "grasp_r")
 
 
-def _search_bug(params, mode, has_p_ext):
-    """The planner's SEARCH without P_ext under retreat = 1 servoes to the recorded path's start (raised by the
-    lift) with the orientation held, not to the home pose its docstring (and the reference) give: such steps
-    are compared by ``test_search_without_p_ext_goes_home`` (a strict xfail) only."""
-    return params.retreat > 0.5 and mode == Mode.SEARCH and not has_p_ext
-
-
 @pytest.mark.parametrize("pname", sorted(PARAM_SETS))
 def test_decide_equals_reference_on_random_cases(robot, decide_jit, pname):
     """Every Decision field (rotation vectors compared as rotations) on random states, targets, escapes and
@@ -659,8 +652,6 @@ def test_decide_equals_reference_on_random_cases(robot, decide_jit, pname):
         prev = int(args[0].mode)
         seen.add((prev, int(got.mode)))
         assert int(got.mode) == want["mode"], i
-        if _search_bug(params, want["mode"], np_args[11]):
-            continue
         for k in ("v_p", "v_arm", "v_base", "escape_v_p", "grasp_point", "path_p", "path_r", "pass_p", "pass_u",
                   "gap_n", "esc_goal"):
             np.testing.assert_allclose(np.asarray(getattr(got, k)), want[k], atol=5e-5, err_msg=f"{k} case {i}")
@@ -678,13 +669,11 @@ def test_decide_equals_reference_on_random_cases(robot, decide_jit, pname):
         assert (3, 1) in seen and (4, 1) in seen            # abandoned grasp approaches, missed grasps
 
 
-@pytest.mark.parametrize("pname", [
-    "paper", pytest.param("default", marks=pytest.mark.xfail(strict=True, reason=(
-        "planner bug: with retreat = 1, SEARCH without P_ext servoes to path_p[0] + the lift (the B0 origin "
-        "before any approach) with the orientation held, instead of the home pose")))])
+@pytest.mark.parametrize("pname", sorted(PARAM_SETS))
 def test_search_without_p_ext_goes_home(robot, call, pname):
     """SEARCH without an external command: eq (9) toward the home pose (q_home with the current base yaw),
-    position and orientation, as the reference (from a pose away from home, no path recorded yet)."""
+    position and orientation, as the reference (from a pose away from home, no path recorded yet); with
+    retreat = 1 the recorded path's start is the goal only after a grasp."""
     params = PARAM_SETS[pname]
     q = np.asarray(robot.q_home, float) + np.array([0.2, 0.3, 0.2, -0.3, 0.2, 0.3])
     away = Call(robot, call.decide, q)

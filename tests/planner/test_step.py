@@ -85,13 +85,10 @@ def _assert_sane(robot, state, cmd, info):
 
 @pytest.mark.parametrize("pname", PNAMES)
 def test_search_then_approach_when_the_target_appears(robot, step, pname):
-    """SEARCH at the external goal (the paper: home, no P_ext; the shipped planner: a P_ext at the current
-    pose) commands nothing; the target appears: APPROACH with V_p toward it."""
+    """SEARCH at home without P_ext commands nothing; the target appears: APPROACH with V_p toward it."""
     params = PARAM_SETS[pname]
-    e_r = ref.gripper_pose(np.asarray(robot.q_home, float), robot)
-    p_ext = None if pname == "paper" else e_r
     s0 = init_state(robot)
-    s1, cmd, info = step(s0, frame(robot, found=False, t=1.0, p_ext=p_ext), params)
+    s1, cmd, info = step(s0, frame(robot, found=False, t=1.0), params)
     assert int(cmd.mode) == Mode.SEARCH and not bool(cmd.gripper)
     assert float(jnp.linalg.norm(info.v_p)) < 1e-3
     s2, cmd, info = step(s1, frame(robot, found=True, uv=(50.0, 25.0), d=0.6, t=1.0 + float(params.dt_plan)), params)
@@ -509,12 +506,10 @@ def _compare(robot, got, want, atol=2e-4, what=""):
     _compare_states(s, rs, what)
 
 
-def _constructed_cases(robot, pname):
+def _constructed_cases(robot):
     far_q = np.asarray(robot.q_home, float) + np.array([0.3, 0.4, 0.35, -0.6, 0.2, 0.1])
-    # (the shipped planner's SEARCH without P_ext has a known bug: test_decision's strict xfail; here a P_ext)
-    search_p_ext = None if pname == "paper" else [0.45, 0.05, 0.85, 0.0, 1.5, 0.0]
     return {
-        "search": [frame(robot, found=False, q=far_q, p_ext=search_p_ext)],
+        "search_home": [frame(robot, found=False, q=far_q)],
         "approach_obstacle": [frame(robot, uv=(48.0, 26.0), d=0.45, obstacle=(12, 30, 18, 42, 0.21), t=1.0),
                               frame(robot, uv=(47.0, 27.0), d=0.44, obstacle=(16, 34, 18, 42, 0.2), t=1.25)],
         "escape_wall": [frame(robot, d=0.6, t=1.0), frame(robot, d=0.6, wall=True, t=1.25),
@@ -533,7 +528,7 @@ def test_equals_numpy_reference_on_constructed_observations(robot, step, pname):
     """Short sequences of constructed frames: every command, info and state field against the reference."""
     params = PARAM_SETS[pname]
     np_robot = _to_np(robot)
-    for name, seq in _constructed_cases(robot, pname).items():
+    for name, seq in _constructed_cases(robot).items():
         s, rs = init_state(robot), ref.init_state()
         for k, f in enumerate(seq):
             got = step(s, f, params)
