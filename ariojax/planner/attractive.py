@@ -133,12 +133,14 @@ def kept_velocity(target: TargetObs, z, t_v, t, state: AttractiveState, shift, p
                   camera: CameraParams):
     """The target velocity kept between steps -> (x_f (3,), t_v (6,), t_v_t (), f_on () bool).
 
-    A measurement is a step that sees the target whole across (no mask pixel on the left or right border)
-    and clear of the camera's blind zone (depth >= d_min + TV_MARGIN): nearer, or cut by a border, the
-    visible part of the target changes and its measured centre moves. The translation comes from an
-    alpha-beta filter of the target's position z (3,) in B0 (gains TV_ALPHA, TV_BETA; the position follows
-    the base's commanded motion ``shift``); it restarts at rest after TV_HOLD_S without a measurement. The
-    rotation part is eq (2)'s, low-passed (TV_BLEND). Both are bounded by v_max and omega_max.
+    A measurement is a step that sees the target whole across (no mask pixel in the image's first or last
+    column) and clear of the camera's blind zone (depth >= d_min + TV_MARGIN): nearer, or cut by a border,
+    the visible part of the target changes and its measured centre moves. The translation comes from an
+    alpha-beta filter of the target's position z (3,) in B0 (gains TV_ALPHA, TV_BETA; the kept position
+    follows the base's commanded motion ``shift``); a measurement restarts it (at z, at rest) when the
+    estimate is off or its last measurement is not within (0, TV_HOLD_S] ago. Without a measurement the
+    estimate is kept, then dropped (zero, off) TV_HOLD_S after the last one. The rotation part is eq (2)'s,
+    low-passed (TV_BLEND) on each measurement. Both are bounded by v_max and omega_max.
     """
     found = _target_found(target)
     mask = jnp.asarray(target.mask, bool)

@@ -81,7 +81,9 @@ def joint_rates(jac, v_p, q, robot: RobotParams, params: PlannerParams) -> tuple
     """Eq (11) then speed scaling then range clip: (6, 6), (6,), (6,) -> (qdot (6,), manipulability ()).
 
     Eq (11) is solved on the weighted task: rows of J and V_p scaled by ``task_weights``, and a row
-    ``yaw_center`` (qdot_1 = -SHOULDER_RATE q_1) that keeps the shoulder yaw centred (all ones and 0: J^+ V_p)."""
+    ``yaw_center`` (qdot_1 = -SHOULDER_RATE q_1) that keeps the shoulder yaw centred (all ones and 0: J^+ V_p).
+    The damping (``dls_damping``) takes w of that weighted 7 x 6 task (the product of its singular values);
+    the manipulability returned is that of J itself."""
     wt = task_weights(params)
     # a seventh row (weight yaw_center): the shoulder yaw turns back toward 0 at SHOULDER_RATE / s, so a yaw
     # the weighted task leaves free goes to the base, not into the base and shoulder winding up against

@@ -5,18 +5,20 @@ Both serve the local-minimum test and the gap analysis of ``escape``.
 **Support surface.** A target stands on something (a table); its pixels are seen nearer than the
 target but are not in the way. With gravity known from the kinematics (B0's z is up), every valid
 pixel's height in B0 is z = p_cam_z + d (R_wrist[2] . [k_u, k_v, 1]). The support is the most
-populated height bin (SUPPORT_BIN wide) below the target's centre, over a subsampled image, if it
-holds at least SUPPORT_MIN_FRAC of the subsampled valid pixels; its pixels are those within
-SUPPORT_TOL of that height or below it (under the support's level, where a gripper reaching for the
-target does not go). Nothing is taken from the simulator.
+populated of SUPPORT_BINS height bins (SUPPORT_BIN wide, the first in a tie) below the target centre's
+height less SUPPORT_MIN_DROP, over a subsampled image, if it holds at least SUPPORT_MIN_FRAC of the
+subsampled valid pixels (and the target is found); its height z_s is that bin's centre and its pixels
+are those at most SUPPORT_TOL above it (or below it: under the support's level, where a gripper
+reaching for the target does not go). Nothing is taken from the simulator.
 
 **Corridor.** The gripper moves from E toward the target's centre T (``backproject(uv, d)``). A pixel's
 point o (camera frame, valid, not target, not support) is in the corridor when its offset r = o - e
 has 0 <= r . u <= |T - E| along the unit u = (T - E) / |T - E| and lies within the gripper's
 footprint across it: |r . x_g| <= a_x and |r . y_g| <= a_y, x_g the camera's x (the jaw axis) made
 orthogonal to u and y_g = u x x_g; a_x = c_gx, a_y = c_gy (the gripper's half width and half
-thickness with margins). A point nearer than E along the optical axis counts when it lies in the
-footprint (something between the camera and E, in front of the palm). The blocked area is the sum of
+thickness with margins). A point nearer than E along the optical axis (r_z < 0) counts when it lies in
+the footprint about the optical axis, |r_x| <= c_gx and |r_y| <= c_gy (something between the camera and
+E, in front of the palm; no valid pixel is nearer than E when e_z < d_min, as on ARIO). The blocked area is the sum of
 those pixels' metric areas (d / fx)(d / fy), m^2, so the threshold does not depend on the resolution.
 The pass runs on every ``corridor_stride(camera)``-th pixel in each direction, each pixel weighted by
 stride^2.

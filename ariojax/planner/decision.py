@@ -6,7 +6,9 @@ below is a PlannerParams field; its paper value (``scenarios/params/paper.toml``
 **Servo** (:func:`servo`): a displacement still to go ``s`` (6,) becomes the twist
 ``att_gain (s - lat_comp min(alpha, dt_plan) V_prev) / dt_plan + vel_ff v_ff``, clipped (translation to
 v_max, rotation to omega_max): ``V_prev`` is the previous step's V_p (the command in flight during the
-latency), ``v_ff`` the target's kept velocity (``attractive.kept_velocity``, translation only). The paper
+latency), ``v_ff`` the target velocity the decision follows (``step.target_motion`` of the kept velocity,
+``attractive.kept_velocity``): translation and rotation in APPROACH (translation only while a gap
+orientation is held), translation only in GRASP_APPROACH; the other servoed goals have none. The paper
 (``att_gain`` 1, the rest 0) commands ``s / dt_plan``, which with one period of latency oscillates.
 
 Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
@@ -18,26 +20,30 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
 - ESCAPE: the escape module reports a local minimum; ``V_p`` is its Table I vector (eqs 7, 8), attraction
   ignored. The paper: the vector is replayed for ``escape_hold_s``, then re-evaluated. ``lm_test`` = 1: a
   ROTATE servoes the wrist to the gap's orientation (``hold_r``: turned by phi_gap about the optical axis
-  and, with ``gap_level``, its approach axis levelled) and ends there; UP / LEFT / RIGHT servo E to a goal
-  point (``esc_goal``, Table I's displacement from where the escape began) while the corridor is blocked,
-  UP turning the camera onto the target's bearing meanwhile; once the corridor is clear, E waits in
-  place (repulsion only) until it has been clear for ``clear_hold_s``; an escape lasts at most
+  and, with ``gap_level``, its approach axis levelled) and ends within ROT_TOL of it; UP / LEFT / RIGHT
+  servo E to a goal point (``esc_goal``: E where the escape began plus ``EscapeResult.disp``, Table I's
+  displacement scaled by ``escape.line_scale``) at most ``min(v_max, v_escape)`` fast with the repulsion
+  added, while the corridor is blocked, UP turning the camera onto the target's bearing meanwhile;
+  reaching the goal (within ``grasp_tol``) ends the escape; once the corridor is clear, E waits in place
+  (repulsion only) until it has been clear for ``clear_hold_s``; an escape lasts at most
   ``escape_hold_s``. A ROTATE's orientation is then held (``hold_on``) through APPROACH and
   GRASP_APPROACH until the camera (the back of the palm) is ``rot_pass`` past the plane of the nearest
   blocking point, horizontally along the approach.
-- GRASP_APPROACH: entered when the target is found, ``|D(T, E)| < d_g`` (from E, or with ``dg_from_camera``
-  from the camera: E_D at depth 0), the way is clear and the target slower than ``ga_max_speed``. Clear:
-  ``d_min >= ga_clear |D(T, E)|`` (d_min: the closest obstacle point of C), or with ``lm_test`` = 1 the
-  corridor (``corridor``) not blocked. The grasp point is fixed in B0 on entry (:func:`grasp_point`: the
+- GRASP_APPROACH: entered when the target is found, ``|D(T, E)| < d_g`` (measured from E, or with
+  ``dg_from_camera`` = 1 from E_D at depth 0, i.e. (e_x, e_y, 0) in the camera frame; in general from
+  (e_x, e_y, (1 - dg_from_camera) e_z)), the way is clear and the followed target velocity's translation
+  is at most ``ga_max_speed``. Clear: ``d_min >= ga_clear |D(T, E)|`` (d_min: |o - e| of eq (6)'s closest
+  obstacle point; |D(T, E)| measured as for d_g), or with ``lm_test`` = 1 instead the corridor
+  (``corridor``) not blocked. The grasp point is fixed in B0 on entry (:func:`grasp_point`: the
   target point nearest E, or with ``grasp_aim`` a on the line of sight through the target's centre, a
   target widths beyond its median depth); with ``ga_track`` it is re-measured while the target is seen
   beyond d_min + TRACK_MARGIN and otherwise moved with the kept target velocity (``vel_ff`` dt_plan T_v per
   step). E servoes to it with no repulsion, the base still; the orientation is held (the paper) or, with
   ``lm_test`` = 1, servoed to ``grasp_r`` (the attraction's orientation when the target was last seen,
   the gap's while ``hold_on``). With ``ga_abort`` the phase is left (for the phase the other inputs
-  give) when the target is out of view (no mask pixel), its seen centre has moved sideways from the
-  grasp point by more than ``ga_leave`` (at the grasp point's depth), the corridor is blocked
-  (``lm_test`` = 1) or after ``ga_timeout_s``.
+  give) when the target is out of view (no mask pixel), its seen centre lies more than ``ga_leave`` from
+  the grasp point along the image's u axis (at the grasp point's depth, with the grasp point in front of
+  the camera), the corridor is blocked (``lm_test`` = 1) or ``ga_timeout_s`` after the phase was entered.
 - GRASPED: E within ``grasp_tol`` of the grasp point (and, ``lm_test`` = 1, the wrist within
   GRASP_ROT_TOL of grasp_r with no gap orientation held): the gripper closes (the arm holds still on that
   step). Then, without perception: the paper executes ``P_ext``, without one lifts by LIFT_HEIGHT then
@@ -46,9 +52,10 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
   (``path_p``: E's positions in APPROACH / ESCAPE / GRASP_APPROACH every ``path_step``, shifted by the
   base's commanded motion, with the orientations ``path_r`` E had there) raised by the lift, each waypoint
   reached within ``path_tol`` (its orientation restored on the way), then ``P_ext``
-  if given, else the path's start; with ``mem_on`` the remembered obstacles repel meanwhile. With
-  ``regrasp``, a target seen (found) beyond E by REGRASP_MARGIN before the lift is done was missed:
-  GRASPED is left, the jaws open, the approach resumes.
+  if given, else the path's start raised by the lift (orientation held); with ``mem_on`` the remembered
+  obstacles repel meanwhile. With ``regrasp``, a target seen (found) at a depth beyond e_z +
+  REGRASP_MARGIN before the lift is done was missed: GRASPED is left (for the phase the other inputs
+  give), the jaws open, the approach resumes.
 
 The arm-link repulsion (``repulsive.link_repulsion``, ``v_link``) is added to V_p in every phase. ``V_p``'s
 translation is clipped to ``v_max``, its rotation to ``omega_max``.

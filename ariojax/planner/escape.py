@@ -53,14 +53,16 @@ Reading (DESIGN.md section 3, "Local minimum and escape"):
   ``corridor.corridor_area`` >= ``lm_min_area``, the support surface's pixels left out, or a remembered
   point the frame cannot show in the corridor of E or of the palm behind it
   (``corridor.points_in_corridor``). The test runs every step.
-- **Gap analysis**: the support's pixels are no obstacles; the gap is the region holding the target's
-  centre pixel (the gap it is seen through), else the largest; its orientation comes from its walls
+- **Gap analysis**: the support's pixels are no obstacles; the gap is the region of the labelling cell
+  holding the target's centre pixel (the gap it is seen through; a partly blocked cell takes the region
+  of its 3 x 3 neighbour cells with the smallest label, so at block = 1 a non-candidate centre pixel takes
+  that of its 8 neighbours first in raster order), else the largest; its orientation comes from its walls
   (``wall_gap``: the structure tensor of the obstacle pixels bordering it, robust to a gap the image cuts
   short), w_gap from the region's spread across the walls and l_gap along them (``gap_length_px``).
 - **Table I**: ROTATE when the gripper's footprint turned onto the gap fits (w_gap > 2 c_gy, l_gap > 2
   c_gx) and turning changes something (|phi_gap| > ROTATE_MIN); otherwise the shortest step round the
-  obstacle, UP (d_top + c_gy) against the nearer side (+ c_gx); an obstacle edge on the image border
-  is unseen (EDGE_UNSEEN).
+  obstacle, UP (d_top + c_gy) against the nearer side (+ c_gx) (UP on a tie, LEFT on a tie of the sides);
+  an obstacle edge in the image's first or last row or column is unseen (EDGE_UNSEEN).
 - **Displacements** (``escape_displacement``, by table: ``ESCAPE_DISPLACEMENT``): past the edge by the
   footprint, scaled by ``line_scale`` (d_T - e_z) / (d_T - z_obs) so that E's line to the target clears
   the edge at the obstacle's depth; ``EscapeResult.disp`` carries it (B0) for the decision's escape goal.
@@ -107,10 +109,11 @@ class Gap:
 @pytree_dataclass
 class EscapeResult:
     """Table I outcome: local_minimum () bool; action () int32 (EscapeAction); v_p (6,) in B0
-    (eqs 7, 8); phi_gap () rad; w_gap () m; d_top, d_left, d_right () m; gap_found () bool;
-    blocked () bool the corridor to the target is blocked (lm_test = 1); z_block () m the depth of the
-    nearest blocking point (camera frame; d_max when none); disp (3,) Table I's translation in B0
-    (``escape_displacement``)."""
+    (eqs 7, 8: Table I's displacement per dt_plan, not scaled by line_scale); phi_gap () rad; w_gap () m;
+    d_top, d_left, d_right () m; gap_found () bool; blocked () bool the corridor to the target is blocked
+    (lm_test = 1); z_block () m the camera-frame depth of the nearest blocking pixel or remembered point
+    (d_max when none); disp (3,) Table I's translation in B0 (``escape_displacement``) times
+    ``line_scale``."""
 
     local_minimum: Any
     action: Any
@@ -402,8 +405,10 @@ def wall_gap(obstacle, region) -> Gap:
     """The gap's orientation from its walls, for a gap the image cuts short (lm_test = 1).
 
     Wall pixels: obstacle pixels with a 4-neighbour in the (H, W) bool ``region``. Their structure tensor
-    J = sum g g^T (g the obstacle mask's central-difference gradient) has the walls' normal as its major
-    eigenvector; phi_gap is the walls' direction (the normal turned by pi/2, wrapped to (-pi/2, pi/2]) and
+    J = sum g g^T (g the central-difference gradient of the given obstacle mask, zero outside the image)
+    has the walls' normal as its major eigenvector (on a staircase edge of a binary mask these gradients
+    lean toward the nearest diagonal, which biases an oblique wall's direction that way); phi_gap is the
+    walls' direction (the normal turned by pi/2, wrapped to (-pi/2, pi/2]) and
     w_px = sqrt(12 s_n^2) from the region's spread s_n^2 along the normal (its central moments). The
     moments m00, m10, m01, mu20, mu11, mu02 are the region's; found needs wall pixels."""
     h, w = region.shape

@@ -5,14 +5,16 @@ into invalid pixels; once the target is held the camera is blocked altogether. T
 point per cell of a MEM_GRID over the image, in B0 (where static obstacles stay put while the base
 stands; the base's commanded motion shifts them):
 
-- **Candidates.** Each cell offers its obstacle pixel (valid depth, not the target's mask) nearest to
-  the camera, back-projected and moved into B0 by the camera pose.
+- **Candidates.** Each cell offers its obstacle pixel (valid depth, not the target's mask, found or not)
+  of least depth (the first in row-major order within the cell on a tie), back-projected and moved into
+  B0 by the camera pose.
 - **Update** (perception live, i.e. not GRASPED). A slot's old point is *contradicted* when it lies in
-  front of the camera beyond d_min, inside the image, and the pixel it projects to is valid and
-  deeper than it by MEM_TOL (free space is seen where it was): it is dropped. A slot keeps its old
-  point only when that point is not contradicted, is younger than ``mem_hold_s`` and the cell's
-  candidate is farther than it (the old point is hidden nearer than anything the cell shows);
-  otherwise the candidate replaces it (when the cell has one; else the slot empties).
+  front of the camera beyond d_min, inside the image, and the pixel it projects to (rounded to the
+  nearest) is valid and deeper than it by more than MEM_TOL (free space is seen where it was): it is
+  dropped. A slot keeps its old point only when that point is not contradicted, is at most
+  ``mem_hold_s`` old and the cell has no candidate or one deeper (camera z) than the point by more than
+  MEM_TOL (the old point is hidden nearer than anything the cell shows); otherwise the candidate
+  replaces it (when the cell has one; else the slot empties: an empty slot's p, t and sup mean nothing).
 - **Hidden points** are those the current frame cannot show: nearer than d_min along the optical
   axis, outside the image, or projecting to an invalid pixel. The repulsion and the corridor test add
   them to what the image shows; in GRASPED (no image) every remembered point counts.

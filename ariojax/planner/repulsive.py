@@ -266,10 +266,11 @@ def combine(a: Terms, b: Terms) -> Terms:
 
 def link_repulsion(points, ok, starts, ends, params) -> jnp.ndarray:
     """The arm's repulsion (3,) in B0 from remembered obstacle points (K, 3) (``ok`` (K,)) near the arm's
-    link segments (S, 3) -> (S, 3), applied at E: for each point the clearance c to the nearest segment
-    (minus ``arm_radius``); within ``arm_margin`` it pushes along the segment's normal away from it with
-    eq (5)'s profile over c / arm_margin (V_m at contact). As eq (6): the direction of the pushes' sum, the
-    magnitude of the strongest."""
+    link segments (S, 3) -> (S, 3), applied at E: for each point and segment the clearance c = the distance
+    to the segment minus ``arm_radius``; below ``arm_margin`` the point pushes along the normal from it to
+    the segment's nearest point (the link away from the point) with eq (5)'s profile over c / arm_margin,
+    V_m / (1 + exp((2 max(c, 0) / arm_margin - 1) gamma)) (V_m / (1 + e^-gamma) at contact). As eq (6):
+    the direction of the pushes' sum, the magnitude of the strongest; times ``arm_rep``."""
     pts = jnp.asarray(points, jnp.float32)
     a = jnp.asarray(starts, jnp.float32)[None]
     d = jnp.asarray(ends, jnp.float32)[None] - a

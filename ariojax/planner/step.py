@@ -7,8 +7,10 @@ frame's pixels and the remembered points it cannot show (only the memory once th
 pivot, and the arm-link repulsion from the memory -> local-minimum escape (Table I; the corridor ends at
 the grasp point during the grasp approach) -> motion decision (eqs 7-10, phases, base motion) -> joint
 rates (eq 11, weighted; scaling, range clip) -> wheel speeds -> a final guard that replaces any
-non-finite command by zeros (gripper kept). The target velocity the decision follows is the kept one,
-in the support's plane when a support was found and zero below TV_DEADBAND (``target_motion``).
+non-finite command by zeros (gripper kept). The target velocity the decision follows is the kept one;
+with lm_test = 1 in the support's plane when a support was found and zero below TV_DEADBAND
+(``target_motion``). The arm-link repulsion takes every remembered point (shown by the frame or not); the
+corridor test takes the remembered points the frame cannot show, less those on the support surface.
 
 The camera: ``plan_step`` takes an optional ``camera`` (CameraParams, static sizes); when it is
 ``None`` it is ``camera_params(W, H)`` from the depth image's shape with the DS325 field of view
@@ -119,9 +121,9 @@ TV_DEADBAND = 0.015  # m/s: a smaller estimated target speed is taken as a targe
 
 
 def target_motion(t_v, on_support, params: PlannerParams) -> jnp.ndarray:
-    """The target velocity the decision follows (6,): T_v's translation, in the support's plane when a
-    support surface was found under the target (lm_test = 1: something resting on a table slides on it),
-    zero below TV_DEADBAND."""
+    """The target velocity the decision follows (6,): T_v as kept; with lm_test = 1 its translation is taken
+    in the support's plane (the vertical part dropped) when a support surface was found under the target
+    (something resting on a table slides on it), and zero below TV_DEADBAND; the rotation is kept as is."""
     t_v = jnp.asarray(t_v, jnp.float32)
     flat = jnp.asarray(on_support, bool) & (params.lm_test > 0.5)
     v = jnp.where(flat, t_v[:3] * jnp.array([1.0, 1.0, 0.0], jnp.float32), t_v[:3])

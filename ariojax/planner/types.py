@@ -90,8 +90,9 @@ class StepInfo:
     """Everything a sweep logs per planner step.
 
     v_att (6,) attractive velocity in B0; v_rep (3,) V_repf in B0; v_p (6,) potential vector;
-    d_min () closest obstacle distance to E in C, m (NO_OBSTACLE_DIST when none);
-    n_obstacle_px () int32; escape_action () int32 (EscapeAction); local_minimum () bool;
+    d_min () |o - e| of eq (6)'s closest obstacle point of C (closest by ``rep_closest_q``'s metric; the
+    remembered points included), m (NO_OBSTACLE_DIST when none); n_obstacle_px () int32 the obstacle points
+    of C (pixels and remembered points); escape_action () int32 (EscapeAction); local_minimum () bool;
     phi_gap () rad; w_gap () m; manipulability (); sanitized () bool (a non-finite value was
     replaced on the way in or out).
     """
