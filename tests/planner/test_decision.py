@@ -510,9 +510,13 @@ def test_an_up_escape_servoes_to_its_goal_and_waits_until_clear(robot, call):
     np.testing.assert_allclose(np.asarray(d.v_p)[:3], [0.0, -0.02, 0.05], atol=1e-5)
     held = replace(s0, mode=d.mode, escape_action=d.escape_action, escape_until=d.escape_until,
                    escape_v_p=d.escape_v_p, esc_goal=d.esc_goal, blocked_t=d.blocked_t)
-    # still blocked, not there yet: on its way
+    # still blocked, not there yet: on its way, but escape_hold_s at most (then a new escape is chosen)
     d = call.run(held, far, params, t=1.1, esc=_esc(True, EscapeAction.UP, blocked=True))
-    assert int(d.mode) == Mode.ESCAPE
+    assert int(d.mode) == Mode.ESCAPE and float(d.escape_until) == float(held.escape_until)
+    late = 1.0 + params.escape_hold_s + 0.05
+    d = call.run(held, far, params, t=late, esc=_esc(True, EscapeAction.LEFT, blocked=True, disp=[0.0, 0.05, 0.0]))
+    assert int(d.escape_action) == EscapeAction.LEFT and float(d.escape_until) == pytest.approx(
+        late + params.escape_hold_s)
     # at the goal: the escape ends (and a new one starts from there while the corridor is blocked)
     at_goal = replace(call.kin, p_grip=held.esc_goal)
     d = call.run(held, far, params, t=1.1, kin=at_goal, esc=_esc(False, blocked=True))

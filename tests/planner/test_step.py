@@ -257,6 +257,8 @@ def test_grasp_then_retreat_along_the_recorded_path(robot, step):
     n_path = int(s_g.path_n)
     path_p, path_r = np.asarray(s_g.path_p, float)[:n_path], np.asarray(s_g.path_r, float)[:n_path]
     assert n_path >= 3
+    # the path: E every path_step (each waypoint more than path_step from the one before)
+    assert np.all(np.linalg.norm(np.diff(path_p, axis=0), axis=1) > float(params.path_step) - 1e-6)
     lift = float(params.lift_height) * np.array([0.0, 0.0, 1.0])
     e_at = [ref.forward_kinematics(q, robot) for _, _, _, q in run]
     k_lifted = next(k for k in range(k_grasp, len(run)) if bool(run[k][0].lifted))
