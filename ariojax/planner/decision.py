@@ -46,7 +46,7 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
   the camera), the corridor is blocked (``lm_test`` = 1) or ``ga_timeout_s`` after the phase was entered.
 - GRASPED: E within ``grasp_tol`` of the grasp point (and, ``lm_test`` = 1, the wrist within
   GRASP_ROT_TOL of grasp_r with no gap orientation held): the gripper closes (the arm holds still on that
-  step). Then, without perception: the paper executes ``P_ext``, without one lifts by LIFT_HEIGHT then
+  step, but for the arm-link repulsion). Then, without perception: the paper executes ``P_ext``, without one lifts by LIFT_HEIGHT then
   goes home. With ``retreat``: a lift by ``lift_height`` first in any case (up, or after a ROTATE up
   within the gap's plane: without the part along ``gap_n``), then back along the recorded approach path
   (``path_p``: E's positions in APPROACH / ESCAPE / GRASP_APPROACH every ``path_step``, shifted by the
