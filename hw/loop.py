@@ -466,6 +466,7 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
     pstate = perception.state
     socket_pose: np.ndarray | None = None
     latest = zero_command()
+    latest_cycle = -1               # the cycle whose command ``latest`` is (-1: none yet)
     timings: list[list[float]] = []
     status, reason = "done", "duration"
     k = m = 0
@@ -597,7 +598,7 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
                 status, reason = "done", "grasped"
                 break
             driver.wait_until(t_next)
-            if t_plan <= t_exec:
+            if t_plan <= t_exec + 1e-9:          # the same instant up to rounding: the planner first
                 if pext_server is not None:
                     events = pext_server.poll()
                     last = max((i for i, ev in enumerate(events) if ev.kind in ("accepted", "cleared")), default=None)
@@ -636,21 +637,23 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
                     status, reason = "fault", res.reason
                     break
                 if res.planned and res.dropped is None:
-                    latest = res.record["command"]
+                    latest, latest_cycle = res.record["command"], k
                     if latest["gripper"] and t_grasp is None:
                         t_grasp = t_plan
                 elif res.dropped is not None:   # too late to execute: hold still (gripper as it is)
                     latest = dict(latest, qdot=np.zeros(6, np.float32), wheels=np.zeros(2, np.float32),
                                   v_base=np.zeros(2, np.float32))
+                    latest_cycle = k
                 log.flush()
                 k += 1
-                now = res.record["now"]
+                # ticks already past when this cycle's command was ready (else when it read its inputs)
+                now = res.record.get("t_ready", res.record["now"])
                 while now is not None and t0 + k * dt_plan < now - 1e-9:
                     k += 1
                     skipped += 1
             else:
                 try:
-                    send(t_exec, k - 1, latest)
+                    send(t_exec, latest_cycle, latest)
                 except (KeyboardInterrupt, EndOfStream, _LogFailed):
                     raise
                 except Exception as e:

@@ -60,6 +60,7 @@ from ariojax.params import RobotParams
 from ariojax.perception_jax import arm_reach
 
 MAX_LINE = 4096          # bytes of one protocol line, newline excluded
+REFUSE_DRAIN_S = 0.5     # s: a refused connection gets its reply, then this long to close before it is dropped
 MAX_CONNECTIONS = 4      # connections at once
 MAX_RATE = 20.0          # lines a second on one connection (a burst of as many is allowed)
 AUTH_TIMEOUT = 5.0       # s: a TCP client must send its token line within this
@@ -376,8 +377,14 @@ class PextServer:
     def _refuse(self, conn: socket.socket, peer: str, why: str) -> None:
         self._event("refused", why, peer)
         try:
-            conn.settimeout(1.0)
+            conn.settimeout(REFUSE_DRAIN_S)
             conn.sendall((json.dumps({"ok": False, "error": why}) + "\n").encode())
+            # close gracefully: end our side, then discard what the peer already sent (closing with
+            # unread input resets the connection, and the peer would lose the reply)
+            conn.shutdown(socket.SHUT_WR)
+            t_end = time.monotonic() + REFUSE_DRAIN_S
+            while time.monotonic() < t_end and conn.recv(4096):
+                pass
         except OSError:
             pass
         finally:

@@ -318,7 +318,7 @@ def test_a_late_command_is_dropped_and_logged(static_world, static_scenario, rob
     log = hwlog.read_log(tmp_path)
     cycles = {m.payload["cycle"]: m.payload for m in log.topic(hwlog.TOPIC_CYCLE)}
     assert cycles[3]["dropped"].startswith("command late: ready 0.30") and cycles[3]["t_ready"] > cycles[3]["now"]
-    assert all(c["dropped"] is None for k, c in cycles.items() if k != 3)
+    assert all(c["dropped"] is None for k, c in cycles.items() if k != 3), {k: (c["dropped"], c["now"], c["t_tick"]) for k, c in cycles.items() if c["dropped"] and k != 3}
     (ev,) = [m.payload for m in log.topic(hwlog.TOPIC_EVENT) if m.payload["kind"] == "command_dropped"]
     assert ev["detail"] == cycles[3]["dropped"]
     assert any(cycles[3]["command"]["qdot"])                          # it would have moved the arm

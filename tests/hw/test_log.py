@@ -15,6 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 from ariojax import viz
+from ariojax.params import PlannerParams
 from hw import log as hwlog
 
 # the persistent compilation cache of the test session (tests/conftest.py): a child loop loads plan_step from it
@@ -140,6 +141,9 @@ def test_raw_image_rejects_wrong_channels():
         hwlog.raw_image(np.zeros((4, 4), np.uint8), "bgr8", 0.0)
 
 
+DT_PLAN, DT_EXEC = float(PlannerParams().dt_plan), float(PlannerParams().dt_exec)
+
+
 def test_a_session_killed_with_sigkill_reads_with_the_stock_readers(tmp_path):
     """A child process runs the loop (synthetic camera, dry-run actuators, a clock that advances in
     wait_until) and is killed with SIGKILL while it waits for its 8th tick; the mcap library's own
@@ -166,7 +170,7 @@ def test_a_session_killed_with_sigkill_reads_with_the_stock_readers(tmp_path):
 
         class Driver(CameraRobotDriver):
             def wait_until(self, t):
-                if t >= 7 * 0.25:            # everything before is committed: say so, then hang here
+                if t >= 7 * {DT_PLAN!r} - 1e-9:   # everything before is committed: say so, then hang here
                     print("waiting", flush=True)
                     time.sleep(600)
                 clock.t = max(clock.t, t)
@@ -206,7 +210,8 @@ def test_a_session_killed_with_sigkill_reads_with_the_stock_readers(tmp_path):
     colors = [p for t, p in streamed if t == hwlog.TOPIC_COLOR]
     assert len(colors) == 7 and (colors[-1]["height"], colors[-1]["width"], colors[-1]["encoding"]) == (120, 160, "bgr8")
     execs = [p for t, p in streamed if t == hwlog.TOPIC_EXEC]
-    assert len(execs) == 6 and any(any(e["qdot"]) for e in execs)  # executions at 0, 0.3, ..., 1.5 s
+    n_exec = sum(1 for m in range(100) if m * DT_EXEC < 7 * DT_PLAN - 1e-9)   # executions at 0, dt_exec, ...
+    assert len(execs) == n_exec and any(any(e["qdot"]) for e in execs)
     assert {t for t, _ in streamed} >= {hwlog.TOPIC_TF, hwlog.TOPIC_CALIBRATION, hwlog.TOPIC_MARKERS,
                                         hwlog.TOPIC_PLANNER_LOG, hwlog.TOPIC_DEPTH}   # the Foxglove view too
     c = hwlog.read_log(path)

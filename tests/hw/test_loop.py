@@ -1,4 +1,4 @@
-"""hw.loop against MujocoDriver: it grasps (static and moving target), keeps the 4 Hz / 3.3 Hz schedule,
+"""hw.loop against MujocoDriver: it grasps (static and moving target), keeps the planner and execution periods (10 Hz / 8.3 Hz by default),
 compiles plan_step once before the robot moves, and takes P_ext from the loopback socket."""
 
 import json
@@ -80,11 +80,11 @@ def test_grasps_the_moving_target_with_the_base_driving(tmp_path, robot, camera)
     assert sims[first_attached]["base"][0] > 0.05         # the base drove toward it
 
 
-def test_schedule_plan_4hz_exec_3_3hz_commands_held(static_run):
+def test_schedule_plan_and_exec_periods_commands_held(static_run):
     res, drv, session, _ = static_run
     t0 = session.header["config"]["t0"]
     dt_plan, dt_exec = session.header["config"]["dt_plan"], session.header["config"]["dt_exec"]
-    assert (dt_plan, dt_exec) == (0.25, 0.30)
+    assert (dt_plan, dt_exec) == pytest.approx((float(PlannerParams().dt_plan), float(PlannerParams().dt_exec)))
     ticks = [c.record["t_tick"] - t0 for c in session.cycles]
     np.testing.assert_allclose(ticks, dt_plan * np.arange(len(ticks)), atol=1e-9)
     execs = [e for e in session.execs if not e["stop"]]
@@ -113,7 +113,10 @@ def test_p_ext_from_the_socket_is_followed(tmp_path, static_world, robot, camera
     poses in one tick the newest wins."""
     import test_pext_server as tps  # tests/hw is on sys.path (pytest rootdir-relative import)
     target = make_body("capsule", [0.025, 0.06], rgba=(0.9, 0.1, 0.1, 1.0), pos=(-3.0, 0.0, 0.5))
-    scene = make_scene(static_world.spec, robot, target=target, q_arm=[0.0, -1.5, 2.4, -0.6, 0.0])
+    # the table in view: a moving camera sees its pixels change (an empty view is identical frame to frame,
+    # which the watchdog takes for a frozen camera while the robot moves)
+    table = make_body("box", [0.30, 0.60, 0.35], rgba=(0.55, 0.42, 0.30, 1.0), pos=(0.92, 0.0, 0.35))
+    scene = make_scene(static_world.spec, robot, target=target, table=table, q_arm=[0.0, -1.5, 2.4, -0.6, 0.0])
     drv = MujocoDriver(static_world, scene, camera)
     server = PextServer(robot)
     first, pose = [0.40, -0.10, 0.90, 0.0, 0.0, 0.0], [0.50, 0.15, 0.95, 0.0, 0.0, 0.0]
@@ -145,7 +148,7 @@ def test_p_ext_from_the_socket_is_followed(tmp_path, static_world, robot, camera
                        log_dir=tmp_path, pext_server=server, on_cycle=on_cycle)
     finally:
         server.close()
-    assert res.status == "done" and res.reason == "duration"              # the loop unharmed
+    assert res.status == "done" and res.reason == "duration", res.reason  # the loop unharmed
     assert all(not r[0]["ok"] for r in replies["bad"]) and not replies["cap"][0]["ok"]
     assert [r["ok"] for r in replies["flood"]] == [True] * int(ps.MAX_RATE) + [False]
     assert [r["ok"] for r in replies["pair"]] == [True, True]

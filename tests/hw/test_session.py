@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ariojax.cli import build_parser
+from ariojax.params import PlannerParams
 from hw.session import color_model_for_rgba, load_robot_scenario
 
 REPO = Path(__file__).resolve().parents[2]
@@ -24,7 +25,8 @@ def test_cli_sim_session_then_replay_bit_exact(tmp_path, capsys):
                      "--p-ext", "0.45,0,0.95,0,0,0"])
     out = capsys.readouterr().out
     assert rc == 0, out
-    assert "status: done (duration)" in out and "per-cycle latency over 7 planned cycles" in out
+    n = int(round(1.5 / float(PlannerParams().dt_plan))) + 1          # ticks at 0, dt_plan, ..., 1.5 s
+    assert "status: done (duration)" in out and f"per-cycle latency over {n} planned cycles" in out
     for stage in ("perception", "plan", "total"):
         line = next(x for x in out.splitlines() if x.startswith(stage))
         median, p99 = (float(v) for v in line.split()[1:3])
@@ -32,7 +34,7 @@ def test_cli_sim_session_then_replay_bit_exact(tmp_path, capsys):
     assert (tmp_path / "run" / "session.mcap").is_file()
     rc = _robot_cmd(["--driver", "replay", "--replay", str(tmp_path / "run")])
     out = capsys.readouterr().out
-    assert rc == 0 and "replay: 7 of 7 recorded commands reproduced bit for bit" in out
+    assert rc == 0 and f"replay: {n} of {n} recorded commands reproduced bit for bit" in out
 
 
 def test_scenario_files_and_names(robot):
