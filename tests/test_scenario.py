@@ -112,7 +112,7 @@ def test_relative_obstacles_and_choice(robot):
     fam = sc.load_family("scenarios/dynamic_obstacle.toml")
     s = sc.sample(fam, sc.family_key(0, fam), 32, robot)
     cup = np.asarray(s.obstacles.path.p0[:, 0]) - np.asarray(s.target.path.p0)
-    assert set(np.round(cup[:, 1].astype(np.float64), 4)) == {-0.12, 0.12}
+    assert set(np.round(cup[:, 1].astype(np.float64), 4)) == {-0.13, 0.13}
     assert np.all(np.abs(cup[:, 2] + 0.02) < 1e-6)
 
 

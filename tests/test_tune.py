@@ -346,7 +346,8 @@ def test_report_heatmap_and_pareto_on_a_two_dimensional_search(tmp_path):
     for (a, b), grp in df.groupby([gi, di]):
         gx, dy = round(float(np.sqrt(ge[a] * ge[a + 1])), 6), round(float(0.5 * (de[b] + de[b + 1])), 6)
         assert h.loc[dy, gx] == pytest.approx(grp.success.mean())
-    grid = pd.DataFrame({"p_gamma": [1.0, 1.0, 4.0, 4.0], "p_d_e": [0.1, 0.2, 0.1, 0.2], "success": [0, 0.5, 1, 0.25]})
+    grid = pd.DataFrame({"p_gamma": [1.0, 1.0, 4.0, 4.0], "p_d_e": [0.1, 0.2, 0.1, 0.2],
+                         "clean_success": [0, 0.5, 1, 0.25]})
     g = tune.heatmap_table(grid, space, "gamma", "d_e")
     assert g.loc[0.2, 1.0] == 0.5 and g.loc[0.1, 4.0] == 1.0
     assert tune.heatmap_axes(space) == ("gamma", "d_e")

@@ -77,7 +77,7 @@ import jax.numpy as jnp
 from ariojax.camera import backproject, point_cloud, valid_depth_mask
 from ariojax.kinematics import Kinematics, forward_kinematics, so3_exp, so3_log
 from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_dataclass
-from ariojax.planner.attractive import bearing
+from ariojax.planner.attractive import bearing, grasp_roll
 from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerState, TargetObs
 
 LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
@@ -431,10 +431,12 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     moving = escaping & corridor & (esc_action != EscapeAction.ROTATE) & blocked
     esc_v_p_cmd = jnp.where(waiting, rep, jnp.where(moving, to_goal + rep, esc_v_p))
     # (and, lm_test = 1, an UP escape keeps turning the camera onto the target's bearing, so that it stays in
-    # view; sideways the arm turns the camera with it, and keeping the bearing would cost the sideways step)
+    # view, and the jaws across the target (phi_T about the optical axis: the 5-DOF arm turns the bearing
+    # partly by rolling the wrist, and without it the roll would only accumulate); sideways the arm turns
+    # the camera with it, and keeping the bearing would cost the sideways step)
     turn = escaping & corridor & (esc_action == EscapeAction.UP) & found
     pitch, yaw = bearing(target, camera)
-    look = servo(jnp.concatenate([jnp.zeros(3, p_e.dtype), kin.r_cam @ jnp.stack([pitch, yaw, 0.0])]),
+    look = servo(jnp.concatenate([jnp.zeros(3, p_e.dtype), kin.r_cam @ jnp.stack([pitch, yaw, grasp_roll(target)])]),
                  state.v_prev, params)
     esc_v_p_cmd = jnp.where(turn, jnp.concatenate([esc_v_p_cmd[:3], look[3:]]), esc_v_p_cmd)
     v_grasped = jnp.where(grasped_before, v_ext + rep * params.mem_on, 0.0)   # (the remembered obstacles)

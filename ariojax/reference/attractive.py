@@ -71,6 +71,13 @@ def bearing(target: TargetObs, camera: CameraParams) -> tuple[float, float]:
     return -np.arctan((v - float(camera.cy)) / float(camera.fy)), np.arctan((u - float(camera.cx)) / float(camera.fx))
 
 
+def jaw_roll(target: TargetObs) -> float:
+    """phi_T: the roll that puts the jaws (camera x) across the target's major axis (at target.phi, an
+    upright target at pi/2), wrapped into [-pi/2, pi/2); 0 for a blob no longer than 1.2 x its width."""
+    wh = np.asarray(target.wh, dtype=np.float64)
+    return (float(target.phi) - np.pi / 2 + np.pi / 2) % np.pi - np.pi / 2 if wh[0] > 1.2 * wh[1] else 0.0
+
+
 def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraParams, look_at=0.0) -> np.ndarray:
     """Eq (1) and S_att: [R_wrist (t - e), R_wrist [0, theta_T, phi_T]] (6,) in B0; zeros if not found;
     ``look_at`` > 0.5: theta_T is the target's bearing (yaw) instead of its measured tilt."""
@@ -82,9 +89,7 @@ def attractive_displacement(target: TargetObs, e_cam, r_wrist, camera: CameraPar
                       (v - float(camera.cy)) * d / float(camera.fy), d])
     r = np.asarray(r_wrist, dtype=np.float64)
     d_te = t_cam - np.asarray(e_cam, dtype=np.float64)            # D(T, E), eq (1)
-    # phi_T: the roll that puts the jaws (camera x) across the target's major axis (at target.phi)
-    wh = np.asarray(target.wh, dtype=np.float64)
-    roll = (float(target.phi) - np.pi / 2 + np.pi / 2) % np.pi - np.pi / 2 if wh[0] > 1.2 * wh[1] else 0.0
+    roll = jaw_roll(target)
     theta = bearing(target, camera)[1] if float(look_at) > 0.5 else float(target.theta)
     r_cam = np.array([0.0, theta, roll])                           # [psi_T = 0, theta_T, phi_T]
     if not np.all(np.isfinite(r_cam)):

@@ -15,7 +15,7 @@ import numpy as np
 from ariojax.camera import CameraParams
 from ariojax.params import PlannerParams, RobotParams
 from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode
-from ariojax.reference.attractive import bearing, relative_rotvec
+from ariojax.reference.attractive import bearing, jaw_roll, relative_rotvec
 from ariojax.reference.corridor import valid
 from ariojax.reference.so3 import mat_from_rotvec, rotation_error, rotvec_from_mat
 
@@ -322,7 +322,9 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
             esc_cmd = rep.copy()
         if action == EscapeAction.UP and found:
             pitch, yaw = bearing(target, camera)
-            look = servo(np.concatenate([np.zeros(3), r_cam @ np.array([pitch, yaw, 0.0])]), v_prev, params)
+            # the bearing, and the jaws across the target about the optical axis
+            look = servo(np.concatenate([np.zeros(3), r_cam @ np.array([pitch, yaw, jaw_roll(target)])]), v_prev,
+                         params)
             esc_cmd = np.concatenate([esc_cmd[:3], look[3:]])
 
     if mode == Mode.SEARCH:

@@ -10,11 +10,9 @@ import pytest
 
 from ariojax.robot import load_camera_params
 from ariojax.sim.rollout import RolloutConfig, make_rollout
-from ariojax.sim.scene import SceneSpec, build_world
+from ariojax.sim.scene import build_world
 
-SPEC = SceneSpec(target_shape="capsule", obstacle_shapes=("box", "box"))
-WIDTH, HEIGHT = 40, 30
-HORIZON_S = 2.5
+from sim_setup import HEIGHT, HORIZON_S, SPEC, WIDTH
 
 
 @pytest.fixture(scope="session")

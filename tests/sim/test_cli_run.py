@@ -11,12 +11,13 @@ import pytest
 from PIL import Image
 
 from ariojax.cli import main
+from ariojax.params import PlannerParams
 from hw.log import read_log
 from ariojax.sim.rollout import Trajectory
 from ariojax.sim.scene import build_world, compile_scene, make_body, make_scene
 from ariojax.sim.video import compose, depth_to_rgb, episode_video, external_frames
 
-from conftest import HEIGHT, HORIZON_S, SPEC, WIDTH
+from sim_setup import HEIGHT, HORIZON_S, SPEC, WIDTH
 
 SCENARIO = f"""
 [episode]
@@ -61,7 +62,7 @@ def test_run_writes_metrics_plot_and_trajectory(tmp_path, capsys):
     m = res["metrics"]
     assert m["success"] and m["ever_attached"] and m["min_gripper_clearance"] < 1.0
     tr = np.load(tmp_path / "out" / "trajectory.npz")
-    assert tr["t"].shape == (int(round(HORIZON_S / 0.25)),) and tr["p_grip"].shape[1] == 3
+    assert tr["t"].shape == (int(round(HORIZON_S / float(PlannerParams().dt_plan))),) and tr["p_grip"].shape[1] == 3
     img = Image.open(tmp_path / "out" / "trajectory.png")
     assert img.size[0] > 600 and img.size[1] > 400
     log = read_log(tmp_path / "out" / "episode.mcap")               # the Foxglove view, without images
