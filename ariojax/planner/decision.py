@@ -23,7 +23,8 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
   and, with ``gap_level``, its approach axis levelled) and ends within ROT_TOL of it; UP / LEFT / RIGHT
   servo E to a goal point (``esc_goal``: E where the escape began plus ``EscapeResult.disp``, Table I's
   displacement scaled by ``escape.line_scale``) at most ``min(v_max, v_escape)`` fast with the repulsion
-  added, while the corridor is blocked, UP turning the camera onto the target's bearing meanwhile;
+  added, while the corridor is blocked, UP turning the camera onto the target's bearing (and the jaws
+  across it, phi_T about the optical axis) meanwhile;
   reaching the goal (within ``grasp_tol``) ends the escape; once the corridor is clear, E waits in place
   (repulsion only) until it has been clear for ``clear_hold_s``; an escape lasts at most
   ``escape_hold_s``. A ROTATE's orientation is then held (``hold_on``) through APPROACH and

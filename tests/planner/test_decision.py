@@ -61,10 +61,10 @@ def _esc(local_minimum=False, action=EscapeAction.NONE, v_p=np.zeros(6), phi_gap
                         z_block=jnp.asarray(z_block, F32), disp=jnp.asarray(disp, F32))
 
 
-def _target(found, uv, d, mask=None, wh=(10.0, 10.0)):
+def _target(found, uv, d, mask=None, wh=(10.0, 10.0), phi=0.0):
     mask = MASK if mask is None else mask
     return TargetObs(found=jnp.asarray(found), uv=jnp.asarray(uv, F32), d=jnp.asarray(d, F32),
-                     wh=jnp.asarray(wh, F32), phi=jnp.asarray(0.0, F32), theta=jnp.asarray(0.0, F32),
+                     wh=jnp.asarray(wh, F32), phi=jnp.asarray(phi, F32), theta=jnp.asarray(0.0, F32),
                      mask=jnp.asarray(mask))
 
 
@@ -563,9 +563,10 @@ def _rotvec(rng, scale):
     return rng.normal(size=3) * scale
 
 
-def _random_case(rng, robot, kin_fn, params, at_grasp=False):
+def _random_case(rng, robot, kin_fn, params, at_grasp=False, enter=None):
     """Random decide() inputs (every state field) covering every phase and transition; ``at_grasp``: a grasp
-    approach at its grasp point and orientation, nothing to abandon it for."""
+    approach at its grasp point and orientation, nothing to abandon it for; ``enter`` (a Mode): from that
+    phase, a slow target found within d_g (of E and of the camera) with the corridor clear."""
     q = np.asarray(robot.q_home, float) + rng.normal(size=6) * 0.2
     kin = kin_fn(jnp.asarray(q, F32))
     p_e = np.asarray(kin.p_grip, float)
@@ -574,7 +575,9 @@ def _random_case(rng, robot, kin_fn, params, at_grasp=False):
     near = rng.random() < 0.5
     d = float(rng.uniform(0.16, 0.24) if near else rng.uniform(0.35, 0.9))
     uv = [float(rng.uniform(30, 50)), float(rng.uniform(22, 38))]
-    found = bool(rng.random() < 0.7)
+    found = bool(rng.random() < 0.7) or enter is not None
+    if enter is not None:
+        d = float(rng.uniform(0.16, 0.19))
     mask = np.zeros((CAM.height, CAM.width), bool)
     mask[int(uv[1]) - 4:int(uv[1]) + 4, int(uv[0]) - 4:int(uv[0]) + 4] = found or rng.random() < 0.5
     depth = np.where(mask, d, rng.uniform(0.0, 1.2, size=mask.shape)).astype(np.float32)
@@ -608,7 +611,9 @@ def _random_case(rng, robot, kin_fn, params, at_grasp=False):
                                                                                    else 0.4), F32),
         gap_n=jnp.asarray(gap_n, F32), blocked_t=jnp.asarray(t - rng.uniform(0, 3), F32),
         esc_goal=jnp.asarray(p_e + (rng.normal(size=3) * (0.005 if rng.random() < 0.4 else 0.1)), F32))
-    blocked = bool(rng.random() < 0.4)
+    blocked = bool(rng.random() < 0.4) and enter is None
+    if enter is not None:
+        state = replace(state, mode=jnp.asarray(int(enter), jnp.int32))
     if at_grasp:
         state = replace(state, mode=jnp.asarray(Mode.GRASP_APPROACH, jnp.int32), grasp_point=kin.p_grip,
                         grasp_r=jnp.asarray(rotvec_from_mat(r_e), F32), hold_on=jnp.asarray(False),
@@ -622,9 +627,12 @@ def _random_case(rng, robot, kin_fn, params, at_grasp=False):
     v_repf = rng.normal(size=3) * 0.1
     p_ext = np.concatenate([p_e + rng.normal(size=3) * 0.3, rng.normal(size=3)])
     has_p_ext = bool(rng.random() < 0.5)
-    target = _target(found, uv, d, mask)
+    elongated = rng.random() < 0.5                    # a major axis to put the jaws across (phi_T)
+    target = _target(found, uv, d, mask, wh=(24.0, 10.0) if elongated else (10.0, 10.0),
+                     phi=float(rng.uniform(0.8, 2.3)))
     d_min = float(rng.choice([100.0, rng.uniform(0.0, 0.3)]))
-    t_v = np.concatenate([rng.normal(size=3) * rng.choice([0.01, 0.1]), rng.normal(size=3) * 0.1])
+    t_v = np.concatenate([rng.normal(size=3) * (0.01 if enter is not None else rng.choice([0.01, 0.1])),
+                          rng.normal(size=3) * 0.1])
     v_link = rng.normal(size=3) * 0.05
     args = [state, target, jnp.asarray(depth), jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
             jnp.asarray(v_repf, F32), esc, kin, jnp.asarray(q, F32), jnp.asarray(t, F32), jnp.asarray(p_ext, F32),
@@ -649,8 +657,9 @@ def test_decide_equals_reference_on_random_cases(robot, decide_jit, pname):
     rng = np.random.default_rng(5)
     kin_fn = jax.jit(lambda q: forward_kinematics(q, robot))
     seen = set()
-    for i in range(160):
-        args, np_args, kw = _random_case(rng, robot, kin_fn, params, at_grasp=i % 40 == 0)
+    for i in range(200):
+        enter = (Mode.SEARCH, Mode.APPROACH)[(i // 40) % 2] if i % 40 == 20 else None
+        args, np_args, kw = _random_case(rng, robot, kin_fn, params, at_grasp=i % 40 == 0, enter=enter)
         got = decide_jit(*args)
         want = ref.decide(*np_args, robot, params, CAM, **kw)
         prev = int(args[0].mode)
