@@ -164,6 +164,9 @@ class PlannerParams:
     lift_height: float = leaf(0.08, 0.0, 0.5, "lift above the grasp point before the retreat (retreat = 1), m")
     path_step: float = leaf(0.03, 0.005, 0.5, "spacing of the recorded approach path's waypoints, m")
     path_tol: float = leaf(0.03, 0.001, 0.2, "a retreat waypoint counts as reached within this distance, m")
+    search_turn: float = leaf(1.0, 0.0, 1.0, "SEARCH without P_ext, 1: the home pose turned toward where the "
+                              "target was last measured (once it has been); 0: the home pose at the current base yaw "
+                              "(the paper)")
     base_goal: float = leaf(1.0, 0.0, 1.0, "1: the base drives toward the goal (predicted target, P_ext); "
                             "0: toward E + V_p dt_plan (the paper)")
     workspace_radius: float = leaf(0.55, 0.1, 2.0, "arm workspace radius on the xy-plane, m")

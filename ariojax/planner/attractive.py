@@ -125,8 +125,16 @@ def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: Attracti
     shift = jnp.zeros(3, jnp.float32) if base_shift is None else jnp.asarray(base_shift, jnp.float32)
     x_f, t_v_kept, t_m, f_on = kept_velocity(target, e_r[:3] + s_att[:3], t_v, t, state, shift, params, camera)
     new_state = AttractiveState(s_att=s_att, e_r=e_r, t=t, valid=found, t_v=t_v_kept, t_v_t=t_m, x_f=x_f,
-                                f_on=f_on)
+                                f_on=f_on, seen=jnp.asarray(state.seen, bool) | is_measurement(target, camera))
     return v_attf, s_attf, new_state
+
+
+def is_measurement(target: TargetObs, camera: CameraParams):
+    """() bool: the target is seen whole across (no mask pixel in the image's first or last column) and
+    clear of the camera's blind zone (depth >= d_min + TV_MARGIN), so its measured centre is usable."""
+    mask = jnp.asarray(target.mask, bool)
+    inside = ~(jnp.any(mask[:, 0]) | jnp.any(mask[:, -1]))
+    return _target_found(target) & (jnp.asarray(target.d, jnp.float32) >= camera.d_min + TV_MARGIN) & inside
 
 
 def kept_velocity(target: TargetObs, z, t_v, t, state: AttractiveState, shift, params: PlannerParams,
@@ -142,10 +150,7 @@ def kept_velocity(target: TargetObs, z, t_v, t, state: AttractiveState, shift, p
     estimate is kept, then dropped (zero, off) TV_HOLD_S after the last one. The rotation part is eq (2)'s,
     low-passed (TV_BLEND) on each measurement. Both are bounded by v_max and omega_max.
     """
-    found = _target_found(target)
-    mask = jnp.asarray(target.mask, bool)
-    inside = ~(jnp.any(mask[:, 0]) | jnp.any(mask[:, -1]))
-    measured = found & (jnp.asarray(target.d, jnp.float32) >= camera.d_min + TV_MARGIN) & inside
+    measured = is_measurement(target, camera)
     t_last = jnp.asarray(state.t_v_t, jnp.float32)
     gap = t - t_last
     fresh = jnp.asarray(state.f_on, bool) & (gap > 0) & (gap <= TV_HOLD_S)

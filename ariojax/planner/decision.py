@@ -14,7 +14,9 @@ orientation is held), translation only in GRASP_APPROACH; the other servoed goal
 Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
 
 - SEARCH: target not found; eq (9) toward ``P_ext`` (``obs.p_ext`` when ``has_p_ext``, else the home
-  pose: ``robot.q_home`` through the kinematics with the current base yaw), plus repulsion, eq (10).
+  pose: ``robot.q_home`` through the kinematics with the current base yaw; with ``search_turn`` a target
+  measured before is looked for where it was last estimated: the home pose turned toward it), plus
+  repulsion, eq (10).
 - APPROACH: target found; ``V_p = servo(S_attf) + [V_repf; 0]``, eq (10). With ``rep_hold`` the part of the
   attraction toward the obstacle (against V_repf) is removed in proportion to |V_repf| (fully at V_m / 2).
 - ESCAPE: the escape module reports a local minimum; ``V_p`` is its Table I vector (eqs 7, 8), attraction
@@ -180,14 +182,25 @@ def potential_vector(v_atf, v_repf, params: PlannerParams) -> jnp.ndarray:
     return clip_twist(v, params)
 
 
-def home_kinematics(q, robot: RobotParams) -> Kinematics:
-    """The home configuration's kinematics: robot.q_home with the current base yaw; (6,) -> Kinematics."""
-    return forward_kinematics(home_q(q, robot), robot)
+def home_kinematics(q, robot: RobotParams, yaw=None) -> Kinematics:
+    """The home configuration's kinematics: robot.q_home with the current base yaw (or ``yaw``); (6,) -> Kinematics."""
+    return forward_kinematics(home_q(q, robot, yaw), robot)
 
 
-def home_q(q, robot: RobotParams) -> jnp.ndarray:
-    """robot.q_home with the base yaw of q (the home pose turns with the base); (6,) -> (6,)."""
-    return jnp.asarray(robot.q_home).at[0].set(q[0])
+def home_q(q, robot: RobotParams, yaw=None) -> jnp.ndarray:
+    """robot.q_home with the base yaw of q (the home pose turns with the base), or ``yaw`` () rad clipped to the
+    yaw joint's limits; (6,) -> (6,)."""
+    y = q[0] if yaw is None else jnp.clip(yaw, robot.q_min[0], robot.q_max[0])
+    return jnp.asarray(robot.q_home).at[0].set(y)
+
+
+def search_yaw(q, seen, x_f, new_mode, params: PlannerParams) -> jnp.ndarray:
+    """() The home pose's base yaw in SEARCH: toward the target's last estimate x_f (3,) in B0 (from the
+    yaw axis at B0's origin) once it has been ``seen`` and with search_turn = 1, else q's."""
+    x_f = jnp.asarray(x_f, jnp.float32)
+    turn = (params.search_turn > 0.5) & jnp.asarray(seen, bool) & (new_mode == Mode.SEARCH) \
+        & (x_f[0] * x_f[0] + x_f[1] * x_f[1] > 1e-6)
+    return jnp.where(turn, jnp.arctan2(x_f[1], jnp.where(turn, x_f[0], 1.0)), q[0])
 
 
 def servo(disp, v_prev, params: PlannerParams, v_ff=None) -> jnp.ndarray:
@@ -267,14 +280,15 @@ def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False, m
 
 def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, kin: Kinematics, q, t,
            p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams,
-           d_min=NO_OBSTACLE_DIST, t_v=None, v_link=None) -> Decision:
+           d_min=NO_OBSTACLE_DIST, t_v=None, v_link=None, last_seen=None) -> Decision:
     """Eqs (7)-(10), the phases and the base motion of one step (module docstring).
 
     target: sanitized TargetObs; depth (H, W); v_attf (6,), s_attf (6,) from eq (3) in B0; v_repf (3,)
     in B0; esc: the escape result (``local_minimum``, ``action``, ``v_p`` (6,)); kin: the current
     Kinematics (E_R and R_wrist); q (6,); t (); p_ext (6,) pose; has_p_ext () bool; d_min () the
-    closest obstacle distance in C (``repulsive_vector``; the default: no obstacle). The home pose's
-    kinematics are computed only when the phase can need them (lax.cond).
+    closest obstacle distance in C (``repulsive_vector``; the default: no obstacle); last_seen (() bool, (3,)):
+    whether the target has been measured and its last estimate x_f in B0 (``search_yaw``; None: never).
+    The home pose's kinematics are computed only when the phase can need them (lax.cond).
     """
     found = jnp.asarray(target.found, bool)
     mode = jnp.asarray(state.mode, jnp.int32)
@@ -396,7 +410,9 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     retracing = retreat & lifted & (i_path >= 0)
 
     def external():
-        home = jax.lax.cond(has_p_ext, lambda: kin, lambda: home_kinematics(q, robot))
+        seen_on, x_seen = (jnp.asarray(False), jnp.zeros(3, jnp.float32)) if last_seen is None else last_seen
+        home = jax.lax.cond(has_p_ext, lambda: kin,
+                            lambda: home_kinematics(q, robot, search_yaw(q, seen_on, x_seen, new_mode, params)))
         # the retreat's end without P_ext (after a grasp only: SEARCH goes home)
         at_end = retreat & (new_mode == Mode.GRASPED)
         hold = jnp.where(at_end, state.path_p[0] + up, home.p_grip)

@@ -175,7 +175,8 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera,
                  p_cam=kin.p_cam, support=support, mem_points=mem_cam, mem_ok=mem_hidden & ~mem.sup, goal=goal)
     dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, q, t, obs.p_ext, obs.has_p_ext,
-                 robot, params, camera, d_min=d_min, t_v=target_motion(att.t_v, support[1], params), v_link=v_link)
+                 robot, params, camera, d_min=d_min, t_v=target_motion(att.t_v, support[1], params), v_link=v_link,
+                 last_seen=(att.seen, att.x_f))
     qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
     wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)
 

@@ -117,7 +117,8 @@ class AttractiveState:
     s_att (6,) previous S_att in B0; e_r (6,) previous gripper pose [p (3,), rotation vector (3,)]
     in B0; t () time of that step; valid () bool (a previous found-target step exists); t_v (6,) the
     kept target velocity (``attractive.kept_velocity``) and t_v_t () the time of its last measurement;
-    x_f (3,) the kept target position in B0; f_on () bool the kept estimate is running.
+    x_f (3,) the kept target position in B0; f_on () bool the kept estimate is running; seen () bool the
+    target has been measured at least once (x_f holds its last estimate since).
     """
 
     s_att: Any
@@ -128,6 +129,7 @@ class AttractiveState:
     t_v_t: Any = dataclasses.field(default_factory=lambda: jnp.zeros((), jnp.float32))
     x_f: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
     f_on: Any = dataclasses.field(default_factory=lambda: jnp.asarray(False))
+    seen: Any = dataclasses.field(default_factory=lambda: jnp.asarray(False))
 
 
 @pytree_dataclass

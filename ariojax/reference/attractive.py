@@ -159,8 +159,11 @@ def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: Attracti
     s_att = attractive_displacement(target, e_cam, r_wrist, camera, params.look_at) if found else np.zeros(6)
     t_v = target_velocity(s_att, e_r, t, state, params)
     x_f, t_v_kept, t_m, f_on = kept_velocity(target, e_r[:3] + s_att[:3], t_v, t, state, shift, params, camera)
+    mask = None if getattr(target, "mask", None) is None else np.asarray(target.mask, bool)
+    whole = mask is None or not (mask[:, 0].any() or mask[:, -1].any())
+    measured = found and float(target.d) >= float(camera.d_min) + TV_MARGIN and whole
     new = AttractiveState(s_att=s_att, e_r=e_r, t=float(t), valid=found, t_v=t_v_kept, t_v_t=t_m, x_f=x_f,
-                          f_on=f_on)
+                          f_on=f_on, seen=bool(getattr(state, "seen", False)) or measured)
     if not found:
         return np.zeros(6), np.zeros(6), new
     s_attf = s_att + float(params.alpha) * t_v                   # eq (3), V_n lives in the sensor

@@ -141,10 +141,11 @@ def _level(axis, share: float) -> np.ndarray:
 
 def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, has_p_ext, home,
            robot: RobotParams, params: PlannerParams, camera: CameraParams, d_min=NO_OBSTACLE_DIST, t_v=None,
-           v_link=None) -> dict:
+           v_link=None, home_search=None) -> dict:
     """The phase machine, V_p and the base motion of one step -> dict of the Decision fields.
 
-    kin: the current poses (p_grip, r_grip, p_cam, r_cam); home: (p, R) of the home pose; d_min: |o - e| of
+    kin: the current poses (p_grip, r_grip, p_cam, r_cam); home: (p, R) of the home pose; home_search: (p, R)
+    of the home pose SEARCH goes to (turned toward the target's last estimate; None: ``home``); d_min: |o - e| of
     eq (6)'s closest obstacle point; t_v (6,): the target velocity to follow; v_link (3,): the arm-link
     repulsion; esc: the escape's result (local_minimum, action, v_p, phi_gap, blocked, z_block, disp).
     """
@@ -292,6 +293,8 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
             goal_ext, goal_r = np.asarray(p_ext, np.float64)[:3], mat_from_rotvec(np.asarray(p_ext, np.float64)[3:])
         elif mode == Mode.GRASPED and retreat:
             goal_ext, goal_r = path[0] + raise_, r_e          # the retreat's end: the path's start, orientation held
+        elif mode == Mode.SEARCH and home_search is not None:
+            goal_ext, goal_r = np.asarray(home_search[0], np.float64), np.asarray(home_search[1], np.float64)
         else:
             goal_ext, goal_r = home_p, home_r
         v_ext = servo(np.concatenate([goal_ext - p_e, rotation_error(goal_r, r_e)]), v_prev, params)

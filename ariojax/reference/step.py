@@ -76,7 +76,7 @@ def init_state() -> PlannerState:
     """NumPy twin of ``ariojax.planner.step.init_state``: SEARCH, no memories, gripper open."""
     return PlannerState(
         att=AttractiveState(s_att=np.zeros(6), e_r=np.zeros(6), t=0.0, valid=False, t_v=np.zeros(6), t_v_t=0.0,
-                            x_f=np.zeros(3), f_on=False),
+                            x_f=np.zeros(3), f_on=False, seen=False),
         pivot=PivotState(v_rep_r=np.zeros(3), t=0.0, valid=False), mode=int(Mode.SEARCH),
         escape_action=int(EscapeAction.NONE), escape_until=0.0, grasp_point=np.zeros(3), step=0,
         escape_v_p=np.zeros(6), lifted=False, v_prev=np.zeros(6), mode_t=0.0, v_base_prev=np.zeros(2),
@@ -202,9 +202,18 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
     home_q = np.asarray(robot.q_home, np.float64).copy()
     home_q[0] = q[0]
     home = forward_kinematics(home_q, robot)
+    # SEARCH (search_turn): the home pose turned toward the target's last estimate, once measured
+    x_f = np.asarray(att.x_f, np.float64)
+    home_search = None
+    if float(params.search_turn) > 0.5 and bool(att.seen) and float(np.hypot(x_f[0], x_f[1])) > 1e-3:
+        turned = home_q.copy()
+        turned[0] = min(max(float(np.arctan2(x_f[1], x_f[0])), float(robot.q_min[0])), float(robot.q_max[0]))
+        hs = forward_kinematics(turned, robot)
+        home_search = (hs.p_grip, hs.r_grip)
     dec = ref_decision.decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, has_p_ext,
                               (home.p_grip, home.r_grip), robot, params, camera, d_min=d_min,
-                              t_v=target_motion(att.t_v, support[1], params), v_link=v_link)
+                              t_v=target_motion(att.t_v, support[1], params), v_link=v_link,
+                              home_search=home_search)
     qdot, w = ref_control.joint_rates(jac, dec["v_arm"], q, robot, params)
     wheels = ref_control.wheel_speeds(dec["v_fwd"], qdot[0], float(robot.wheel_radius), float(robot.track))
     v_base = dec["v_base"]

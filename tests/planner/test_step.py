@@ -122,6 +122,29 @@ def test_lost_target_gives_search_toward_p_ext(robot, step, pname):
         np.testing.assert_allclose(j @ np.asarray(cmd.qdot, float), np.asarray(info.v_p), atol=2e-3)
 
 
+def test_a_lost_target_is_searched_for_where_it_was_last_seen(robot, step):
+    """search_turn = 1: a target measured once (to the left), then lost, without P_ext: SEARCH turns the home
+    pose toward its last estimate (the base yaw rate more to the left than with search_turn = 0, the paper's
+    home pose at the current yaw); both as the reference."""
+    np_robot = _to_np(robot)
+    yaw_rate = {}
+    for turn in (0.0, 1.0):
+        params = replace(PARAMS, search_turn=turn)
+        s, rs = init_state(robot), ref.init_state()
+        seen = frame(robot, found=True, uv=(8.0, 30.0), d=0.6, t=1.0)     # left of the image centre
+        lost = frame(robot, found=False, t=1.0 + float(params.dt_plan))
+        for f in (seen, lost):
+            got = step(s, f, params)
+            want = ref.plan_step(rs, _to_np(f), params, np_robot)
+            _compare(robot, got, want, what=f"search_turn {turn}")
+            s, rs = got[0], want[0]
+        assert bool(s.att.seen) and int(got[1].mode) == Mode.SEARCH
+        x_f = np.asarray(s.att.x_f)
+        assert np.arctan2(x_f[1], x_f[0]) > 0.1                          # the estimate lies to the left
+        yaw_rate[turn] = float(got[1].qdot[0])
+    assert yaw_rate[1.0] > yaw_rate[0.0] + 0.1
+
+
 def test_wall_ahead_triggers_escape_and_it_is_held(robot, step):
     """The paper: V_repf along -z opposing V_attf -> ESCAPE, replayed for escape_hold_s although the wall has
     gone, then APPROACH."""
