@@ -1,6 +1,6 @@
 """Foxglove messages of a planner session, written and served through the Foxglove SDK (``foxglove-sdk``).
 
-The robot loop (``hw.log``, ``ariojax robot``) and the simulator's episodes (``ariojax.sim.episode``,
+The robot loop (``ariojax.hw.log``, ``ariojax robot``) and the simulator's episodes (``ariojax.sim.episode``,
 ``ariojax run``) publish the same channels, on the SDK's typed channels (Protobuf encoding, the
 ``foxglove.*`` schemas) and, for the project's own records, JSON channels with a JSON schema. One
 :class:`SessionChannels` holds them in one ``foxglove.Context``; an MCAP writer (``foxglove.open_mcap``)

@@ -1,9 +1,9 @@
 """Benchmark: the CPU baseline - the same scenes in MuJoCo's C simulator, one process per core.
 
-What a user without batched MJX would run: per scene, ``hw.mujoco_driver.MujocoDriver`` (MuJoCo C
+What a user without batched MJX would run: per scene, ``ariojax.hw.mujoco_driver.MujocoDriver`` (MuJoCo C
 ``mj_step`` at the model timestep, wrist depth by ``mj_multiRay``, the scene's sensor model, scripted
 mocap paths, the sim's grasp test), the simulator's ground-truth perception
-(``hw.perceive.ground_truth_perception``: ``ariojax.sim.observe.target_from_mask``, jitted) and the
+(``ariojax.hw.perceive.ground_truth_perception``: ``ariojax.sim.observe.target_from_mask``, jitted) and the
 planner on the CPU: the jitted ``plan_step`` or the NumPy reference ``ariojax.reference.step.plan_step``,
 whichever is faster per step on this machine (``--planner auto`` times both on a real frame first).
 The loop per planner tick (every dt_plan): physics up to the tick, frame, joints, perception,
@@ -90,7 +90,7 @@ class Planner:
         from ariojax.planner.step import init_state
         self.kind, self.params, self.robot, self.camera = kind, params, robot, camera
         if kind == "jit":
-            from hw.loop import compile_step
+            from ariojax.hw.loop import compile_step
             self.step, self.compile_s = compile_step(params, robot, camera)
             self.init = lambda: init_state(robot)  # noqa: E731
         elif kind == "reference":
@@ -108,8 +108,8 @@ def run_episode(world, scene, camera, planner: Planner, perception, horizon: flo
     """One closed-loop episode in MuJoCo C; adds seconds per part into ``parts``; -> wall seconds."""
     import numpy as np
 
-    from hw.loop import make_observation_np
-    from hw.mujoco_driver import MujocoDriver
+    from ariojax.hw.loop import make_observation_np
+    from ariojax.hw.mujoco_driver import MujocoDriver
 
     import jax
 
@@ -184,7 +184,7 @@ def worker(rank: int, family: str, res: str, scenes: list, horizon: float, plann
     try:
         setup_process(cache, rank if pin else None)
         from ariojax.params import PlannerParams
-        from hw.perceive import ground_truth_perception
+        from ariojax.hw.perceive import ground_truth_perception
 
         w, h = parse_res(res)
         fam, world, camera = load(family, w, h)
@@ -217,9 +217,9 @@ def choose_planner(family: str, res: str, scene, cache: str, n: int = 40) -> tup
     import numpy as np
 
     from ariojax.params import PlannerParams
-    from hw.loop import make_observation_np
-    from hw.mujoco_driver import MujocoDriver
-    from hw.perceive import ground_truth_perception
+    from ariojax.hw.loop import make_observation_np
+    from ariojax.hw.mujoco_driver import MujocoDriver
+    from ariojax.hw.perceive import ground_truth_perception
 
     w, h = parse_res(res)
     _, world, camera = load(family, w, h)
@@ -276,7 +276,7 @@ def run_family(family: str, res: str, procs: int, episodes: int, horizon: float,
     else:
         import jax
 
-        from hw.mujoco_driver import MujocoDriver
+        from ariojax.hw.mujoco_driver import MujocoDriver
         drv = MujocoDriver(world, jax.device_put(scenes[0]), load(family, w, h)[2], realtime=False)
         drv.wait_until(1.0)
         info = substep_timing(world, drv)

@@ -4,7 +4,7 @@ Prints one JSON object a line (DESIGN.md section 6 keys) per resolution, case an
 
 - ``call: jit``: ``jax.jit(plan_step)`` with its pytrees in and out and PlannerParams as arguments
   (what a user who jits plan_step gets, e.g. to change parameters between calls);
-- ``call: single_step``: the robot loop's call (``hw.loop.compile_step``, i.e.
+- ``call: single_step``: the robot loop's call (``ariojax.hw.loop.compile_step``, i.e.
   ``ariojax.planner.packed.single_step``): configuration bound, NumPy observation in, NumPy trees out,
   the state threaded from call to call.
 
@@ -120,7 +120,7 @@ def bench(width: int, height: int, case: str, n: int, n_ref: int, threads: int, 
 
 
 def _single_call(robot, cam, np_state, np_obs, np_params, ref_cmd):
-    """(call, compile_s) of the robot loop's call (``hw.loop.compile_step``:
+    """(call, compile_s) of the robot loop's call (``ariojax.hw.loop.compile_step``:
     ``ariojax.planner.packed.single_step``): NumPy observation in, NumPy trees out, its state threaded
     from call to call as the loop does (the same frame each time); checked against the reference."""
     import numpy as np

@@ -20,7 +20,7 @@ if [ -d .whl ]; then
   export PYTHONPATH=/tmp/site:$PWD
 fi
 # fail before the GPU rows, not after them, if a dependency of the CPU baseline is missing
-python3 -c "import mujoco, mujoco.mjx, mcap, cv2, hw.loop, hw.mujoco_driver" || exit 1
+python3 -c "import mujoco, mujoco.mjx, mcap, cv2, ariojax.hw.loop, ariojax.hw.mujoco_driver" || exit 1
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.92
 B="python3 benchmarks/bench_batch.py --merged --families dynamic_obstacle,clutter --cache /tmp/ariojax_jc"
 T=${T:-560}; start=$SECONDS

@@ -3,7 +3,7 @@
 A driver is everything the on-robot loop talks to: the wrist RGB-D camera, the joint encoders, the
 base odometry, and the actuators (arm joint rates, wheel speeds, gripper). Times are seconds on the
 driver's own clock (:meth:`RobotDriver.now`): wall-clock for hardware, simulated time for
-:class:`hw.mujoco_driver.MujocoDriver`, recorded time for :class:`hw.replay.ReplayDriver`.
+:class:`ariojax.hw.mujoco_driver.MujocoDriver`, recorded time for :class:`ariojax.hw.replay.ReplayDriver`.
 
 Every driver also keeps a deadman (:meth:`RobotDriver.set_command_timeout`): the actuators zero base
 and arm velocity by themselves when no fresh command arrives within a bound, whatever the caller's

@@ -45,8 +45,8 @@ from typing import Callable
 import numpy as np
 
 from ariojax.params import CameraParams
-from hw import log as hwlog
-from hw.driver import Frame, color_shape
+from ariojax.hw import log as hwlog
+from ariojax.hw.driver import Frame, color_shape
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,7 +179,7 @@ class FaultyDriver:
 
 
 class FailingLog(hwlog.SessionWriter):
-    """A :class:`hw.log.SessionWriter` whose disk fails: ``fails(index, topic, payload)`` picks the
+    """A :class:`ariojax.hw.log.SessionWriter` whose disk fails: ``fails(index, topic, payload)`` picks the
     messages (index from 0, in write order) whose write raises ``OSError(ENOSPC)``; ``sticky``: every
     write, flush and close after the first failure raises too (a full disk), else only the picked
     messages fail. ``fail_close``: close raises. The messages written are in :attr:`written`

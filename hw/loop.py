@@ -1,4 +1,4 @@
-"""The on-robot loop: the jitted ``plan_step`` run single-step against a :class:`~hw.driver.RobotDriver`.
+"""The on-robot loop: the jitted ``plan_step`` run single-step against a :class:`~ariojax.hw.driver.RobotDriver`.
 
 Schedule (driver clock, from the session start t0): planner ticks at ``t0 + k dt_plan`` (10 Hz by
 default) and execution ticks at ``t0 + m dt_exec`` (about 8.3 Hz by default; the paper's preset
@@ -12,7 +12,7 @@ Before the robot moves, ``plan_step`` is jitted (``ariojax.planner.packed.single
 configuration bound, inputs and outputs packed) and compiled by a warm-up call on an observation of
 the session's exact shapes and dtypes (:func:`compile_step`), and the robot is stopped.
 
-Watchdog (:mod:`hw.watchdog`): a stale frame, a frozen camera, a non-finite value in the inputs or
+Watchdog (:mod:`ariojax.hw.watchdog`): a stale frame, a frozen camera, a non-finite value in the inputs or
 the command, a driver exception, a boundary-check failure (shape / dtype / unit ``ValueError``),
 a missed deadline beyond its bound, Ctrl-C (SIGINT, and SIGTERM while the loop runs in the main
 thread) each call ``driver.stop()`` (zero base and arm velocity), log the reason and end the loop
@@ -54,11 +54,11 @@ from ariojax.params import CameraParams, PlannerParams, RobotParams
 from ariojax.planner.packed import single_step
 from ariojax.planner.step import init_state
 from ariojax.planner.types import Command, Mode, Observation, StepInfo, TargetObs
-from hw import log as hwlog
-from hw import watchdog as wd
-from hw.driver import EndOfStream, RobotDriver, check_frame, check_joints, check_odometry
-from hw.perceive import Perception, not_found
-from hw.pext_server import PextServer, validate_pose
+from ariojax.hw import log as hwlog
+from ariojax.hw import watchdog as wd
+from ariojax.hw.driver import EndOfStream, RobotDriver, check_frame, check_joints, check_odometry
+from ariojax.hw.perceive import Perception, not_found
+from ariojax.hw.pext_server import PextServer, validate_pose
 
 
 @dataclasses.dataclass(frozen=True)
@@ -394,9 +394,9 @@ def run_loop(driver: RobotDriver, params: PlannerParams, robot: RobotParams, cam
 
     P_ext per cycle: ``p_ext_fn()`` when given (replay), else the newest pose accepted by
     ``pext_server``, else ``p_ext`` (scenario file / ``--p-ext``; checked by
-    ``hw.pext_server.validate_pose`` like the socket's), else none (the planner's home pose).
+    ``ariojax.hw.pext_server.validate_pose`` like the socket's), else none (the planner's home pose).
     ``on_cycle(k, record)`` is called after each logged planner tick (tests, progress). ``live``: an
-    ``ariojax.viz.LiveServer`` (``hw.log.live_server``) that gets every message of the session as the
+    ``ariojax.viz.LiveServer`` (``ariojax.hw.log.live_server``) that gets every message of the session as the
     log does (with or without ``log_dir``), for Foxglove's WebSocket clients.
 
     The loop owns the driver from the call on: it ends with the stop path (module docstring) and

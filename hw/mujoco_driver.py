@@ -54,7 +54,7 @@ from ariojax.sim.render import BACKGROUND_RGB, geom_colors
 from ariojax.sim.rollout import GraspState, quat_to_mat
 from ariojax.sim.scene import CAMERA_GEOMGROUP, Scene, World, aabb_half, park_position, rbound, scene_bodies
 from ariojax.sim.sensor import sense_depth
-from hw.driver import Frame, JointState, Odometry, check_timeout, color_shape
+from ariojax.hw.driver import Frame, JointState, Odometry, check_timeout, color_shape
 
 _OPT_FLIP = np.array([1.0, -1.0, -1.0])
 

@@ -9,7 +9,7 @@ compiled for (:func:`as_target`), so the jitted step never recompiles.
 - :func:`ground_truth_perception`: the simulator's target segmentation (``Frame.segmentation``)
   through the batched simulator's detector ``ariojax.sim.observe.target_from_mask`` (its
   conventions: wh = [across, along], phi = the short axis' angle, the jaws' closing direction).
-- :func:`logged_perception`: the target recorded in a session log (``hw.replay.ReplayDriver``).
+- :func:`logged_perception`: the target recorded in a session log (``ariojax.hw.replay.ReplayDriver``).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 from ariojax import perception
 from ariojax.params import CameraParams
 from ariojax.planner.types import TargetObs
-from hw.driver import Frame
+from ariojax.hw.driver import Frame
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """Intel RealSense RGB-D camera adapter (``pyrealsense2``, the ``[hw]`` extra).
 
 The DS325 of the paper is discontinued; a RealSense (D4xx/D5xx, L5xx) is what users have.
-:class:`RealSenseCamera` turns the SDK's framesets into :class:`hw.driver.Frame`:
+:class:`RealSenseCamera` turns the SDK's framesets into :class:`ariojax.hw.driver.Frame`:
 
 - colour aligned to depth (``rs.align(rs.stream.depth)``): the colour image is resampled onto the
   depth pixels, so it has the depth resolution and ``CameraParams.color_scale = 1``, offsets 0;
@@ -17,7 +17,7 @@ The DS325 of the paper is discontinued; a RealSense (D4xx/D5xx, L5xx) is what us
 The frame source is anything with ``poll_for_frames()`` returning a frameset or a falsy value: a
 started ``rs.pipeline`` (:func:`open_pipeline`) on the robot, an ``rs.syncer`` fed by an
 ``rs.software_device`` in the tests. The camera alone is not a robot: :func:`realsense_driver`
-pairs it with actuators (the real arm/base driver, or ``hw.driver.KinematicRobot`` for a dry run).
+pairs it with actuators (the real arm/base driver, or ``ariojax.hw.driver.KinematicRobot`` for a dry run).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ariojax.params import CameraParams
-from hw.driver import Frame
+from ariojax.hw.driver import Frame
 
 
 def import_rs():
@@ -144,7 +144,7 @@ def open_pipeline(width: int = 320, height: int = 240, fps: int = 30, serial: st
 
 def realsense_driver(camera: RealSenseCamera, robot_params, actuators=None):
     """A RobotDriver: the RealSense camera plus ``actuators`` (default: a dry-run KinematicRobot at q_home)."""
-    from hw.driver import CameraRobotDriver, KinematicRobot
+    from ariojax.hw.driver import CameraRobotDriver, KinematicRobot
     if actuators is None:
         actuators = KinematicRobot(np.asarray(robot_params.q_home), np.asarray(robot_params.q_min),
                                    np.asarray(robot_params.q_max), float(robot_params.wheel_radius),

@@ -1,11 +1,11 @@
-"""ReplayDriver: plays a recorded session (``hw.log``) back through the loop.
+"""ReplayDriver: plays a recorded session (``ariojax.hw.log``) back through the loop.
 
 Each planner tick of the recording becomes one :meth:`ReplayDriver.read_frame`: the recorded frame
 (depth bit-exact; colour where it was logged, else black), joint state, odometry and clock reading
 (``now``). A tick on which the driver raised raises again (``RuntimeError`` with the recorded
 message), a tick without a frame returns None, and the end of the recording raises
-:class:`~hw.driver.EndOfStream`. The recorded target (:meth:`recorded_target`, for
-``hw.perceive.logged_perception``) and P_ext (:meth:`recorded_p_ext`) of the current tick are
+:class:`~ariojax.hw.driver.EndOfStream`. The recorded target (:meth:`recorded_target`, for
+``ariojax.hw.perceive.logged_perception``) and P_ext (:meth:`recorded_p_ext`) of the current tick are
 available, so the loop sees exactly the recorded inputs and, with the recorded PlannerParams,
 RobotParams and CameraParams (:func:`load_session`), reproduces the recorded commands bit for bit.
 Commands the loop sends are kept in :attr:`ReplayDriver.sent`.
@@ -21,8 +21,8 @@ import numpy as np
 
 from ariojax.params import CameraParams, PlannerParams, RobotParams
 from ariojax.planner.types import TargetObs
-from hw import log as hwlog
-from hw.driver import EndOfStream, Frame, JointState, Odometry, check_timeout, color_shape
+from ariojax.hw import log as hwlog
+from ariojax.hw.driver import EndOfStream, Frame, JointState, Odometry, check_timeout, color_shape
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,8 +169,8 @@ class ReplayDriver:
 
 def loop_config(header: dict):
     """The recorded LoopConfig (periods, duration, watchdog bounds) of a session header."""
-    from hw.loop import LoopConfig
-    from hw.watchdog import WatchdogConfig
+    from ariojax.hw.loop import LoopConfig
+    from ariojax.hw.watchdog import WatchdogConfig
     c = dict(header["config"])
     c.pop("t0")
     c["watchdog"] = WatchdogConfig(**c["watchdog"])
@@ -182,10 +182,10 @@ def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | N
 
     perception 'logged' feeds the recorded targets; 'camshift' re-runs the recorded CamShift
     tracker on the recorded colour images (the session must have logged colour every cycle).
-    ``live``: an ``ariojax.viz.LiveServer`` that serves the replayed session (``hw.loop.run_loop``).
+    ``live``: an ``ariojax.viz.LiveServer`` that serves the replayed session (``ariojax.hw.loop.run_loop``).
     """
-    from hw.loop import run_loop
-    from hw.perceive import camshift_perception, color_model_from_info, logged_perception
+    from ariojax.hw.loop import run_loop
+    from ariojax.hw.perceive import camshift_perception, color_model_from_info, logged_perception
     session = load_session(path)
     params, robot, camera = session_params(session.header)
     driver = ReplayDriver(session, camera)

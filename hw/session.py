@@ -1,7 +1,8 @@
 """``ariojax robot``: scenario loading, driver and perception set-up, the loop, the summary.
 
-``ariojax/cli.py`` registers the subcommand with :func:`add_robot_arguments` and calls
-:func:`run_robot_command`. Scenario files of both kinds work: a *family* (``[family]`` table,
+``ariojax.cli.robot`` registers the subcommand's options and calls :func:`run_session` (or, for
+``--driver replay``, :func:`replay_session`), then prints :func:`summary` and turns the status into
+the exit code. Scenario files of both kinds work: a *family* (``[family]`` table,
 ``ariojax.scenario``; one scene is sampled with ``--seed``) and a *fixed* scenario
 (``[episode]``/``[target]`` tables, ``ariojax.sim.scenario``).
 """
@@ -16,10 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ariojax import cliargs as ca
 from ariojax.params import PlannerParams, load_params
-
-EXIT_CODES = {"done": ca.EXIT_OK, "fault": ca.EXIT_FAULT, "interrupted": ca.EXIT_INTERRUPTED}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +41,7 @@ def load_robot_scenario(path: str | Path, robot, seed: int = 0) -> RobotScenario
     (``ariojax.sim.episode.load_any_scenario``: a family is sampled once with ``seed``, as ``ariojax run``)."""
     from ariojax.scenario import resolve_family_path
     from ariojax.sim.episode import load_any_scenario
-    from hw.pext_server import validate_pose
+    from ariojax.hw.pext_server import validate_pose
     path = resolve_family_path(path)
     sc = load_any_scenario(path, robot, seed)
     p_ext = validate_pose(np.asarray(sc.scene.p_ext, np.float64).tolist(), robot, f"{path}: [p_ext] pose") \
@@ -66,62 +64,14 @@ def color_model_for_rgba(rgba):
     return make_color_model(hsv_range=rng)
 
 
-# ----------------------------------------------------------------------------- CLI
-
-def add_robot_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``ariojax robot``."""
-    p.add_argument("--driver", choices=("sim", "replay", "realsense"), default="sim",
-                   help="sim: MuJoCo C simulation of scenarios/ario.xml; replay: a recorded session; "
-                        "realsense: a RealSense camera (pyrealsense2, the [hw] extra)")
-    p.add_argument("--scenario", help="scenario TOML (family or fixed) for --driver sim (and P_ext for others)")
-    p.add_argument("--replay", metavar="LOG", help="recorded session (directory or session.mcap) for --driver replay")
-    p.add_argument("--log", metavar="DIR", help="write the session log (MCAP) to DIR/session.mcap")
-    p.add_argument("--params", metavar="P.toml", help="PlannerParams overrides ([planner] table)")
-    p.add_argument("--p-ext", metavar="x,y,z,rx,ry,rz", help="external gripper pose command in B0 (m, rotvec rad)")
-    pext = p.add_mutually_exclusive_group()
-    pext.add_argument("--pext-socket", nargs="?", const="", default=None, metavar="PATH",
-                      help="accept P_ext poses as JSON lines on a Unix socket only this user can use (default "
-                           "path: a fresh private directory, printed at start)")
-    pext.add_argument("--pext-port", type=ca.port, metavar="PORT",
-                      help="accept P_ext poses on 127.0.0.1:PORT instead (0: any free port); clients must send the "
-                           "token printed at start (a file readable by this user only) as their first line")
-    p.add_argument("--duration", type=ca.positive_float, help="session length, s > 0 (default: the scenario's "
-                                                             "horizon; realsense 60 s)")
-    rt = p.add_mutually_exclusive_group()
-    rt.add_argument("--realtime", dest="realtime", action="store_true", default=None,
-                    help="step the simulation in real time (compute costs simulated time)")
-    rt.add_argument("--fast", dest="realtime", action="store_false",
-                    help="simulate as fast as possible, computation takes no simulated time (default for sim)")
-    p.add_argument("--perception", choices=("camshift", "ground_truth"), default=None,
-                   help="target perception: host CamShift (default; the only one for realsense) or the "
-                        "simulator's ground-truth segmentation")
-    p.add_argument("--width", type=ca.positive_int, help="depth image width (default: the scenario's; realsense 320)")
-    p.add_argument("--height", type=ca.positive_int, help="depth image height (default: the scenario's; realsense 240)")
-    p.add_argument("--seed", type=ca.seed, default=0, help="scene sample of a family file and sensor noise seed")
-    p.add_argument("--stop-after-grasp", type=ca.nonneg_float, default=None, metavar="S",
-                   help="end the session S seconds after the gripper closes (default 3 for sim)")
-    p.add_argument("--color-every", type=ca.nonneg_int, default=None, metavar="N",
-                   help="log the colour image every N cycles (0 never; default 1 with CamShift, else 0)")
-    add_live_arguments(p)
-
-
-def add_live_arguments(p: argparse.ArgumentParser) -> None:
-    """``--live``, ``--live-host``, ``--live-port`` (``ariojax robot`` and ``ariojax run``)."""
-    p.add_argument("--live", action="store_true",
-                   help="serve the session's channels on Foxglove's WebSocket protocol while it runs "
-                        "(open ws://HOST:PORT in Foxglove; docs/robot.md)")
-    p.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
-                   help="address the --live server binds (default 127.0.0.1: this machine only)")
-    p.add_argument("--live-port", type=ca.port, default=8765, metavar="PORT", help="--live port (default 8765; 0: any "
-                                                                                  "free port)")
-
+# ----------------------------------------------------------------------------- sessions
 
 def start_live(args, json_schemas=None):
     """The --live server the options ask for (None without --live), its address printed."""
     if not getattr(args, "live", False):
         return None
     from ariojax.viz import LiveServer
-    from hw.log import SCHEMAS
+    from ariojax.hw.log import SCHEMAS
     server = LiveServer(SCHEMAS if json_schemas is None else json_schemas, host=args.live_host, port=args.live_port)
     print(f"Foxglove live: {server.url} (in Foxglove: Open connection -> Foxglove WebSocket; layout "
           "docs/foxglove_layout.json)", flush=True)
@@ -130,7 +80,7 @@ def start_live(args, json_schemas=None):
 
 def _pext_server(args, robot):
     """The P_ext socket the options ask for (None: none), its address printed."""
-    from hw.pext_server import PextServer
+    from ariojax.hw.pext_server import PextServer
     if args.pext_socket is not None:
         server = PextServer(robot, path=args.pext_socket or None)
         print(f"P_ext socket: {server.path} (this user only; JSON lines: {{\"p_ext\": [x, y, z, rx, ry, rz]}})",
@@ -144,15 +94,15 @@ def _pext_server(args, robot):
     return None
 
 
-def run_robot_command(args: argparse.Namespace) -> int:
-    """``ariojax robot``: set up, run the loop, print the summary and latency statistics; exit code."""
+def run_session(args: argparse.Namespace):
+    """``ariojax robot`` with ``--driver sim`` or ``realsense``: set up, run the loop -> its LoopResult."""
     from ariojax.robot import load_camera_params, load_robot_params
-    from hw.loop import LoopConfig, run_loop
-    from hw.pext_server import parse_p_ext
-    from hw.watchdog import WatchdogConfig
+    from ariojax.hw.loop import LoopConfig, run_loop
+    from ariojax.hw.pext_server import parse_p_ext
+    from ariojax.hw.watchdog import WatchdogConfig
     robot = load_robot_params()
     if args.driver == "replay":
-        return _replay_command(args)
+        raise ValueError("--driver replay: a recorded session is run by replay_session")
     if args.log is not None and Path(args.log).exists() and not Path(args.log).is_dir():
         raise ValueError(f"--log {args.log}: exists and is not a directory")
     scenario = load_robot_scenario(args.scenario, robot, args.seed) if args.scenario else None
@@ -173,7 +123,7 @@ def run_robot_command(args: argparse.Namespace) -> int:
         live = start_live(args)
         if args.driver == "sim":
             from ariojax.sim.scene import build_world
-            from hw.mujoco_driver import MujocoDriver
+            from ariojax.hw.mujoco_driver import MujocoDriver
             width = args.width or scenario.width or 320
             height = args.height or scenario.height or 240
             camera = load_camera_params(width=width, height=height)
@@ -184,7 +134,7 @@ def run_robot_command(args: argparse.Namespace) -> int:
             duration = args.duration if args.duration is not None else scenario.horizon_s
             stop_after = 3.0 if args.stop_after_grasp is None else args.stop_after_grasp
         else:
-            from hw.realsense import open_pipeline, realsense_driver
+            from ariojax.hw.realsense import open_pipeline, realsense_driver
             perception = _perception(perception_name, None)
             cam, camera = open_pipeline(args.width or 320, args.height or 240)
             driver = realsense_driver(cam, robot)
@@ -204,22 +154,23 @@ def run_robot_command(args: argparse.Namespace) -> int:
             server.close()
         if live is not None:
             live.close()
-    print(summary(result))
-    return EXIT_CODES.get(result.status, ca.EXIT_ERROR)
+    return result
 
 
 def _perception(name: str, rgba):
     from ariojax.perception import make_color_model, red_range
-    from hw.perceive import camshift_perception, ground_truth_perception
+    from ariojax.hw.perceive import camshift_perception, ground_truth_perception
     if name == "ground_truth":
         return ground_truth_perception()
     model = color_model_for_rgba(rgba) if rgba is not None else make_color_model(hsv_range=red_range())
     return camshift_perception(model)
 
 
-def _replay_command(args) -> int:
-    from hw.log import log_path
-    from hw.replay import compare_commands, replay
+def replay_session(args: argparse.Namespace):
+    """``ariojax robot --driver replay``: rerun the loop on a recorded session -> (LoopResult, the
+    comparison of its commands with the recorded ones: ``ariojax.hw.replay.compare_commands``)."""
+    from ariojax.hw.log import log_path
+    from ariojax.hw.replay import compare_commands, replay
     if not args.replay:
         raise ValueError("--replay: --driver replay needs a recorded session (directory or session.mcap)")
     if not log_path(args.replay).is_file():
@@ -231,17 +182,12 @@ def _replay_command(args) -> int:
     finally:
         if live is not None:
             live.close()
-    same = compare_commands(session, records)
-    print(summary(result))
-    print(f"replay: {same['equal']} of {same['compared']} recorded commands reproduced bit for bit"
-          + ("" if same["first_mismatch"] is None else f"; first mismatch at cycle {same['first_mismatch']}"))
-    return EXIT_CODES.get(result.status, ca.EXIT_ERROR) if same["equal"] == same["compared"] \
-        else ca.EXIT_REPLAY_MISMATCH
+    return result, compare_commands(session, records)
 
 
 def summary(result) -> str:
     """The end-of-session summary of a LoopResult: status, reason, cycles, grasp, compile time, latency table."""
-    from hw.loop import format_latency
+    from ariojax.hw.loop import format_latency
     lines = [f"status: {result.status} ({result.reason})",
              f"cycles: {result.cycles} ticks, {result.planned} planned, {result.skipped} skipped; "
              f"plan_step compiled in {result.compile_s:.2f} s",

@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from hw.driver import Frame
+from ariojax.hw.driver import Frame
 
 
 TIME_EPS = 1e-6  # s: clock comparisons tolerate float round-off of accumulated simulation time

@@ -37,7 +37,7 @@ def test_importing_ariojax_prints_nothing():
         log = logging.getLogger("ariojax")
         log.addHandler(logging.StreamHandler(buf))
         log.setLevel(logging.DEBUG)
-        import ariojax.scenario, ariojax.sim.rollout, ariojax.sweep, ariojax.viz, hw.loop
+        import ariojax.scenario, ariojax.sim.rollout, ariojax.sweep, ariojax.viz, ariojax.hw.loop
         assert importlib.util.find_spec("warp") is not None or "Failed to import warp" in buf.getvalue(), buf.getvalue()
     """)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

@@ -70,3 +70,27 @@ def test_every_numeric_option_is_checked_before_anything_is_made(tmp_path, monke
         assert f"argument {option}" in err and "expected" in err, (argv, err)
         assert not out.exists(), argv
     assert cli.build_parser().parse_args(["robot", "--duration", "2.5", "--pext-port", "0"]).duration == 2.5
+
+
+def test_version_is_the_installed_package_version(capsys):
+    """``ariojax --version`` prints the package's version (importlib.metadata) and exits 0, before any
+    subcommand is needed."""
+    from importlib import metadata
+
+    import pytest
+
+    from ariojax import cli
+    with pytest.raises(SystemExit) as e:
+        cli.build_parser().parse_args(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"ariojax {metadata.version('ariojax')}"
+    assert cli.version() == metadata.version("ariojax")
+
+
+def test_python_dash_m_runs_the_command():
+    """``python -m ariojax.cli`` is the ``ariojax`` command (the benchmark scripts call it that way)."""
+    from importlib import metadata
+    out = subprocess.run([sys.executable, "-m", "ariojax.cli", "--version"], capture_output=True, text=True,
+                         env=dict(os.environ, JAX_PLATFORMS="cpu"), timeout=300, cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == f"ariojax {metadata.version('ariojax')}"

@@ -166,14 +166,15 @@ def publish_episode(channels, traj, world, scene, robot, camera, params, header:
 
 def write_episode_log(out: Path, traj, world, scene, robot, camera, params, header: dict, live=None,
                       speed: float | None = None) -> Path:
-    """``out/episode.mcap`` of an episode (:func:`publish_episode`), through the crash-safe session writer
-    of ``hw.log``; with ``live`` (an ``ariojax.viz.LiveServer`` of EPISODE_SCHEMAS) its clients get the same
-    messages, played back at ``speed`` x real time."""
+    """``out/episode.mcap`` of an episode (:func:`publish_episode`), through the crash-safe MCAP writer
+    (``ariojax.mcaplog``, as the robot's session logs); with ``live`` (an ``ariojax.viz.LiveServer`` of
+    EPISODE_SCHEMAS) its clients get the same messages, played back at ``speed`` x real time."""
+    # the Foxglove SDK and mcap are imported when a log is written, not with the simulator
     from ariojax import viz
-    from hw.log import SessionWriter
+    from ariojax.mcaplog import McapWriter
 
     channels = viz.SessionChannels(EPISODE_SCHEMAS) if live is None else live.channels
-    writer = SessionWriter(out, fsync=False, channels=channels, filename=EPISODE_FILE)
+    writer = McapWriter(out, EPISODE_FILE, fsync=False, channels=channels)
     try:
         publish_episode(channels, traj, world, scene, robot, camera, params, header, speed=speed)
     except BaseException:

@@ -23,13 +23,13 @@ def camera():
 
 @pytest.fixture(scope="session")
 def static_scenario(robot):
-    from hw.session import load_robot_scenario
+    from ariojax.hw.session import load_robot_scenario
     return load_robot_scenario(REPO / "scenarios" / "static_target_family.toml", robot, seed=0)
 
 
 @pytest.fixture(scope="session")
 def moving_scenario(robot):
-    from hw.session import load_robot_scenario
+    from ariojax.hw.session import load_robot_scenario
     return load_robot_scenario(REPO / "scenarios" / "moving_target.toml", robot, seed=0)
 
 

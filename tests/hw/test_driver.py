@@ -1,4 +1,4 @@
-"""hw.driver: the Deadman timer thread and the dry-run actuators' command timeout (wall clock, no JAX)."""
+"""ariojax.hw.driver: the Deadman timer thread and the dry-run actuators' command timeout (wall clock, no JAX)."""
 
 import threading
 import time
@@ -6,7 +6,7 @@ import time
 import numpy as np
 import pytest
 
-from hw.driver import CameraRobotDriver, Deadman, KinematicRobot, check_timeout
+from ariojax.hw.driver import CameraRobotDriver, Deadman, KinematicRobot, check_timeout
 
 
 def _robot():

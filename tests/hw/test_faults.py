@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from ariojax.params import PlannerParams
-from hw import log as hwlog
-from hw.driver import CameraRobotDriver, KinematicRobot
-from hw.faults import FailingLog, Faults, FaultyDriver, SyntheticCamera
-from hw.loop import LoopConfig, run_loop
-from hw.mujoco_driver import MujocoDriver
-from hw.perceive import ground_truth_perception, logged_perception, not_found
-from hw.watchdog import WatchdogConfig
+from ariojax.hw import log as hwlog
+from ariojax.hw.driver import CameraRobotDriver, KinematicRobot
+from ariojax.hw.faults import FailingLog, Faults, FaultyDriver, SyntheticCamera
+from ariojax.hw.loop import LoopConfig, run_loop
+from ariojax.hw.mujoco_driver import MujocoDriver
+from ariojax.hw.perceive import ground_truth_perception, logged_perception, not_found
+from ariojax.hw.watchdog import WatchdogConfig
 
 ACTUATOR_CALLS = ("send_joint_rates", "send_wheels", "send_gripper", "stop")
 
@@ -166,7 +166,7 @@ def test_log_survives_a_crash_mid_session(static_world, static_scenario, robot, 
 
 def _log_failure_run(monkeypatch, capsys, static_world, static_scenario, robot, camera, tmp_path, fails,
                      sticky=True, fail_close=False, duration=2.0):
-    """A session whose log disk fails where ``fails(index, topic, payload)`` says (hw.faults.FailingLog)."""
+    """A session whose log disk fails where ``fails(index, topic, payload)`` says (ariojax.hw.faults.FailingLog)."""
     logs = []
 
     def writer(directory, fsync=True):

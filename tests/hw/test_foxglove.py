@@ -1,5 +1,5 @@
 """The Foxglove view of a robot session: the same channels in the MCAP log and live on Foxglove's
-WebSocket protocol (``ariojax.viz``, ``hw.log``; ``ariojax robot --live``).
+WebSocket protocol (``ariojax.viz``, ``ariojax.hw.log``; ``ariojax robot --live``).
 
 One simulated session (the static target, ground-truth perception, colour every cycle) runs with a
 live server on loopback and a log: a WebSocket client subscribed before the first tick receives every
@@ -16,10 +16,10 @@ from mcap.reader import make_reader
 from ariojax import viz
 from ariojax.kinematics import forward_kinematics
 from ariojax.params import PlannerParams
-from hw import log as hwlog
-from hw.loop import LoopConfig, run_loop
-from hw.mujoco_driver import MujocoDriver
-from hw.perceive import ground_truth_perception
+from ariojax.hw import log as hwlog
+from ariojax.hw.loop import LoopConfig, run_loop
+from ariojax.hw.mujoco_driver import MujocoDriver
+from ariojax.hw.perceive import ground_truth_perception
 
 
 @pytest.fixture(scope="module")

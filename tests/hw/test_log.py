@@ -1,4 +1,4 @@
-"""hw.log: MCAP session files (written through the Foxglove SDK) round-trip bit-exactly, survive a
+"""ariojax.hw.log: MCAP session files (written through the Foxglove SDK) round-trip bit-exactly, survive a
 crashed writer (a child killed with SIGKILL mid-session, a disk that fails mid-commit), and read with
 the stock reader, every message decoded by its schema."""
 
@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 
 from ariojax import viz
 from ariojax.params import PlannerParams
-from hw import log as hwlog
+from ariojax.hw import log as hwlog
 
 # the persistent compilation cache of the test session (tests/conftest.py): a child loop loads plan_step from it
 JAX_CACHE = Path(os.environ.get("ARIOJAX_TEST_CACHE", Path(__file__).parents[2] / ".pytest_cache" / "jax"))
@@ -72,7 +72,7 @@ def _write_cycles_then_die(path, n, die):
     """A child process writes n flushed cycles, then dies without closing (os._exit) if die."""
     code = textwrap.dedent(f"""
         import os, numpy as np
-        from hw import log as hwlog
+        from ariojax.hw import log as hwlog
         w = hwlog.SessionWriter({str(path)!r})
         w.write(hwlog.TOPIC_SESSION, 0.0, {{"driver": "test"}})
         for k in range({n}):
@@ -157,10 +157,10 @@ def test_a_session_killed_with_sigkill_reads_with_the_stock_readers(tmp_path):
         import numpy as np
         from ariojax.params import PlannerParams
         from ariojax.robot import load_camera_params, load_robot_params
-        from hw.driver import CameraRobotDriver, KinematicRobot
-        from hw.faults import SyntheticCamera
-        from hw.loop import LoopConfig, run_loop
-        from hw.perceive import logged_perception, not_found
+        from ariojax.hw.driver import CameraRobotDriver, KinematicRobot
+        from ariojax.hw.faults import SyntheticCamera
+        from ariojax.hw.loop import LoopConfig, run_loop
+        from ariojax.hw.perceive import logged_perception, not_found
 
         class Clock:
             t = 0.0

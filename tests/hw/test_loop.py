@@ -1,4 +1,4 @@
-"""hw.loop against MujocoDriver: it grasps (static and moving target), keeps the planner and execution periods (10 Hz / 8.3 Hz by default),
+"""ariojax.hw.loop against MujocoDriver: it grasps (static and moving target), keeps the planner and execution periods (10 Hz / 8.3 Hz by default),
 compiles plan_step once before the robot moves, and takes P_ext from the loopback socket."""
 
 import json
@@ -12,15 +12,15 @@ import pytest
 from ariojax.params import PlannerParams
 from ariojax.planner.types import Mode
 from ariojax.sim.scene import build_world, make_body, make_scene
-from hw import log as hwlog
-from hw.faults import Faults, FaultyDriver
-from hw.loop import LoopConfig, compiled_variants, run_loop
-from hw.mujoco_driver import MujocoDriver
-from hw.perceive import ground_truth_perception
-from hw import pext_server as ps
-from hw.pext_server import PextServer, send_lines
-from hw.replay import load_session
-from hw.session import load_robot_scenario
+from ariojax.hw import log as hwlog
+from ariojax.hw.faults import Faults, FaultyDriver
+from ariojax.hw.loop import LoopConfig, compiled_variants, run_loop
+from ariojax.hw.mujoco_driver import MujocoDriver
+from ariojax.hw.perceive import ground_truth_perception
+from ariojax.hw import pext_server as ps
+from ariojax.hw.pext_server import PextServer, send_lines
+from ariojax.hw.replay import load_session
+from ariojax.hw.session import load_robot_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -55,8 +55,8 @@ def test_grasps_the_static_target_with_camshift(tmp_path, static_world, static_s
     """CamShift on the rendered colour image (what the robot runs) reports phi in the same convention as
     the simulator's ground truth (the major axis), so the wrist rolls the jaws across the upright
     target and it is grasped too."""
-    from hw.perceive import camshift_perception
-    from hw.session import color_model_for_rgba
+    from ariojax.hw.perceive import camshift_perception
+    from ariojax.hw.session import color_model_for_rgba
     perception = camshift_perception(color_model_for_rgba(np.asarray(static_scenario.scene.target.rgba)))
     res, drv, session, _ = _grasp_session(static_world, static_scenario, robot, camera, tmp_path,
                                           perception=perception)
@@ -181,8 +181,8 @@ def test_realsense_camera_in_the_loop(tmp_path, robot):
     import test_realsense as trs  # tests/hw is on sys.path (pytest rootdir-relative import)
     if trs.SKIP:
         pytest.skip(trs.SKIP)
-    from hw.realsense import RealSenseCamera, realsense_driver
-    from hw.perceive import camshift_perception
+    from ariojax.hw.realsense import RealSenseCamera, realsense_driver
+    from ariojax.hw.perceive import camshift_perception
     from ariojax.perception import make_color_model, red_range
     w, h = camera_size = (80, 60)  # the other loop tests' size: plan_step is already compiled for it
     sw = trs.SoftwareCamera(size=camera_size)

@@ -1,4 +1,4 @@
-"""hw.mujoco_driver: camera vs MuJoCo's own mj_ray, differential drive, servos, paths, grasp, clocks."""
+"""ariojax.hw.mujoco_driver: camera vs MuJoCo's own mj_ray, differential drive, servos, paths, grasp, clocks."""
 
 import math
 
@@ -9,8 +9,8 @@ import pytest
 from ariojax.robot import load_camera_params, load_robot_params
 from ariojax.sim.paths import PathKind, make_path
 from ariojax.sim.scene import SceneSpec, build_world, make_body, make_scene, make_sensor
-from hw.driver import check_frame
-from hw.mujoco_driver import MujocoDriver
+from ariojax.hw.driver import check_frame
+from ariojax.hw.mujoco_driver import MujocoDriver
 
 W, H = 40, 30
 

@@ -1,4 +1,4 @@
-"""hw.pext_server: owner-only Unix socket (TCP with a token as the option), validated poses, every bad
+"""ariojax.hw.pext_server: owner-only Unix socket (TCP with a token as the option), validated poses, every bad
 input answered, logged and survived; connection cap and rate limit."""
 
 import json
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from ariojax.robot import load_robot_params
-from hw import pext_server as ps
+from ariojax.hw import pext_server as ps
 
 GOOD = b'{"p_ext": [0.5, 0.1, 0.6, 0, 0, 0.2]}\n'
 

@@ -1,11 +1,11 @@
-"""hw.realsense against the SDK's software device: aligned colour, metres, intrinsics, timestamps."""
+"""ariojax.hw.realsense against the SDK's software device: aligned colour, metres, intrinsics, timestamps."""
 
 import time
 
 import numpy as np
 import pytest
 
-from hw.driver import check_frame
+from ariojax.hw.driver import check_frame
 
 try:
     import pyrealsense2 as rs
@@ -17,7 +17,7 @@ except Exception as e:  # ImportError, or the wheel's shared libraries (libusb-1
 pytestmark = pytest.mark.skipif(SKIP is not None, reason=SKIP or "")
 
 if SKIP is None:
-    from hw.realsense import RealSenseCamera, camera_params, depth_metres
+    from ariojax.hw.realsense import RealSenseCamera, camera_params, depth_metres
 
 W, H = 40, 30
 FX, FY, PPX, PPY = 50.0, 52.0, 19.5, 14.5

@@ -3,12 +3,12 @@
 import numpy as np
 
 from ariojax.params import PlannerParams, replace
-from hw.faults import Faults, FaultyDriver
-from hw.loop import LoopConfig, run_loop
-from hw.mujoco_driver import MujocoDriver
-from hw.perceive import camshift_perception, ground_truth_perception
-from hw.replay import compare_commands, load_session, replay
-from hw.session import color_model_for_rgba
+from ariojax.hw.faults import Faults, FaultyDriver
+from ariojax.hw.loop import LoopConfig, run_loop
+from ariojax.hw.mujoco_driver import MujocoDriver
+from ariojax.hw.perceive import camshift_perception, ground_truth_perception
+from ariojax.hw.replay import compare_commands, load_session, replay
+from ariojax.hw.session import color_model_for_rgba
 
 
 def _record(tmp_path, world, scenario, robot, camera, perception, faults=None, **cfg):

@@ -7,7 +7,7 @@ import pytest
 
 from ariojax.cli import build_parser
 from ariojax.params import PlannerParams
-from hw.session import color_model_for_rgba, load_robot_scenario
+from ariojax.hw.session import color_model_for_rgba, load_robot_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 STATIC = str(REPO / "scenarios" / "static_target_family.toml")
@@ -75,7 +75,7 @@ def test_cli_input_errors_name_the_option(argv, message):
 
 
 def test_a_scenario_files_p_ext_passes_the_reach_check(robot, tmp_path):
-    """The scenario's [p_ext] goes through the socket's own check (hw.pext_server.validate_pose)."""
+    """The scenario's [p_ext] goes through the socket's own check (ariojax.hw.pext_server.validate_pose)."""
     lost = load_robot_scenario("target_lost", robot)
     assert lost.p_ext is not None and np.allclose(lost.p_ext, [0.39, 0.0, 0.82, 0.0, 0.3, 0.0])
     text = (REPO / "scenarios" / "target_lost.toml").read_text()
@@ -93,7 +93,7 @@ def _main(argv, monkeypatch):
 
 
 def _fake_loop_result(status, reason):
-    from hw.loop import LoopResult
+    from ariojax.hw.loop import LoopResult
     return LoopResult(status=status, reason=reason, cycles=1, planned=1, skipped=0, timings=np.zeros((1, 5)),
                       compile_s=0.1, log_path=None, grasped=None, last_mode=0)
 
@@ -102,9 +102,9 @@ def _fake_loop_result(status, reason):
                                                   ("interrupted", "interrupt: SIGINT (Ctrl-C)", 130)])
 def test_exit_codes_done_fault_interrupted(status, reason, code, monkeypatch, capsys, tmp_path):
     """0 done, 3 robot fault (not 2: that is bad input), 130 interrupted; the driver is closed by the loop."""
-    import hw.loop
+    import ariojax.hw.loop
     closed = []
-    monkeypatch.setattr(hw.loop, "run_loop", lambda driver, *a, **k: (closed.append(driver.close()),
+    monkeypatch.setattr(ariojax.hw.loop, "run_loop", lambda driver, *a, **k: (closed.append(driver.close()),
                                                                        _fake_loop_result(status, reason))[1])
     rc = _main(["robot", "--driver", "sim", "--scenario", STATIC, "--perception", "ground_truth", "--width", "80",
                 "--height", "60"], monkeypatch)
@@ -144,11 +144,11 @@ def test_realsense_without_its_sdk_is_one_line(monkeypatch, capsys):
 
 def test_disk_full_and_interrupt_exit_codes(monkeypatch, capsys):
     import errno
-    import hw.session
+    import ariojax.hw.session
     for exc, code, text in ((OSError(errno.ENOSPC, "No space left on device"), 1, "No space left"),
                             (KeyboardInterrupt(), 130, "interrupted"), (OSError(errno.EADDRINUSE, "in use"), 2, "in use")):
         def boom(args, exc=exc):
             raise exc
-        monkeypatch.setattr(hw.session, "run_robot_command", boom)
+        monkeypatch.setattr(ariojax.hw.session, "run_session", boom)
         assert _main(["robot"], monkeypatch) == code
         assert text in capsys.readouterr().err

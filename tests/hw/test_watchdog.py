@@ -1,12 +1,12 @@
-"""hw.watchdog: each rule fires exactly at its hand-derived bound."""
+"""ariojax.hw.watchdog: each rule fires exactly at its hand-derived bound."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-from hw import watchdog as wd
-from hw.driver import Frame
+from ariojax.hw import watchdog as wd
+from ariojax.hw.driver import Frame
 
 DT = 0.25
 CFG = wd.WatchdogConfig()
@@ -105,7 +105,7 @@ def test_check_finite_names_fields():
     ("WatchdogConfig", {"command_deadline_periods": -1.0}, "command_deadline_periods"),
 ])
 def test_bad_loop_and_watchdog_bounds_are_refused(cls, kw, field):
-    from hw.loop import LoopConfig
+    from ariojax.hw.loop import LoopConfig
     with pytest.raises(ValueError, match=rf"{cls}\.{field}: expected"):
         {"LoopConfig": LoopConfig, "WatchdogConfig": wd.WatchdogConfig}[cls](**kw)
 

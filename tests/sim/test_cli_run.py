@@ -1,4 +1,4 @@
-"""``ariojax run`` end to end (ariojax/cli.py, ariojax/sim/episode.py), the plot and the video writer.
+"""``ariojax run`` end to end (ariojax/cli/run.py, ariojax/sim/episode.py), the plot and the video writer.
 
 The scenario below builds exactly the session fixture's program (capsule target + two box slots,
 40x30, 2.5 s), so with the test suite's persistent compilation cache it does not compile again.
@@ -12,7 +12,7 @@ from PIL import Image
 
 from ariojax.cli import main
 from ariojax.params import PlannerParams
-from hw.log import read_log
+from ariojax.hw.log import read_log
 from ariojax.sim.rollout import Trajectory
 from ariojax.sim.scene import build_world, compile_scene, make_body, make_scene
 from ariojax.sim.video import compose, depth_to_rgb, episode_video, external_frames

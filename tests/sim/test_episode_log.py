@@ -116,7 +116,7 @@ def test_run_live_serves_the_episode(tmp_path, capsys):
     assert rc["rc"] == 0
     out = capsys.readouterr().out
     assert re.search(r"Foxglove live: ws://127\.0\.0\.1:\d+", out)
-    from hw.log import read_log
+    from ariojax.hw.log import read_log
     log = read_log(tmp_path / "out" / EPISODE_FILE)
     assert log.complete and len(log.topic(viz.TOPIC_DEPTH)) == len(log.topic(TOPIC_TICK)) > 0
     assert viz.decode_image(log.topic(viz.TOPIC_DEPTH)[0].payload).shape == (30, 40)

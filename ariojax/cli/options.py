@@ -1,4 +1,4 @@
-"""Numeric option types and exit codes of the ``ariojax`` command.
+"""Shared pieces of the ``ariojax`` subcommands: numeric option types, exit codes, common options.
 
 Every numeric option is parsed by one of these ``argparse`` types, so a bad value (``--horizon nan``,
 ``--duration 0``, ``--pext-port 99999``) is refused at parse time, with the option named, before any
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
 EXIT_OK = 0
 EXIT_ERROR = 1
@@ -80,3 +81,28 @@ def seed(text: str) -> int:
 def port(text: str) -> int:
     """A TCP port 0-65535 (0: any free port)."""
     return _int(text, 0, 65535)
+
+
+def resolution(text: str, example: str = "160x120") -> tuple[int, int]:
+    """``WxH`` (e.g. ``160x120``) -> (width, height); a ValueError naming ``--resolution`` otherwise."""
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"--resolution: expected WxH like {example}, got {text!r}") from None
+    return w, h
+
+
+def add_params_argument(p: argparse.ArgumentParser) -> None:
+    """``--params P.toml``: PlannerParams overrides."""
+    p.add_argument("--params", type=Path, default=None, help="PlannerParams overrides (TOML)")
+
+
+def add_live_arguments(p: argparse.ArgumentParser) -> None:
+    """``--live``, ``--live-host``, ``--live-port`` (``ariojax robot`` and ``ariojax run``)."""
+    p.add_argument("--live", action="store_true",
+                   help="serve the session's channels on Foxglove's WebSocket protocol while it runs "
+                        "(open ws://HOST:PORT in Foxglove; docs/robot.md)")
+    p.add_argument("--live-host", default="127.0.0.1", metavar="HOST",
+                   help="address the --live server binds (default 127.0.0.1: this machine only)")
+    p.add_argument("--live-port", type=port, default=8765, metavar="PORT", help="--live port (default 8765; 0: any "
+                                                                               "free port)")
