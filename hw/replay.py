@@ -177,14 +177,9 @@ def loop_config(header: dict):
     return LoopConfig(**c)
 
 
-def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | None = None, live=None):
-    """Replay a recorded session through the loop -> (LoopResult, ReplayDriver, Session, replayed cycle records).
-
-    perception 'logged' feeds the recorded targets; 'camshift' re-runs the recorded CamShift
-    tracker on the recorded colour images (the session must have logged colour every cycle).
-    ``live``: an ``ariojax.viz.LiveServer`` that serves the replayed session (``ariojax.hw.loop.run_loop``).
-    """
-    from ariojax.hw.loop import run_loop
+def prepare_replay(path: str | Path, perception: str = "logged"):
+    """A recorded session, ready to rerun -> (ReplayDriver, Session, PlannerParams, RobotParams,
+    CameraParams, the perception stage, LoopConfig): everything from the recording (see :func:`replay`)."""
     from ariojax.hw.perceive import camshift_perception, color_model_from_info, logged_perception
     session = load_session(path)
     params, robot, camera = session_params(session.header)
@@ -199,8 +194,20 @@ def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | N
         stage = camshift_perception(*color_model_from_info(info))
     else:
         raise ValueError(f"perception: expected 'logged' or 'camshift', got {perception!r}")
+    return driver, session, params, robot, camera, stage, loop_config(session.header)
+
+
+def replay(path: str | Path, perception: str = "logged", log_dir: str | Path | None = None, live=None):
+    """Replay a recorded session through the loop -> (LoopResult, ReplayDriver, Session, replayed cycle records).
+
+    perception 'logged' feeds the recorded targets; 'camshift' re-runs the recorded CamShift
+    tracker on the recorded colour images (the session must have logged colour every cycle).
+    ``live``: an ``ariojax.viz.LiveServer`` that serves the replayed session (``ariojax.hw.loop.run_loop``).
+    """
+    from ariojax.hw.loop import run_loop
+    driver, session, params, robot, camera, stage, cfg = prepare_replay(path, perception)
     records: list[dict] = []
-    result = run_loop(driver, params, robot, camera, stage, loop_config(session.header), log_dir=log_dir,
+    result = run_loop(driver, params, robot, camera, stage, cfg, log_dir=log_dir,
                       p_ext_fn=driver.recorded_p_ext, scenario=session.header.get("scenario"),
                       driver_name="replay", session_extra={"replay_of": str(hwlog.log_path(path))},
                       on_cycle=lambda k, rec: records.append(rec), live=live)

@@ -1,8 +1,8 @@
 """``ariojax robot``: scenario loading, driver and perception set-up, the loop, the summary.
 
-``ariojax.cli.robot`` registers the subcommand's options and calls :func:`run_session` (or, for
-``--driver replay``, :func:`replay_session`), then prints :func:`summary` and turns the status into
-the exit code. Scenario files of both kinds work: a *family* (``[family]`` table,
+``ariojax.cli.robot`` registers the subcommand's options (``--driver`` from :data:`DRIVERS`, the
+driver constructors by name) and calls :func:`run_session`, then prints :func:`summary` and turns the
+status into the exit code. Scenario files of both kinds work: a *family* (``[family]`` table,
 ``ariojax.scenario``; one scene is sampled with ``--seed``) and a *fixed* scenario
 (``[episode]``/``[target]`` tables, ``ariojax.sim.scenario``).
 """
@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import tomllib
 from pathlib import Path
+from typing import Any, Callable
 
 import cv2
 import numpy as np
@@ -94,95 +95,160 @@ def _pext_server(args, robot):
     return None
 
 
-def run_session(args: argparse.Namespace):
-    """``ariojax robot`` with ``--driver sim`` or ``realsense``: set up, run the loop -> its LoopResult."""
-    from ariojax.robot import load_camera_params, load_robot_params
-    from ariojax.hw.loop import LoopConfig, run_loop
+@dataclasses.dataclass
+class DriverSetup:
+    """What a driver constructor (:data:`DRIVERS`) hands the loop: the driver (the loop closes it), the
+    parameters and camera it runs with, the perception stage, the loop's config, further ``run_loop``
+    arguments (P_ext, the scenario's name, the session header's extras) and, for a replay, what the
+    result is compared with (``compare(records) -> dict``, ``ariojax.hw.replay.compare_commands``)."""
+
+    driver: Any
+    params: PlannerParams
+    robot: Any
+    camera: Any
+    perception: Any
+    config: Any
+    loop_kwargs: dict
+    compare: Callable[[list[dict]], dict] | None = None
+
+
+def _p_ext(args, robot, scenario):
+    """The fixed P_ext of the options: --p-ext, else the scenario's, else None (the socket's poses go first)."""
     from ariojax.hw.pext_server import parse_p_ext
+    return parse_p_ext(args.p_ext, robot) if args.p_ext else (scenario.p_ext if scenario else None)
+
+
+def _loop_config(args, duration: float, stop_after: float | None, perception_name: str):
+    from ariojax.hw.loop import LoopConfig
     from ariojax.hw.watchdog import WatchdogConfig
-    robot = load_robot_params()
-    if args.driver == "replay":
-        raise ValueError("--driver replay: a recorded session is run by replay_session")
-    if args.log is not None and Path(args.log).exists() and not Path(args.log).is_dir():
-        raise ValueError(f"--log {args.log}: exists and is not a directory")
-    scenario = load_robot_scenario(args.scenario, robot, args.seed) if args.scenario else None
-    if args.driver == "sim" and scenario is None:
-        raise ValueError("--scenario: --driver sim needs a scenario file")
-    params = load_params(args.params, base=scenario.params if scenario and scenario.params else None)
-    p_ext = parse_p_ext(args.p_ext, robot) if args.p_ext else (scenario.p_ext if scenario else None)
-    perception_name = args.perception or "camshift"
     color_every = args.color_every if args.color_every is not None else (1 if perception_name == "camshift" else 0)
-    if args.driver == "realsense":
-        if perception_name != "camshift":
-            raise ValueError("--perception: a real camera has no ground truth; use camshift")
-        if args.realtime is False:
-            raise ValueError("--fast: a real camera runs in real time")
-    server = driver = live = None
-    try:
-        server = _pext_server(args, robot)
-        live = start_live(args)
-        if args.driver == "sim":
-            from ariojax.sim.scene import build_world
-            from ariojax.hw.mujoco_driver import MujocoDriver
-            width = args.width or scenario.width or 320
-            height = args.height or scenario.height or 240
-            camera = load_camera_params(width=width, height=height)
-            rgba = np.asarray(scenario.scene.target.rgba)
-            perception = _perception(perception_name, rgba)
-            driver = MujocoDriver(build_world(scenario.spec), scenario.scene, camera,
-                                  realtime=bool(args.realtime), seed=args.seed)
-            duration = args.duration if args.duration is not None else scenario.horizon_s
-            stop_after = 3.0 if args.stop_after_grasp is None else args.stop_after_grasp
-        else:
-            from ariojax.hw.realsense import open_pipeline, realsense_driver
-            perception = _perception(perception_name, None)
-            cam, camera = open_pipeline(args.width or 320, args.height or 240)
-            driver = realsense_driver(cam, robot)
-            print("realsense: dry run (no ARIO arm/base interface here): commands are integrated open-loop")
-            duration = args.duration if args.duration is not None else 60.0
-            stop_after = args.stop_after_grasp
-        cfg = LoopConfig(duration=duration, stop_after_grasp_s=stop_after, color_every=color_every,
-                         watchdog=WatchdogConfig())
-        owned, driver = driver, None      # run_loop closes it, whatever happens
-        result = run_loop(owned, params, robot, camera, perception, cfg, log_dir=args.log, p_ext=p_ext,
-                          pext_server=server, scenario=args.scenario, driver_name=args.driver,
-                          session_extra={"seed": args.seed, "realtime": bool(args.realtime)}, live=live)
-    finally:
-        if driver is not None:            # set up but never handed to the loop
-            driver.close()
-        if server is not None:
-            server.close()
-        if live is not None:
-            live.close()
-    return result
+    return LoopConfig(duration=duration, stop_after_grasp_s=stop_after, color_every=color_every,
+                      watchdog=WatchdogConfig())
 
 
-def _perception(name: str, rgba):
-    from ariojax.perception import make_color_model, red_range
-    from ariojax.hw.perceive import camshift_perception, ground_truth_perception
-    if name == "ground_truth":
-        return ground_truth_perception()
-    model = color_model_for_rgba(rgba) if rgba is not None else make_color_model(hsv_range=red_range())
-    return camshift_perception(model)
+def _scenario_and_params(args, robot, need_scenario: str | None = None):
+    scenario = load_robot_scenario(args.scenario, robot, args.seed) if args.scenario else None
+    if need_scenario and scenario is None:
+        raise ValueError(f"--scenario: {need_scenario} needs a scenario file")
+    params = load_params(args.params, base=scenario.params if scenario and scenario.params else None)
+    return scenario, params
 
 
-def replay_session(args: argparse.Namespace):
-    """``ariojax robot --driver replay``: rerun the loop on a recorded session -> (LoopResult, the
-    comparison of its commands with the recorded ones: ``ariojax.hw.replay.compare_commands``)."""
+def sim_driver(args: argparse.Namespace, robot, start_servers: Callable[[], Any]) -> DriverSetup:
+    """``--driver sim``: the MuJoCo C simulation of the scenario (``ariojax.hw.mujoco_driver``)."""
+    from ariojax.hw.mujoco_driver import MujocoDriver
+    from ariojax.robot import load_camera_params
+    from ariojax.sim.scene import build_world
+    scenario, params = _scenario_and_params(args, robot, need_scenario="--driver sim")
+    p_ext = _p_ext(args, robot, scenario)
+    perception_name = args.perception or "camshift"
+    server = start_servers()
+    width = args.width or scenario.width or 320
+    height = args.height or scenario.height or 240
+    camera = load_camera_params(width=width, height=height)
+    perception = _perception(perception_name, np.asarray(scenario.scene.target.rgba))
+    driver = MujocoDriver(build_world(scenario.spec), scenario.scene, camera, realtime=bool(args.realtime),
+                          seed=args.seed)
+    duration = args.duration if args.duration is not None else scenario.horizon_s
+    stop_after = 3.0 if args.stop_after_grasp is None else args.stop_after_grasp
+    return DriverSetup(driver, params, robot, camera, perception,
+                       _loop_config(args, duration, stop_after, perception_name),
+                       {"p_ext": p_ext, "pext_server": server, "scenario": args.scenario,
+                        "session_extra": {"seed": args.seed, "realtime": bool(args.realtime)}})
+
+
+def realsense_driver(args: argparse.Namespace, robot, start_servers: Callable[[], Any]) -> DriverSetup:
+    """``--driver realsense``: a RealSense camera (``ariojax.hw.realsense``) with dry-run actuators."""
+    from ariojax.hw.realsense import open_pipeline, realsense_driver as make_driver
+    scenario, params = _scenario_and_params(args, robot)
+    p_ext = _p_ext(args, robot, scenario)
+    perception_name = args.perception or "camshift"
+    if perception_name != "camshift":
+        raise ValueError("--perception: a real camera has no ground truth; use camshift")
+    if args.realtime is False:
+        raise ValueError("--fast: a real camera runs in real time")
+    server = start_servers()
+    perception = _perception(perception_name, None)
+    cam, camera = open_pipeline(args.width or 320, args.height or 240)
+    driver = make_driver(cam, robot)
+    print("realsense: dry run (no ARIO arm/base interface here): commands are integrated open-loop")
+    duration = args.duration if args.duration is not None else 60.0
+    return DriverSetup(driver, params, robot, camera, perception,
+                       _loop_config(args, duration, args.stop_after_grasp, perception_name),
+                       {"p_ext": p_ext, "pext_server": server, "scenario": args.scenario,
+                        "session_extra": {"seed": args.seed, "realtime": bool(args.realtime)}})
+
+
+def replay_driver(args: argparse.Namespace, robot, start_servers: Callable[[], Any]) -> DriverSetup:
+    """``--driver replay``: a recorded session played back (``ariojax.hw.replay``); parameters, robot,
+    camera, P_ext and the loop's config are the recording's, the commands are compared with it."""
     from ariojax.hw.log import log_path
-    from ariojax.hw.replay import compare_commands, replay
+    from ariojax.hw.replay import compare_commands, prepare_replay
     if not args.replay:
         raise ValueError("--replay: --driver replay needs a recorded session (directory or session.mcap)")
     if not log_path(args.replay).is_file():
         raise ValueError(f"--replay {args.replay}: no session log there (expected a directory with session.mcap, "
                          "or the file)")
-    live = start_live(args)
+    start_servers(p_ext=False)
+    driver, session, params, robot, camera, stage, cfg = prepare_replay(args.replay, args.perception or "logged")
+    return DriverSetup(driver, params, robot, camera, stage, cfg,
+                       {"p_ext_fn": driver.recorded_p_ext, "scenario": session.header.get("scenario"),
+                        "session_extra": {"replay_of": str(log_path(args.replay))}},
+                       compare=lambda records: compare_commands(session, records))
+
+
+# --driver NAME -> its constructor: (options, RobotParams, start_servers) -> DriverSetup. A constructor checks
+# its options, calls start_servers() (the P_ext socket -> it or None, and the --live server) before it
+# builds the driver, and hands the driver over in the DriverSetup.
+DRIVERS: dict[str, Callable[..., DriverSetup]] = {"sim": sim_driver, "replay": replay_driver,
+                                                  "realsense": realsense_driver}
+
+
+def run_session(args: argparse.Namespace):
+    """``ariojax robot``: set up the ``--driver`` (:data:`DRIVERS`), run the loop -> (LoopResult, for a
+    replay the comparison of its commands with the recorded ones, else None)."""
+    from ariojax.hw.loop import run_loop
+    from ariojax.robot import load_robot_params
+    robot = load_robot_params()
+    make = DRIVERS.get(args.driver)
+    if make is None:
+        raise ValueError(f"--driver: expected one of {', '.join(DRIVERS)}, got {args.driver!r}")
+    if args.log is not None and Path(args.log).exists() and not Path(args.log).is_dir():
+        raise ValueError(f"--log {args.log}: exists and is not a directory")
+    server = setup = live = None
+
+    def start_servers(p_ext: bool = True):
+        nonlocal server, live
+        server = _pext_server(args, robot) if p_ext else None
+        live = start_live(args)
+        return server
+
+    records: list[dict] = []
     try:
-        result, driver, session, records = replay(args.replay, args.perception or "logged", args.log, live=live)
+        setup = make(args, robot, start_servers)
+        owned, setup.driver = setup.driver, None      # run_loop closes it, whatever happens
+        kwargs = dict(setup.loop_kwargs)
+        if setup.compare is not None:
+            kwargs["on_cycle"] = lambda k, rec: records.append(rec)
+        result = run_loop(owned, setup.params, setup.robot, setup.camera, setup.perception, setup.config,
+                          log_dir=args.log, driver_name=args.driver, live=live, **kwargs)
     finally:
+        if setup is not None and setup.driver is not None:   # set up but never handed to the loop
+            setup.driver.close()
+        if server is not None:
+            server.close()
         if live is not None:
             live.close()
-    return result, compare_commands(session, records)
+    return result, (setup.compare(records) if setup.compare is not None else None)
+
+
+def _perception(name: str, rgba):
+    from ariojax.hw.perceive import camshift_perception, ground_truth_perception
+    from ariojax.perception import make_color_model, red_range
+    if name == "ground_truth":
+        return ground_truth_perception()
+    model = color_model_for_rgba(rgba) if rgba is not None else make_color_model(hsv_range=red_range())
+    return camshift_perception(model)
 
 
 def summary(result) -> str:

@@ -13,7 +13,10 @@ EXIT_CODES = {"done": opt.EXIT_OK, "fault": opt.EXIT_FAULT, "interrupted": opt.E
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``ariojax robot``."""
-    p.add_argument("--driver", choices=("sim", "replay", "realsense"), default="sim",
+    # the driver registry lives with the robot side (OpenCV, JAX); imported when the parser is built, which
+    # ariojax.cli.main() does after configuring JAX, so that importing ariojax.cli stays light
+    from ariojax.hw.session import DRIVERS
+    p.add_argument("--driver", choices=tuple(DRIVERS), default="sim",
                    help="sim: MuJoCo C simulation of scenarios/ario.xml; replay: a recorded session; "
                         "realsense: a RealSense camera (pyrealsense2, the [hw] extra)")
     p.add_argument("--scenario", help="scenario TOML (family or fixed) for --driver sim (and P_ext for others)")
@@ -55,14 +58,11 @@ def command(args: argparse.Namespace) -> int:
     # the robot side (JAX, MuJoCo, OpenCV, the drivers) is imported when the command runs, not at start-up
     from ariojax.hw import session
 
-    if args.driver == "replay":
-        result, same = session.replay_session(args)
-        print(session.summary(result))
-        print(f"replay: {same['equal']} of {same['compared']} recorded commands reproduced bit for bit"
-              + ("" if same["first_mismatch"] is None else f"; first mismatch at cycle {same['first_mismatch']}"))
-        if same["equal"] != same["compared"]:
-            return opt.EXIT_REPLAY_MISMATCH
-        return EXIT_CODES.get(result.status, opt.EXIT_ERROR)
-    result = session.run_session(args)
+    result, same = session.run_session(args)
     print(session.summary(result))
-    return EXIT_CODES.get(result.status, opt.EXIT_ERROR)
+    if same is None:
+        return EXIT_CODES.get(result.status, opt.EXIT_ERROR)
+    print(f"replay: {same['equal']} of {same['compared']} recorded commands reproduced bit for bit"
+          + ("" if same["first_mismatch"] is None else f"; first mismatch at cycle {same['first_mismatch']}"))
+    return EXIT_CODES.get(result.status, opt.EXIT_ERROR) if same["equal"] == same["compared"] \
+        else opt.EXIT_REPLAY_MISMATCH

@@ -152,3 +152,15 @@ def test_disk_full_and_interrupt_exit_codes(monkeypatch, capsys):
         monkeypatch.setattr(ariojax.hw.session, "run_session", boom)
         assert _main(["robot"], monkeypatch) == code
         assert text in capsys.readouterr().err
+
+
+def test_driver_choices_are_the_registry(capsys):
+    """``--driver`` offers the names of ariojax.hw.session.DRIVERS, and every one is a constructor."""
+    from ariojax.hw.session import DRIVERS
+    robot_parser = build_parser()._subparsers._group_actions[0].choices["robot"]
+    driver = next(a for a in robot_parser._actions if a.dest == "driver")
+    assert tuple(driver.choices) == tuple(DRIVERS) == ("sim", "replay", "realsense")
+    assert all(callable(make) for make in DRIVERS.values())
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["robot", "--driver", "nosuch"])
+    assert "invalid choice" in capsys.readouterr().err
