@@ -5,7 +5,8 @@ pitch, wrist roll]; body i sits at ``body_pos[i]``/``body_quat[i]`` in body i-1 
 turns by q_i about ``joint_axis[i]`` at its origin. The grip site E and the camera (OpenCV optical
 frame: x right, y down, z forward) are fixed in the last body. Everything is expressed in B0.
 Single-configuration functions; ``jax.vmap`` them over batches of q and/or RobotParams.
-Every division and norm is guarded: no NaN in values or gradients (incl. rotations of angle 0, pi).
+Every division and norm is guarded: no NaN in values or gradients (incl. rotations of angle 0, pi);
+the rotation helpers (``quat_to_mat``, ``so3_exp``, ``so3_log``) are those of :mod:`ariojax.jmath`.
 """
 
 from __future__ import annotations
@@ -14,11 +15,8 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from ariojax.jmath import quat_to_mat, so3_exp, so3_log
 from ariojax.params import RobotParams, pytree_dataclass
-
-_SMALL_ANGLE2 = 1e-6   # theta^2 below which so3_exp uses its Taylor series
-_SMALL_SIN2 = 1e-8     # sin^2(theta) below which so3_log (theta < pi/2 branch) uses its series
-_NEAR_PI_COS = -0.7    # cos(theta) below which so3_log takes the axis from the symmetric part
 
 
 @pytree_dataclass
@@ -34,68 +32,6 @@ class Kinematics:
     p_cam: Any
     r_cam: Any
     p_joints: Any = None
-
-
-def hat(w) -> jnp.ndarray:
-    """Skew matrix [w]_x (3, 3) of w (3,), so that hat(w) @ v = w x v."""
-    w = jnp.asarray(w)
-    z = jnp.zeros_like(w[0])
-    return jnp.stack([jnp.stack([z, -w[2], w[1]]),
-                      jnp.stack([w[2], z, -w[0]]),
-                      jnp.stack([-w[1], w[0], z])])
-
-
-def so3_exp(w) -> jnp.ndarray:
-    """Rotation matrix (3, 3) of the rotation vector w (3,) (Rodrigues; series near 0)."""
-    w = jnp.asarray(w)
-    th2 = jnp.sum(w * w)
-    small = th2 < _SMALL_ANGLE2
-    th = jnp.sqrt(jnp.where(small, 1.0, th2))
-    a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)            # sin(th)/th
-    half = 0.5 * th
-    b = jnp.where(small, 0.5 - th2 / 24.0, 0.5 * (jnp.sin(half) / half) ** 2)  # (1-cos th)/th^2
-    k = hat(w)
-    return jnp.eye(3, dtype=w.dtype) + a * k + b * (k @ k)
-
-
-def so3_log(r) -> jnp.ndarray:
-    """Rotation vector (3,) of the rotation matrix r (3, 3), angle in [0, pi] (stable at 0 and pi)."""
-    r = jnp.asarray(r)
-    v = 0.5 * jnp.stack([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])  # sin(th) a
-    c = jnp.clip(0.5 * (jnp.trace(r) - 1.0), -1.0, 1.0)                               # cos(th)
-    s2 = jnp.sum(v * v)
-    pos = s2 > 0
-    s = jnp.where(pos, jnp.sqrt(jnp.where(pos, s2, 1.0)), 0.0)
-    th = jnp.arctan2(s, c)
-    # regular branch: w = th / sin(th) * v (series 1 + s^2/6 for small angles)
-    small = s2 < _SMALL_SIN2
-    w_reg = jnp.where(small, 1.0 + s2 / 6.0, th / jnp.where(small, 1.0, s)) * v
-    # near pi: (R + R^T)/2 - cos(th) I = (1 - cos th) a a^T; take its largest column
-    b = 0.5 * (r + r.T) - c * jnp.eye(3, dtype=r.dtype)
-    d = jnp.diagonal(b)
-    k = jnp.argmax(d)
-    col = b[:, k]
-    den = (1.0 - c) * d[k]
-    a = col / jnp.sqrt(jnp.where(den > 0, den, 1.0))
-    na2 = jnp.sum(a * a)
-    a = a / jnp.sqrt(jnp.where(na2 > 0, na2, 1.0))
-    a = jnp.where(jnp.dot(a, v) < 0, -a, a)
-    w_pi = th * a
-    return jnp.where(c < _NEAR_PI_COS, w_pi, w_reg)
-
-
-def quat_to_mat(quat) -> jnp.ndarray:
-    """Rotation matrix (3, 3) of a wxyz quaternion (4,) (normalised; zero gives the identity)."""
-    quat = jnp.asarray(quat)
-    n2 = jnp.sum(quat * quat)
-    ok = n2 > 0
-    q = jnp.where(ok, quat / jnp.sqrt(jnp.where(ok, n2, 1.0)),
-                  jnp.array([1.0, 0.0, 0.0, 0.0], quat.dtype))
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])])
 
 
 def joint_frames(q, robot: RobotParams):

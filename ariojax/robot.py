@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from ariojax.npmath import quat_mul, quat_to_mat
 from ariojax.params import CameraParams, RobotParams
 
 CHAIN_JOINTS = ("base_yaw", "shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch",
@@ -77,19 +78,6 @@ def _id(model, obj: mujoco.mjtObj, name: str, source: str) -> int:
     return int(i)
 
 
-def _quat_mul(a, b) -> np.ndarray:
-    """Hamilton product of wxyz quaternions."""
-    res = np.zeros(4)
-    mujoco.mju_mulQuat(res, np.asarray(a, float), np.asarray(b, float))
-    return res
-
-
-def _quat_mat(q) -> np.ndarray:
-    res = np.zeros(9)
-    mujoco.mju_quat2Mat(res, np.asarray(q, float))
-    return res.reshape(3, 3)
-
-
 def _fold(model, body: int, ancestor: int, source: str) -> tuple[np.ndarray, np.ndarray]:
     """Pose (pos, wxyz quat) of ``body`` in ``ancestor`` through joint-free intermediate bodies."""
     pos, quat = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
@@ -102,8 +90,8 @@ def _fold(model, body: int, ancestor: int, source: str) -> tuple[np.ndarray, np.
             raise ValueError(f"{source}: intermediate body {model.body(b).name!r} has joints; "
                              "the chain allows only fixed offsets between its joints")
         # child pose in parent: p = body_pos + R(body_quat) p_child, q = body_quat * q_child
-        pos = model.body_pos[b] + _quat_mat(model.body_quat[b]) @ pos
-        quat = _quat_mul(model.body_quat[b], quat)
+        pos = model.body_pos[b] + quat_to_mat(model.body_quat[b]) @ pos
+        quat = quat_mul(model.body_quat[b], quat)
         b = int(model.body_parentid[b])
     return pos, quat
 
@@ -172,12 +160,12 @@ def robot_params_from_model(model: mujoco.MjModel, source: str = "<model>",
     if model.cam_mode[cam] != mujoco.mjtCamLight.mjCAMLIGHT_FIXED:
         raise ValueError(f"{source}: camera {WRIST_CAM!r} must be fixed to its body (mode 'fixed')")
     sp, sq = _fold(model, int(model.site_bodyid[site]), last, source)
-    grip_pos = sp + _quat_mat(sq) @ model.site_pos[site]
-    grip_quat = _quat_mul(sq, model.site_quat[site])
+    grip_pos = sp + quat_to_mat(sq) @ model.site_pos[site]
+    grip_quat = quat_mul(sq, model.site_quat[site])
     cp, cq = _fold(model, int(model.cam_bodyid[cam]), last, source)
-    cam_pos = cp + _quat_mat(cq) @ model.cam_pos[cam]
-    cam_quat = _quat_mul(_quat_mul(cq, model.cam_quat[cam]), _Q_MJ_TO_OPTICAL)
-    e_cam = _quat_mat(cam_quat).T @ (grip_pos - cam_pos)
+    cam_pos = cp + quat_to_mat(cq) @ model.cam_pos[cam]
+    cam_quat = quat_mul(quat_mul(cq, model.cam_quat[cam]), _Q_MJ_TO_OPTICAL)
+    e_cam = quat_to_mat(cam_quat).T @ (grip_pos - cam_pos)
 
     q_min = np.where(model.jnt_limited[joints], model.jnt_range[joints, 0], -UNLIMITED)
     q_max = np.where(model.jnt_limited[joints], model.jnt_range[joints, 1], UNLIMITED)
@@ -190,7 +178,7 @@ def robot_params_from_model(model: mujoco.MjModel, source: str = "<model>",
     p, r = np.zeros(3), np.eye(3)
     for i in range(3):
         p = p + r @ body_pos[i]
-        r = r @ _quat_mat(body_quat[i])
+        r = r @ quat_to_mat(body_quat[i])
     arm_mount = p
 
     scalars = {n: _numeric(model, n, source) for n in SCALARS}

@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ariojax.jmath import rpy_to_quat
 from ariojax.params import RobotParams, read_toml
 from ariojax.sim.paths import Path, PathKind
 from ariojax.sim.scene import SHAPES, Body, Scene, SceneSpec, Sensor, park_position
@@ -452,14 +453,6 @@ def _size3(shape: str, size: jnp.ndarray) -> jnp.ndarray:
     return jnp.concatenate([size, jnp.zeros(3 - size.shape[0], jnp.float32)])
 
 
-def rpy_quat(rpy) -> jnp.ndarray:
-    """Roll-pitch-yaw (extrinsic x, y, z; R = Rz Ry Rx) -> wxyz quaternion."""
-    r, p, y = rpy[0] / 2, rpy[1] / 2, rpy[2] / 2
-    cr, sr, cp, sp, cy, sy = jnp.cos(r), jnp.sin(r), jnp.cos(p), jnp.sin(p), jnp.cos(y), jnp.sin(y)
-    return jnp.stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-
-
 def _motion_path(key, path: str, m: MotionSpec, p0, rpy, n_wp: int) -> Path:
     f = dict(m.fields)
 
@@ -478,7 +471,7 @@ def _motion_path(key, path: str, m: MotionSpec, p0, rpy, n_wp: int) -> Path:
     return Path(kind=draw(key, f"{path}.kind", m.kind).astype(jnp.int32), t0=get("t0"), speed=get("speed"),
                 p0=p0, p1=p0 + get("delta"), centre=p0 + get("centre_offset"), axis=get("axis"),
                 arc_angle=get("arc_angle"), amp=get("amp"), freq=get("freq"), phase=get("phase"),
-                waypoints=pts, n_waypoints=jnp.int32(len(wps)), yaw_rate=get("yaw_rate"), quat0=rpy_quat(rpy))
+                waypoints=pts, n_waypoints=jnp.int32(len(wps)), yaw_rate=get("yaw_rate"), quat0=rpy_to_quat(rpy))
 
 
 def _body(key, path: str, b: BodySpec, n_wp: int, offset=None) -> Body:

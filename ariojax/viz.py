@@ -253,7 +253,7 @@ def _link_fn(batched: bool):
     import jax
     import jax.numpy as jnp
 
-    from ariojax.kinematics import quat_to_mat, so3_exp
+    from ariojax.jmath import quat_to_mat, so3_exp
 
     def frames(q, robot):
         """Each body's pose in B0 after its joint, then E and the camera: positions (8, 3), rotations (8, 3, 3)."""

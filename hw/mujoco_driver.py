@@ -46,12 +46,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from ariojax.jmath import quat_to_mat
 from ariojax.params import CameraParams
 from ariojax.sim import actuation, grasp
 from ariojax.sim.geometry import support_halfwidth
 from ariojax.sim.paths import path_position, path_quat
 from ariojax.sim.render import BACKGROUND_RGB, geom_colors
-from ariojax.sim.rollout import GraspState, quat_to_mat
+from ariojax.sim.rollout import GraspState
 from ariojax.sim.scene import CAMERA_GEOMGROUP, Scene, World, aabb_half, park_position, rbound, scene_bodies
 from ariojax.sim.sensor import sense_depth
 from ariojax.hw.driver import Frame, JointState, Odometry, check_timeout, color_shape

@@ -1,4 +1,4 @@
-"""ariojax.kinematics against MuJoCo (mj_kinematics, mj_jacSite, mju_* rotation routines)."""
+"""ariojax.kinematics against MuJoCo (mj_kinematics, mj_jacSite); its rotation helpers: tests/test_jmath.py."""
 
 import jax
 import jax.numpy as jnp
@@ -134,93 +134,6 @@ def test_vmap_over_robot_params(model):
     np.testing.assert_allclose(both[0], single(q, r1), atol=1e-6)
     np.testing.assert_allclose(both[1], single(q, r2), atol=1e-6)
     assert not np.allclose(both[0], both[1], atol=1e-3)
-
-
-# ----------------------------------------------------------------------------- rotations
-
-def mj_exp(w):
-    """MuJoCo oracle: rotation vector -> matrix via axis-angle quaternion."""
-    th = np.linalg.norm(w)
-    quat, mat = np.zeros(4), np.zeros(9)
-    axis = w / th if th > 0 else np.array([1.0, 0.0, 0.0])
-    mujoco.mju_axisAngle2Quat(quat, axis, th)
-    mujoco.mju_quat2Mat(mat, quat)
-    return mat.reshape(3, 3)
-
-
-def special_vectors(rng):
-    """Rotation vectors at and near angle 0 and pi, plus random ones."""
-    axes = rng.normal(size=(12, 3))
-    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    axes = np.concatenate([np.eye(3), axes])
-    angles = [0.0, 1e-9, 1e-6, 1e-4, 1e-3, 0.5, 2.0, np.pi - 1e-3, np.pi - 1e-5, np.pi - 1e-7]
-    vecs = [a * ax for a in angles for ax in axes]
-    vecs += list(rng.uniform(-1.8, 1.8, size=(50, 3)))
-    return np.array(vecs)
-
-
-def test_so3_exp_matches_mujoco():
-    vecs = special_vectors(np.random.default_rng(1))
-    with jax.enable_x64(True):
-        got = np.asarray(jax.vmap(kin.so3_exp)(jnp.asarray(vecs)))
-    for w, r in zip(vecs, got):
-        np.testing.assert_allclose(r, mj_exp(w), atol=1e-12)
-    got32 = np.asarray(jax.vmap(kin.so3_exp)(jnp.asarray(vecs, jnp.float32)))
-    for w, r in zip(vecs, got32):
-        np.testing.assert_allclose(r, mj_exp(w), atol=2e-6)
-
-
-def test_so3_log_round_trip_near_zero_and_pi():
-    vecs = special_vectors(np.random.default_rng(2))
-    mats = np.array([mj_exp(w) for w in vecs])
-    with jax.enable_x64(True):
-        back = np.asarray(jax.vmap(kin.so3_log)(jnp.asarray(mats)))
-    assert np.all(np.isfinite(back))
-    # angle < pi: the vector itself comes back; at ~pi the axis sign is ambiguous only at exactly pi
-    np.testing.assert_allclose(back, vecs, atol=1e-6)
-    for r, w in zip(mats, back):
-        np.testing.assert_allclose(mj_exp(w), r, atol=1e-9)
-    back32 = np.asarray(jax.vmap(kin.so3_log)(jnp.asarray(mats, jnp.float32)))
-    for r, w in zip(mats, back32):
-        assert np.all(np.isfinite(w))
-        np.testing.assert_allclose(mj_exp(w.astype(float)), r, atol=5e-6)
-
-
-def test_so3_log_exactly_pi():
-    mats = np.array([np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]),
-                     np.diag([-1.0, -1.0, 1.0]), mj_exp(np.pi * np.array([1.0, 1.0, 0.0]) / np.sqrt(2))])
-    ws = np.asarray(jax.vmap(kin.so3_log)(jnp.asarray(mats, jnp.float32)))
-    for r, w in zip(mats, ws):
-        assert np.isclose(np.linalg.norm(w), np.pi, atol=1e-6)
-        np.testing.assert_allclose(mj_exp(w.astype(float)), r, atol=1e-6)
-
-
-def test_so3_gradients_finite_and_correct_at_zero():
-    jexp = jax.jit(jax.jacfwd(kin.so3_exp))(jnp.zeros(3))  # (3, 3, 3): d R / d w_i = hat(e_i)
-    hats = np.array([[[0, 0, 0], [0, 0, -1], [0, 1, 0]], [[0, 0, 1], [0, 0, 0], [-1, 0, 0]],
-                     [[0, -1, 0], [1, 0, 0], [0, 0, 0]]], float)
-    for i in range(3):
-        np.testing.assert_allclose(jexp[:, :, i], hats[i], atol=1e-7)
-    assert np.all(np.isfinite(jax.jit(jax.grad(lambda w: jnp.sum(kin.so3_exp(w))))(jnp.zeros(3))))
-    mats = jnp.asarray(np.array([np.eye(3), np.diag([1.0, -1.0, -1.0]),
-                                 mj_exp(np.array([0.0, 0.0, np.pi - 1e-4]))]), jnp.float32)
-    jlog = jax.jit(jax.vmap(jax.jacfwd(kin.so3_log)))(mats)
-    glog = jax.jit(jax.vmap(jax.grad(lambda m: jnp.sum(kin.so3_log(m) ** 2))))(mats)
-    assert np.all(np.isfinite(np.asarray(jlog))) and np.all(np.isfinite(np.asarray(glog)))
-    # d log(exp(w)) / dw = I at w = 0
-    j = jax.jit(jax.jacfwd(lambda w: kin.so3_log(kin.so3_exp(w))))(jnp.zeros(3))
-    np.testing.assert_allclose(j, np.eye(3), atol=1e-6)
-
-
-def test_quat_to_mat_matches_mujoco():
-    rng = np.random.default_rng(3)
-    quats = rng.normal(size=(20, 4))
-    got = np.asarray(jax.vmap(kin.quat_to_mat)(jnp.asarray(quats * 3.0, jnp.float32)))
-    for qt, r in zip(quats, got):
-        ref = np.zeros(9)
-        mujoco.mju_quat2Mat(ref, qt / np.linalg.norm(qt))
-        np.testing.assert_allclose(r, ref.reshape(3, 3), atol=1e-6)
-    np.testing.assert_allclose(kin.quat_to_mat(jnp.zeros(4)), np.eye(3))
 
 
 # ----------------------------------------------------------------------------- manipulability

@@ -14,6 +14,7 @@ import pytest
 from ariojax import camera as cam
 from ariojax import kinematics as kin
 from ariojax import robot as rb
+from ariojax.jmath import quat_to_mat
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO_XML = REPO / "scenarios" / "ario.xml"
@@ -68,7 +69,7 @@ def test_robot_params_hand_derived_values(model, robot):
     np.testing.assert_allclose(robot.grip_pos, [0.10, 0, 0], atol=1e-7)
     np.testing.assert_allclose(robot.e_cam, [0, 0, 0.10], atol=1e-7)
     # optical frame in the wrist-roll link: z (forward) = link +x, y (down) = link -z, x = link -y
-    np.testing.assert_allclose(kin.quat_to_mat(robot.cam_quat),
+    np.testing.assert_allclose(quat_to_mat(robot.cam_quat),
                                [[0, 0, 1], [-1, 0, 0], [0, -1, 0]], atol=1e-6)
     for i, j in enumerate(rb.CHAIN_JOINTS):
         a = model.actuator(f"v_{j}")

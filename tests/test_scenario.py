@@ -4,7 +4,6 @@ import glob
 import math
 
 import jax
-import mujoco
 import numpy as np
 import pytest
 
@@ -129,15 +128,6 @@ def test_clutter_count_and_keep_out(robot):
     assert np.all(d[active] > 0.08 + 0.019)
     assert np.all(pos[~active][:, 2] < -10)  # inactive slots are parked
     assert size.shape == (64, 12, 3)
-
-
-def test_rpy_quat_matches_mujoco():
-    rng = np.random.default_rng(0)
-    for rpy in rng.uniform(-3, 3, (20, 3)):
-        ref = np.zeros(4)
-        mujoco.mju_euler2Quat(ref, rpy, "XYZ")
-        q = np.asarray(sc.rpy_quat(jax.numpy.asarray(rpy, jax.numpy.float32)))
-        assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-5
 
 
 def test_merged_layout_holds_every_family(robot):

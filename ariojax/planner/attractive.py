@@ -21,7 +21,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from ariojax.camera import backproject
-from ariojax.kinematics import so3_exp, so3_log
+from ariojax.jmath import clip_norm, so3_exp, so3_log
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import AttractiveState, TargetObs
 
@@ -31,20 +31,6 @@ TV_BLEND = 0.7          # low-pass weight of a new rotational T_v in the kept es
 TV_ALPHA = 0.5          # alpha-beta filter of the kept target position: position gain
 TV_BETA = 0.2           # and velocity gain
 TV_HOLD_S = 2.0         # the kept T_v is dropped (zero) this long after its last update, s
-
-
-def _safe_norm(x, axis=-1, eps=1e-12):
-    """(norm, norm with zeros replaced by 1): NaN-free values and gradients."""
-    sq = jnp.sum(x * x, axis=axis)
-    ok = sq > eps * eps
-    n = jnp.sqrt(jnp.where(ok, sq, 1.0))
-    return jnp.where(ok, n, 0.0), n
-
-
-def _clip_norm(x, limit):
-    """x scaled to norm ``limit`` where longer (direction kept); NaN-free."""
-    n, n_safe = _safe_norm(x)
-    return x * jnp.where(n > limit, limit / n_safe, 1.0)
 
 
 def _target_found(target: TargetObs):
@@ -121,7 +107,7 @@ def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: Attracti
     t_v = target_velocity(s_att, e_r, t, state, params)
     s_attf = jnp.where(found, s_att + params.alpha * t_v, 0.0)
     v = s_attf / jnp.where(params.dt_plan > 0, params.dt_plan, 1.0)
-    v_attf = jnp.concatenate([_clip_norm(v[:3], params.v_max), _clip_norm(v[3:], params.omega_max)])
+    v_attf = jnp.concatenate([clip_norm(v[:3], params.v_max), clip_norm(v[3:], params.omega_max)])
     shift = jnp.zeros(3, jnp.float32) if base_shift is None else jnp.asarray(base_shift, jnp.float32)
     x_f, t_v_kept, t_m, f_on = kept_velocity(target, e_r[:3] + s_att[:3], t_v, t, state, shift, params, camera)
     new_state = AttractiveState(s_att=s_att, e_r=e_r, t=t, valid=found, t_v=t_v_kept, t_v_t=t_m, x_f=x_f,
@@ -166,5 +152,5 @@ def kept_velocity(target: TargetObs, z, t_v, t, state: AttractiveState, shift, p
     x_f = jnp.where(measured, x_upd, x_prev)
     v_t = jnp.where(measured, v_upd, jnp.where(stale, 0.0, v_prev[:3]))
     v_r = jnp.where(measured, rot, jnp.where(stale, 0.0, v_prev[3:]))
-    t_v_out = jnp.concatenate([_clip_norm(v_t, params.v_max), _clip_norm(v_r, params.omega_max)])
+    t_v_out = jnp.concatenate([clip_norm(v_t, params.v_max), clip_norm(v_r, params.omega_max)])
     return x_f, t_v_out, jnp.where(measured, t, t_last), measured | ~stale

@@ -78,7 +78,8 @@ import jax
 import jax.numpy as jnp
 
 from ariojax.camera import backproject, point_cloud, valid_depth_mask
-from ariojax.kinematics import Kinematics, forward_kinematics, so3_exp, so3_log
+from ariojax.jmath import clip_norm, so3_exp, so3_log, sumsq
+from ariojax.kinematics import Kinematics, forward_kinematics
 from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_dataclass
 from ariojax.planner.attractive import bearing, grasp_roll
 from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerState, TargetObs
@@ -125,23 +126,10 @@ class Decision:
     esc_goal: jnp.ndarray
 
 
-def _sumsq(v) -> jnp.ndarray:
-    """Sum of squares of a short vector (..., n) -> (...), written as n products (no reduction op:
-    XLA on CPU fuses it with its neighbours)."""
-    return sum(v[..., i] * v[..., i] for i in range(v.shape[-1]))
-
-
-def clip_norm(v, max_norm) -> jnp.ndarray:
-    """v scaled down to norm max_norm when longer (direction kept); (n,) -> (n,), finite at v = 0."""
-    n2 = _sumsq(v)
-    n = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
-    return v * jnp.where(n2 > 0, jnp.minimum(1.0, max_norm / n), 1.0)
-
-
 def clip_twist(v6, params: PlannerParams) -> jnp.ndarray:
     """Translation clipped to v_max, rotation to omega_max (both norms at once); (6,) -> (6,)."""
     parts = v6.reshape(2, 3)
-    n2 = _sumsq(parts)
+    n2 = sumsq(parts)
     limit = jnp.stack([jnp.asarray(params.v_max, v6.dtype), jnp.asarray(params.omega_max, v6.dtype)])
     n = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
     scale = jnp.where(n2 > 0, jnp.minimum(1.0, limit / n), 1.0)
@@ -168,7 +156,7 @@ def p_ext_velocity(p_ext, e_r, params: PlannerParams) -> jnp.ndarray:
 def hold_back(v_att, v_repf, params: PlannerParams) -> jnp.ndarray:
     """V_att (6,) without rep_hold times its part toward the obstacle (against V_repf (3,)), in proportion
     to the repulsion's strength (fully at |V_repf| >= V_m / 2); the rest of V_att is kept."""
-    n2 = _sumsq(v_repf)
+    n2 = sumsq(v_repf)
     n = jnp.sqrt(jnp.where(n2 > 0, n2, 1.0))
     unit = jnp.where(n2 > 0, v_repf / n, 0.0)
     toward = jnp.minimum(jnp.dot(v_att[:3], unit), 0.0)
@@ -217,7 +205,7 @@ def servo(disp, v_prev, params: PlannerParams, v_ff=None) -> jnp.ndarray:
 def target_distance2(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarray:
     """|D(T, E)|^2: squared distance from the target point (uv, d back-projected) to E, camera frame; () m^2."""
     t_cam = backproject(target.uv[0], target.uv[1], target.d, camera)
-    return _sumsq(t_cam - e_cam)
+    return sumsq(t_cam - e_cam)
 
 
 def target_distance(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarray:
@@ -238,7 +226,7 @@ def grasp_point(depth, target: TargetObs, e_cam, p_grip, r_wrist, camera: Camera
     centre = backproject(target.uv[0], target.uv[1], target.d, camera)
     nearest = jnp.where(jnp.any(ok), best, centre)
     width = jnp.maximum(target.wh[1], 0.0) * target.d / camera.fx
-    ray2 = _sumsq(centre)
+    ray2 = sumsq(centre)
     ray = centre / jnp.sqrt(jnp.where(ray2 > 0, ray2, 1.0))
     x = jnp.where(aim > 0, centre + aim * width * ray, nearest)
     return p_grip + r_wrist @ (x - e_cam)
@@ -251,7 +239,7 @@ def base_motion(p_expected, q, robot: RobotParams, params: PlannerParams) -> tup
     mount = jnp.stack([c * robot.arm_mount[0] - s * robot.arm_mount[1],
                        s * robot.arm_mount[0] + c * robot.arm_mount[1]])
     d = p_expected[:2] - mount
-    r2 = _sumsq(d)
+    r2 = sumsq(d)
     r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
     unit = jnp.where(r2 > 0, d / r, 0.0)
     excess = jnp.maximum(jnp.where(r2 > 0, r, 0.0) - params.workspace_radius, 0.0)
@@ -301,22 +289,22 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     blocked = jnp.asarray(esc.blocked, bool)
     clear = d_min * d_min >= params.ga_clear ** 2 * dist2          # the way to the target is clear
     clear = jnp.where(corridor, ~blocked, clear)                   # lm_test = 1: the corridor is clear
-    slow = _sumsq(t_v_in[:3]) <= params.ga_max_speed ** 2                 # a target moving faster is followed
+    slow = sumsq(t_v_in[:3]) <= params.ga_max_speed ** 2                 # a target moving faster is followed
     near = (dist2 < params.d_g ** 2) & clear & slow
     # an escape is held for escape_hold_s (the paper); with lm_test = 1 at most that long, and only while it
     # is still needed: ROTATE until the wrist has turned onto the gap, the others while the corridor is blocked
-    rot_err2 = _sumsq(so3_log(so3_exp(state.hold_r) @ kin.r_grip.T))
+    rot_err2 = sumsq(so3_log(so3_exp(state.hold_r) @ kin.r_grip.T))
     # (and, with clear_hold_s, until the corridor has stayed clear that long: an obstacle that moved out of
     # it may still be beside it)
     # an UP / LEFT / RIGHT escape (lm_test = 1) moves to a goal point, Table I's displacement from where it
     # began, and ends there even if the corridor is still blocked (the next escape starts from there)
-    reached = _sumsq(state.esc_goal - p_e) < params.grasp_tol ** 2
+    reached = sumsq(state.esc_goal - p_e) < params.grasp_tol ** 2
     recent = (blocked & ~reached) | (~blocked & (t - state.blocked_t < params.clear_hold_s))
     needed = jnp.where(state.escape_action == EscapeAction.ROTATE, rot_err2 > ROT_TOL ** 2, recent)
     holding = (mode == Mode.ESCAPE) & (t < state.escape_until) & (~corridor | needed)
-    at_grasp = _sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
+    at_grasp = sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
     # lm_test = 1: the jaws close only once the wrist has turned to the grasp orientation (off the gap's)
-    ga_rot_err2 = _sumsq(so3_log(so3_exp(state.grasp_r) @ kin.r_grip.T))
+    ga_rot_err2 = sumsq(so3_log(so3_exp(state.grasp_r) @ kin.r_grip.T))
     at_grasp = at_grasp & (~corridor | (~state.hold_on & (ga_rot_err2 < GRASP_ROT_TOL ** 2)))
     # an abortable grasp approach: left when the target is out of view (no mask pixel at all: not merely
     # too near for depth), when the corridor to it is blocked (lm_test = 1) or after ga_timeout_s
@@ -352,9 +340,9 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     # gap_level: the approach axis is also levelled, so the arm (in a vertical plane through the shoulder)
     # crosses the gap near the gripper's height
     flat = r_axis - r_axis[2] * jnp.array([0.0, 0.0, 1.0], r_axis.dtype)
-    flat = flat / jnp.sqrt(jnp.maximum(_sumsq(flat), 1e-12))
+    flat = flat / jnp.sqrt(jnp.maximum(sumsq(flat), 1e-12))
     tilt_axis = jnp.cross(r_axis, flat)
-    tilt_s = jnp.sqrt(jnp.maximum(_sumsq(tilt_axis), 1e-12))
+    tilt_s = jnp.sqrt(jnp.maximum(sumsq(tilt_axis), 1e-12))
     tilt = jnp.arctan2(tilt_s, jnp.dot(r_axis, flat))
     r_level = so3_exp(jnp.where(tilt_s > 1e-6, tilt_axis / tilt_s, 0.0) * tilt * params.gap_level)
     hold_r = jnp.where(start_rot, so3_log(r_level @ r_turn @ kin.r_grip), state.hold_r)
@@ -364,7 +352,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     pass_p = jnp.where(start_rot, kin.p_cam + r_axis * esc.z_block, state.pass_p)
     pass_u = jnp.where(start_rot, r_axis, state.pass_u)
     flat_u = pass_u - pass_u[2] * jnp.array([0.0, 0.0, 1.0], pass_u.dtype)
-    flat_u = flat_u / jnp.sqrt(jnp.maximum(_sumsq(flat_u), 1e-12))
+    flat_u = flat_u / jnp.sqrt(jnp.maximum(sumsq(flat_u), 1e-12))
     passed = jnp.dot(kin.p_cam - pass_p, flat_u) > params.rot_pass      # (the camera sits at the palm's back)
     hold_on = jnp.where(start_rot, True, state.hold_on & ~passed & (new_mode != Mode.SEARCH)
                         & (new_mode != Mode.GRASPED))
@@ -394,7 +382,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     along = up - jnp.dot(up, gap_n) * gap_n
     lift_dir = jnp.where((params.retreat > 0.5) & (along[2] > 0.5), along / jnp.maximum(along[2], 1e-6), up)
     lift_p = gp + lift_h * lift_dir
-    lifted = (state.lifted | (grasped_before & (_sumsq(lift_p - p_e) < params.grasp_tol ** 2))) \
+    lifted = (state.lifted | (grasped_before & (sumsq(lift_p - p_e) < params.grasp_tol ** 2))) \
         & (new_mode == Mode.GRASPED)
     retreat = params.retreat > 0.5
     use_lift = (new_mode == Mode.GRASPED) & ~lifted & (~has_p_ext | retreat)
@@ -403,7 +391,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     up = lift_h * lift_dir
     i_path = jnp.where(lifted & ~state.lifted, state.path_n - 1, state.path_i)
     wp = state.path_p[jnp.clip(i_path, 0, n_path - 1)] + up
-    reached = _sumsq(wp - p_e) < params.path_tol ** 2
+    reached = sumsq(wp - p_e) < params.path_tol ** 2
     i_path = jnp.where(lifted & grasped_before & retreat & reached & (i_path >= 0), i_path - 1, i_path)
     wp = state.path_p[jnp.clip(i_path, 0, n_path - 1)] + up
     wp_r = so3_exp(state.path_r[jnp.clip(i_path, 0, n_path - 1)])   # the orientation E had there
@@ -480,7 +468,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     path_p = state.path_p - shift
     approaching = (new_mode == Mode.APPROACH) | (new_mode == Mode.ESCAPE) | (new_mode == Mode.GRASP_APPROACH)
     last = path_p[jnp.clip(state.path_n - 1, 0, n_path - 1)]
-    add = approaching & ((state.path_n == 0) | (_sumsq(p_e - last) > params.path_step ** 2))
+    add = approaching & ((state.path_n == 0) | (sumsq(p_e - last) > params.path_step ** 2))
     slot = jnp.clip(state.path_n, 0, n_path - 1)
     path_p = jnp.where(add, path_p.at[slot].set(p_e), path_p)
     path_r = jnp.where(add, state.path_r.at[slot].set(so3_log(kin.r_grip)), state.path_r)

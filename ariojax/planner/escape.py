@@ -26,9 +26,9 @@ Reading (DESIGN.md section 3, "Local minimum and escape"):
   Consequences at ``block > 1``: a gap narrower than about 2.5 blocks (20 px at 320x240, i.e.
   2.4 cm at 0.25 m, far below any gripper width) has no free cell and is not seen; two gaps
   separated by an obstacle wall thinner than a block can exchange the pixels of the cells that
-  straddle the wall. At ``block = 1`` the labelling is exact. Measured against the full-resolution
-  OpenCV reference on rotated two-bar gaps of 20-48 px: orientation within 0.3 degrees, width
-  within 2 % at 320x240 (block 8) and 160x120 (block 4).
+  straddle the wall. At ``block = 1`` the labelling is exact. The tests compare the orientation and
+  width with the full-resolution OpenCV reference on rotated two-bar gaps at 320x240 (block 8) and
+  160x120 (block 4).
 - **Moments** of the largest component (area m00): m00, m10, m01 and the central mu20, mu11, mu02
   in pixel coordinates (u right = column, v down = row, pixel centres at integers, as OpenCV). The
   paper computes them from the contour by Green's formula; the area sums of the filled region are
@@ -79,6 +79,7 @@ import jax
 import jax.numpy as jnp
 
 from ariojax.camera import e_depth_space, sanitize_depth
+from ariojax.jmath import clip_norm, safe_norm
 from ariojax.planner.corridor import (corridor_area, corridor_stride, points_in_corridor, support_height,
                                      support_mask)
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
@@ -131,20 +132,6 @@ class EscapeResult:
 
 # ----------------------------------------------------------------------------- small helpers
 
-def _safe_norm(x) -> jnp.ndarray:
-    """|x| over the last axis with finite value and gradient at 0."""
-    s = jnp.sum(x * x, axis=-1)
-    pos = s > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
-
-
-def _clip_norm(x, max_norm) -> jnp.ndarray:
-    """x scaled down to norm <= max_norm (direction kept)."""
-    n = _safe_norm(x)
-    scale = jnp.where(n > max_norm, max_norm / jnp.where(n > 0, n, 1.0), 1.0)
-    return x * scale
-
-
 def _safe_div(a, b) -> jnp.ndarray:
     """a / b, 0 where b == 0."""
     nz = b != 0
@@ -165,8 +152,8 @@ def _valid(d, camera: CameraParams) -> jnp.ndarray:
 
 def _c_inside(d, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
     """(H, W) bool: the pixel's point (Flacco: moved to E's depth if nearer) is in C,
-    sum(((o - e)_i / a_i)^2) < 1; separable in u and v (an (H, W, 3) point stack is ~10x slower
-    on XLA CPU). Meaningless on invalid pixels: combine with _valid."""
+    sum(((o - e)_i / a_i)^2) < 1; separable in u and v (cheaper on XLA CPU than an (H, W, 3) point
+    stack). Meaningless on invalid pixels: combine with _valid."""
     e = jnp.asarray(e_cam, jnp.float32)
     inv_ax, inv_ay, inv_az = 1.0 / params.c_ax, 1.0 / params.c_ay, 1.0 / params.c_az
     au = (jnp.arange(camera.width, dtype=jnp.float32) - camera.cx) * (inv_ax / camera.fx)
@@ -202,7 +189,7 @@ def _local_minimum_test(n_front, target: TargetObs, v_repf_b, v_attf_b, r_wrist,
     """() bool from the front-pixel count and the vectors (see local_minimum)."""
     v_b = jnp.asarray(v_repf_b, jnp.float32)
     v_cam = jnp.asarray(r_wrist, jnp.float32).T @ v_b
-    n = _safe_norm(v_cam)
+    n = safe_norm(v_cam)
     along_minus_z = (n > 1e-9) & (-v_cam[2] > jnp.cos(params.lm_angle) * n)
     opposing = jnp.dot(v_b, jnp.asarray(v_attf_b, jnp.float32)[:3]) < 0
     return jnp.asarray(target.found, bool) & (n_front >= params.lm_min_px) & along_minus_z & opposing
@@ -529,9 +516,9 @@ def escape_velocity(action, phi_gap, d_top, d_left, d_right, r_wrist, params: Pl
     to v_max and v_escape), zero for NONE."""
     r = jnp.asarray(r_wrist, jnp.float32)
     zero = jnp.zeros((), jnp.float32)
-    omega = _clip_norm(r @ jnp.stack([zero, zero, phi_gap]) / params.dt_plan, params.omega_max)
+    omega = clip_norm(r @ jnp.stack([zero, zero, phi_gap]) / params.dt_plan, params.omega_max)
     disp = escape_displacement(action, d_top, d_left, d_right, r, params)
-    vel = _clip_norm(disp / params.dt_plan, jnp.minimum(params.v_max, params.v_escape))
+    vel = clip_norm(disp / params.dt_plan, jnp.minimum(params.v_max, params.v_escape))
     is_rot = action == EscapeAction.ROTATE
     return jnp.concatenate([jnp.where(is_rot, 0.0, vel), jnp.where(is_rot, omega, 0.0)])
 
@@ -610,7 +597,7 @@ def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper
         obstacle = _obstacle(d_san, valid, target, depth_margin)
         obstacle = obstacle & ~support_mask(depth, z_s, s_found, r_wrist, p_cam, camera)
         # a second cond on the same (true) predicate: its operands are materialised once; without
-        # it XLA re-derives the obstacle mask from the depth inside every consumer (~3x slower).
+        # it XLA re-derives the obstacle mask from the depth inside every consumer (much slower).
         # Obstacle pixels are valid, so the raw depth serves for their mean depth.
         return jax.lax.cond(lm, analyse, lambda _: _none(), (depth, obstacle))
 

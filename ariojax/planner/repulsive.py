@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import custom_batching, lax
 
+from ariojax.jmath import normalize, normalize_with_norm, safe_norm
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import NO_OBSTACLE_DIST, PivotState
 
@@ -60,16 +61,9 @@ _EPS_PLANE = 1e-6      # pivot: sin(beta) below this means V (anti-)parallel to 
 _STALE_FACTOR = 4.0    # pivot: memory older than this many planner periods is not differenced
 _MAX_EXP = 80.0        # eq (5) exponent cap: exp stays finite for any gamma (mag ~ V_m e^-80 there)
 _TINY = 1e-30          # floor under square roots: finite gradients at 0
+_EPS_DIR = 1e-12       # a vector shorter than this has no direction (normalised to 0)
 TILES = (6, 4)         # culled pass: tiles down, across (320x240: 40 x 80 pixels)
 MAX_TILE_FRACTION = 0.5  # culled pass: more near tiles than this fraction -> one dense pass
-
-
-def _safe_norm(x, axis=-1, eps=1e-12):
-    """(norm, norm with zeros replaced by 1): NaN-free values and gradients."""
-    sq = jnp.sum(x * x, axis=axis)
-    ok = sq > eps * eps
-    n = jnp.sqrt(jnp.where(ok, sq, 1.0))
-    return jnp.where(ok, n, 0.0), n
 
 
 def _axes(params: PlannerParams):
@@ -81,7 +75,7 @@ def _axes(params: PlannerParams):
 def ellipsoid_radius(direction, params: PlannerParams):
     """C(O): radius of C along direction(s) (..., 3) from E, 1 / sqrt(sum((dir_i / a_i)^2)) -> (...)."""
     direction = jnp.asarray(direction, jnp.float32)
-    unit = direction / _safe_norm(direction)[1][..., None]
+    unit = normalize(direction, eps=_EPS_DIR)
     s = jnp.sum((unit / _axes(params)) ** 2, axis=-1)
     return jnp.where(s > 0, 1.0 / jnp.sqrt(jnp.where(s > 0, s, 1.0)), 0.0)
 
@@ -286,18 +280,17 @@ def link_repulsion(points, ok, starts, ends, params) -> jnp.ndarray:
     near = jnp.asarray(ok, bool)[:, None] & (c < margin)
     push = jnp.where(near[..., None], mag[..., None] * away / dist[..., None], 0.0)
     total = jnp.sum(push, axis=(0, 1))
-    n, n_safe = _safe_norm(total)
     strongest = jnp.max(jnp.where(near, mag, 0.0))
-    return jnp.where(n > 0, total / n_safe * strongest, 0.0) * params.arm_rep
+    return normalize(total, eps=_EPS_DIR) * strongest * params.arm_rep
 
 
 def finish(terms: Terms, params) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
     """Eq (6) from Terms -> (v_rep_cam (3,), d_min () = |o - e| of the closest point, n_px () int32)."""
     found = terms.n > 0
     q_min = jnp.sum((terms.r_min / _axes(params)) ** 2)
-    norm, norm_safe = _safe_norm(terms.total)
+    unit, norm = normalize_with_norm(terms.total, eps=_EPS_DIR)
     defined = found & (norm > _EPS_SUM * terms.n)                          # per point |w r| <= 1
-    v_rep = jnp.where(defined, terms.total / norm_safe * _mag_of_q(q_min, params), 0.0)
+    v_rep = jnp.where(defined, unit * _mag_of_q(q_min, params), 0.0)
     d2 = jnp.sum(terms.r_min * terms.r_min)
     positive = found & (d2 > 0)
     d_min = jnp.where(positive, jnp.sqrt(jnp.where(positive, d2, 1.0)), jnp.where(found, 0.0, NO_OBSTACLE_DIST))
@@ -461,18 +454,16 @@ def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):
     dt = t - state.t
     usable = jnp.asarray(state.valid, bool) & (dt > 0) & (dt <= _STALE_FACTOR * params.dt_plan)
     rate = (v - state.v_rep_r) / jnp.where(usable, dt, 1.0)          # dV/dt
-    n_v, n_v_safe = _safe_norm(v)
-    n_r, n_r_safe = _safe_norm(rate)
-    a = v / n_v_safe                                                  # unit V
+    a, n_v = normalize_with_norm(v, eps=_EPS_DIR)                    # unit V
+    n_r = safe_norm(rate, eps=_EPS_DIR)
     along = jnp.dot(rate, a)
     perp = rate - along * a                                           # dV/dt orthogonal to V
-    n_p, n_p_safe = _safe_norm(perp)
+    b, n_p = normalize_with_norm(perp, eps=_EPS_DIR)                 # unit, in the plane, toward dV/dt
     defined = n_p * n_p + along * along > _TINY                      # atan2(0, 0) has no gradient
     beta = jnp.arctan2(jnp.where(defined, n_p, 0.0), jnp.where(defined, along, 1.0))   # angle V, dV/dt
-    b = perp / n_p_safe                                               # unit, in the plane, toward dV/dt
     delta = params.pivot_blend * (beta - 0.5 * math.pi)
     turned = n_v * (jnp.cos(delta) * a + jnp.sin(delta) * b)
-    leaving = (usable & (n_v > _EPS_NORM) & (n_r > _EPS_NORM) & (n_p > _EPS_PLANE * n_r_safe)
+    leaving = (usable & (n_v > _EPS_NORM) & (n_r > _EPS_NORM) & (n_p > _EPS_PLANE * n_r)
                & (beta > 0.5 * math.pi))
     v_repf = jnp.where(leaving, turned, v)
     return v_repf, PivotState(v_rep_r=v, t=t, valid=jnp.asarray(True))

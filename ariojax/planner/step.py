@@ -31,7 +31,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ariojax.kinematics import forward_kinematics, jacobian, so3_log
+from ariojax.jmath import so3_log
+from ariojax.kinematics import forward_kinematics, jacobian
 from ariojax.params import CameraParams, PlannerParams, RobotParams, camera_params, replace
 from ariojax.planner.attractive import attractive_vector
 from ariojax.planner.control import joint_rates, wheel_speeds

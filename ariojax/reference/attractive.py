@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ariojax.npmath import clip_norm, quat_from_rotvec, quat_mul, rotvec_from_quat
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import AttractiveState, TargetObs
 
@@ -21,41 +22,11 @@ TV_BETA = 0.2
 TV_HOLD_S = 2.0
 
 
-def _quat_from_rotvec(w) -> np.ndarray:
-    """Unit quaternion [w, x, y, z] of a rotation vector (3,)."""
-    w = np.asarray(w, dtype=np.float64)
-    angle = np.linalg.norm(w)
-    if angle < 1e-12:
-        return np.concatenate([[1.0], 0.5 * w])
-    return np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * w / angle])
-
-
-def _quat_mul(a, b) -> np.ndarray:
-    """Hamilton product a * b."""
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw])
-
-
-def _rotvec_from_quat(q) -> np.ndarray:
-    """Rotation vector (3,) of a unit quaternion, angle in [0, pi]."""
-    q = np.asarray(q, dtype=np.float64)
-    if q[0] < 0:
-        q = -q
-    s = np.linalg.norm(q[1:])
-    if s < 1e-12:
-        return 2.0 * q[1:] / q[0]
-    return 2.0 * np.arctan2(s, q[0]) * q[1:] / s
-
-
 def relative_rotvec(r_now, r_prev) -> np.ndarray:
     """Rotation vector of R(r_now) R(r_prev)^T (B0-frame rotation from the previous pose)."""
-    q_prev = _quat_from_rotvec(r_prev)
+    q_prev = quat_from_rotvec(r_prev)
     q_prev_inv = q_prev * np.array([1.0, -1.0, -1.0, -1.0])
-    return _rotvec_from_quat(_quat_mul(_quat_from_rotvec(r_now), q_prev_inv))
+    return rotvec_from_quat(quat_mul(quat_from_rotvec(r_now), q_prev_inv))
 
 
 def _target_found(target: TargetObs) -> bool:
@@ -108,12 +79,6 @@ def target_velocity(s_att, e_r, t, state: AttractiveState, params: PlannerParams
     return (s_att - s_prev) / dt + de / dt
 
 
-def _clip_norm(x: np.ndarray, limit: float) -> np.ndarray:
-    """x scaled down to norm ``limit`` if longer (direction kept)."""
-    n = np.linalg.norm(x)
-    return x * (limit / n) if n > limit else x
-
-
 def kept_velocity(target: TargetObs, z, t_v, t, state: AttractiveState, shift, params: PlannerParams,
                   camera: CameraParams):
     """The kept target velocity -> (x_f (3,), t_v (6,), t_v_t, f_on).
@@ -146,7 +111,7 @@ def kept_velocity(target: TargetObs, z, t_v, t, state: AttractiveState, shift, p
         x_f, t_m = x_prev, t_last
         f_on = on and gap <= TV_HOLD_S
         v, w = (v_prev[:3].copy(), v_prev[3:].copy()) if f_on else (np.zeros(3), np.zeros(3))
-    return (x_f, np.concatenate([_clip_norm(v, float(params.v_max)), _clip_norm(w, float(params.omega_max))]),
+    return (x_f, np.concatenate([clip_norm(v, float(params.v_max)), clip_norm(w, float(params.omega_max))]),
             t_m, f_on)
 
 
@@ -168,6 +133,6 @@ def attractive_vector(target: TargetObs, e_cam, r_wrist, e_r, t, state: Attracti
         return np.zeros(6), np.zeros(6), new
     s_attf = s_att + float(params.alpha) * t_v                   # eq (3), V_n lives in the sensor
     v = s_attf / float(params.dt_plan)
-    v_attf = np.concatenate([_clip_norm(v[:3], float(params.v_max)),
-                             _clip_norm(v[3:], float(params.omega_max))])
+    v_attf = np.concatenate([clip_norm(v[:3], float(params.v_max)),
+                             clip_norm(v[3:], float(params.omega_max))])
     return v_attf, s_attf, new

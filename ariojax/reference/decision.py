@@ -12,12 +12,11 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from ariojax.camera import CameraParams
-from ariojax.params import PlannerParams, RobotParams
+from ariojax.npmath import clip_norm, mat_from_rotvec, rotation_error, rotvec_from_mat
+from ariojax.params import CameraParams, PlannerParams, RobotParams
 from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode
 from ariojax.reference.attractive import bearing, jaw_roll, relative_rotvec
 from ariojax.reference.corridor import valid
-from ariojax.reference.so3 import mat_from_rotvec, rotation_error, rotvec_from_mat
 
 LIFT_HEIGHT = 0.15
 GRASP_ROT_TOL = 0.1
@@ -25,13 +24,6 @@ ROT_TOL = 0.05
 REGRASP_MARGIN = 0.1
 TRACK_MARGIN = 0.01
 EZ = np.array([0.0, 0.0, 1.0])
-
-
-def clip_norm(v, limit) -> np.ndarray:
-    """v shortened to norm ``limit`` if longer."""
-    v = np.asarray(v, np.float64)
-    n = np.linalg.norm(v)
-    return v * (limit / n) if n > limit else v.copy()
 
 
 def clip_twist(v6, params: PlannerParams) -> np.ndarray:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ariojax.npmath import clip_norm
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import EscapeAction
 from ariojax.reference import corridor as ref_corridor
@@ -185,11 +186,6 @@ def obstacle_extent(depth, obstacle, window, e_cam, camera: CameraParams, open_e
         d_left = EDGE_UNSEEN if cols.min() == 0 else d_left
         d_right = EDGE_UNSEEN if cols.max() == int(camera.width) - 1 else d_right
     return z, d_top, d_left, d_right
-
-
-def _clip(x, limit):
-    n = np.linalg.norm(x)
-    return x * (limit / n) if n > limit else x
 
 
 def gap_region(cand, at_uv=None) -> np.ndarray:
@@ -358,10 +354,10 @@ def escape(depth, target, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width, par
     dt = float(params.dt_plan)
     v_p = np.zeros(6)
     if action == ROTATE:
-        v_p[3:] = _clip(r @ np.array([0.0, 0.0, gap["phi_gap"]]) / dt, float(params.omega_max))
+        v_p[3:] = clip_norm(r @ np.array([0.0, 0.0, gap["phi_gap"]]) / dt, float(params.omega_max))
     disp = escape_displacement(action, d_top, d_left, d_right, r, params)
     if action != ROTATE:
-        v_p[:3] = _clip(disp / dt, min(float(params.v_max), float(params.v_escape)))
+        v_p[:3] = clip_norm(disp / dt, min(float(params.v_max), float(params.v_escape)))
     out.update(local_minimum=True, action=action, v_p=v_p, phi_gap=float(gap["phi_gap"]), w_gap=float(w_gap),
                d_top=d_top, d_left=d_left, d_right=d_right, gap_found=bool(gap["found"]), gap=gap,
                disp=disp * line_scale(target.d, z, e[2], params))

@@ -15,6 +15,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from ariojax.npmath import axis_angle, quat_to_mat, rotvec_from_mat  # noqa: F401  (re-exported)
 from ariojax.params import CameraParams, PlannerParams, RobotParams, camera_params
 from ariojax.planner.types import (PATH_SLOTS, AttractiveState, Command, EscapeAction, Mode, Observation,
                                    PivotState, PlannerState, StepInfo, TargetObs)
@@ -25,7 +26,6 @@ from ariojax.reference import memory as ref_memory
 from ariojax.reference import repulsive as ref_repulsive
 from ariojax.reference.attractive import attractive_vector
 from ariojax.reference.escape import escape
-from ariojax.reference.so3 import axis_angle, quat_to_mat, rotvec_from_mat  # noqa: F401  (re-exported)
 
 TV_DEADBAND = 0.015
 

@@ -11,11 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-
-def safe_norm(v, axis=-1) -> jnp.ndarray:
-    """Euclidean norm over ``axis``, 0 at v = 0 with a finite gradient."""
-    n2 = jnp.sum(v * v, axis=axis)
-    return jnp.where(n2 > 0, jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
+from ariojax.jmath import safe_norm
 
 
 def sdf_box_local(p, half) -> jnp.ndarray:

@@ -31,8 +31,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from ariojax.jmath import quat_conj, quat_mul
 from ariojax.sim.geometry import sdf_world, support_halfwidth
-from ariojax.sim.paths import quat_mul
 
 PINCH_NX = 8
 PINCH_NZ = 3
@@ -73,11 +73,6 @@ def grasp_region(mj_model: mujoco.MjModel, grip_body: int, finger_geoms, finger_
     xs, zs = np.linspace(x_lo, x_hi, PINCH_NX), np.linspace(z_lo, z_hi, PINCH_NZ)
     pinch = np.stack(np.meshgrid(xs, [0.0], zs, indexing="ij"), -1).reshape(-1, 3)
     return GraspRegion(x_lo=x_lo, x_hi=x_hi, z_lo=z_lo, z_hi=z_hi, open_max=open_max, pinch=pinch)
-
-
-def quat_conj(q) -> jnp.ndarray:
-    """Conjugate (inverse for unit) of a wxyz quaternion."""
-    return q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
 
 
 def in_grasp_region(region: GraspRegion, grip_pos, grip_rot, shape: str, size, t_pos, t_rot, opening) -> jnp.ndarray:

@@ -34,9 +34,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from ariojax.jmath import safe_norm
 from ariojax.params import pytree_dataclass, replace
 from ariojax.planner.types import NO_OBSTACLE_DIST, Mode
-from ariojax.sim.geometry import safe_norm, sdf_world
+from ariojax.sim.geometry import sdf_world
 
 
 @pytree_dataclass

@@ -24,6 +24,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from ariojax.jmath import normalize, normalize_with_norm, quat_mul, safe_norm
 from ariojax.params import pytree_dataclass
 
 _EPS = 1e-9
@@ -83,18 +84,6 @@ def make_path(kind: PathKind | int = PathKind.STATIC, p0=(0.0, 0.0, 0.0), *, n_m
                 n_waypoints=jnp.asarray(len(wp), jnp.int32), yaw_rate=f(yaw_rate), quat0=f(quat0))
 
 
-def _norm(v) -> jnp.ndarray:
-    """Safe Euclidean norm over the last axis (0 at v = 0, finite gradient)."""
-    n2 = jnp.sum(v * v, axis=-1)
-    return jnp.where(n2 > 0, jnp.sqrt(jnp.where(n2 > 0, n2, 1.0)), 0.0)
-
-
-def _unit(v) -> jnp.ndarray:
-    """v / |v|, 0 for v = 0."""
-    n = _norm(v)
-    return v / jnp.where(n > _EPS, n, 1.0)[..., None] * (n > _EPS)[..., None]
-
-
 def elapsed(path: Path, t) -> jnp.ndarray:
     """tau = max(t - t0, 0); () -> ()."""
     return jnp.maximum(jnp.asarray(t, jnp.float32) - path.t0, 0.0)
@@ -103,8 +92,8 @@ def elapsed(path: Path, t) -> jnp.ndarray:
 def line_position(path: Path, tau) -> jnp.ndarray:
     """LINE: p0 + min(speed tau, |p1 - p0|) unit(p1 - p0); () -> (3,)."""
     d = path.p1 - path.p0
-    s = jnp.minimum(jnp.maximum(path.speed, 0.0) * tau, _norm(d))
-    return path.p0 + s * _unit(d)
+    s = jnp.minimum(jnp.maximum(path.speed, 0.0) * tau, safe_norm(d))
+    return path.p0 + s * normalize(d, eps=_EPS)
 
 
 def rotate_about(v, axis, angle) -> jnp.ndarray:
@@ -115,9 +104,9 @@ def rotate_about(v, axis, angle) -> jnp.ndarray:
 
 def arc_position(path: Path, tau) -> jnp.ndarray:
     """ARC: p0 turned about (centre, axis) by min(speed tau / radius, arc_angle); () -> (3,)."""
-    a = _unit(path.axis)
+    a = normalize(path.axis, eps=_EPS)
     r_vec = path.p0 - path.centre
-    radius = _norm(r_vec - a * jnp.dot(a, r_vec))
+    radius = safe_norm(r_vec - a * jnp.dot(a, r_vec))
     omega = jnp.where(radius > _EPS, jnp.maximum(path.speed, 0.0) / jnp.where(radius > _EPS, radius, 1.0), 0.0)
     angle = jnp.minimum(omega * tau, path.arc_angle)
     return path.centre + rotate_about(r_vec, a, angle)
@@ -143,7 +132,7 @@ def waypoint_position(path: Path, tau) -> jnp.ndarray:
     idx = jnp.arange(k + 1)
     last = pts[m]
     pts = jnp.where((idx <= m)[:, None], pts, last)                           # pad beyond the end
-    lengths = _norm(pts[1:] - pts[:-1])                                       # (K,)
+    lengths = safe_norm(pts[1:] - pts[:-1])                                       # (K,)
     v = jnp.maximum(path.speed, 0.0)
     dur = jnp.where(v > _EPS, lengths / jnp.where(v > _EPS, v, 1.0), 0.0)
     dur = jnp.where(jnp.arange(k) < m, dur, 0.0)
@@ -170,20 +159,9 @@ def path_position(path: Path, t) -> jnp.ndarray:
     return cands[jnp.clip(path.kind, 0, len(PathKind) - 1)]
 
 
-def quat_mul(a, b) -> jnp.ndarray:
-    """Hamilton product of wxyz quaternions; (4,), (4,) -> (4,)."""
-    aw, ax, ay, az = a[0], a[1], a[2], a[3]
-    bw, bx, by, bz = b[0], b[1], b[2], b[3]
-    return jnp.stack([aw * bw - ax * bx - ay * by - az * bz,
-                      aw * bx + ax * bw + ay * bz - az * by,
-                      aw * by - ax * bz + ay * bw + az * bx,
-                      aw * bz + ax * by - ay * bx + az * bw])
-
-
 def path_quat(path: Path, t) -> jnp.ndarray:
     """Orientation (4,) wxyz: quat0 turned about world z by yaw_rate tau."""
     half = 0.5 * path.yaw_rate * elapsed(path, t)
     qz = jnp.stack([jnp.cos(half), jnp.zeros_like(half), jnp.zeros_like(half), jnp.sin(half)])
-    q = quat_mul(qz, path.quat0)
-    n = _norm(q)
-    return jnp.where(n > _EPS, q / jnp.where(n > _EPS, n, 1.0), jnp.array([1.0, 0.0, 0.0, 0.0], q.dtype))
+    unit, n = normalize_with_norm(quat_mul(qz, path.quat0), eps=_EPS)
+    return jnp.where(n > 0, unit, jnp.array([1.0, 0.0, 0.0, 0.0], unit.dtype))

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
+from ariojax.jmath import quat_to_mat
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.step import init_state, plan_step
 from ariojax.planner.types import Observation, empty_target
@@ -124,15 +125,6 @@ class Trajectory:
     mocap_quat: Any
     depth: Any
     rgb: Any
-
-
-def quat_to_mat(q) -> jnp.ndarray:
-    """Rotation matrix (3, 3) of a unit wxyz quaternion (4,)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])])
 
 
 def check_rollout_inputs(world: World, config: RolloutConfig, scene: Scene, params: PlannerParams) -> None:

@@ -31,6 +31,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ariojax.npmath import rpy_to_quat
 from ariojax.params import read_toml
 from ariojax.params import PlannerParams, RobotParams, params_from_mapping
 from ariojax.sim.paths import PathKind, make_path
@@ -114,16 +115,6 @@ def _table(src, name, data, schema) -> dict:
             raise _err(src, f"{name}.{k}", f"unknown key (value {v!r}; known: {', '.join(sorted(schema))})")
         out[k] = _value(src, f"{name}.{k}", v, schema[k])
     return out
-
-
-def rpy_to_quat(rpy) -> np.ndarray:
-    """wxyz quaternion of R = Rz(yaw) Ry(pitch) Rx(roll) (fixed axes x, y, z)."""
-    r, p, y = (0.5 * float(a) for a in rpy)
-    qx = np.array([math.cos(r), math.sin(r), 0, 0])
-    qy = np.array([math.cos(p), 0, math.sin(p), 0])
-    qz = np.array([math.cos(y), 0, 0, math.sin(y)])
-    mul = lambda a, b: np.array([a[0] * b[0] - a[1:] @ b[1:], *(a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:]))])  # noqa: E731
-    return mul(qz, mul(qy, qx))
 
 
 def _path(src, name, data, pos, quat, n_wp):

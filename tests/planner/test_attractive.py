@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from ariojax.npmath import rotvec_from_mat
 from ariojax.params import PlannerParams, camera_params, paper_params, replace
 from ariojax.planner import attractive as att
 from ariojax.planner.types import AttractiveState, TargetObs
@@ -32,15 +33,6 @@ velocity_jit = jax.jit(att.target_velocity)
 def _rotz(a):
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _rotvec(r):
-    """Rotation vector of a rotation matrix (angle < pi), plain NumPy."""
-    angle = math.acos(np.clip((np.trace(r) - 1) / 2, -1, 1))
-    if angle < 1e-12:
-        return np.zeros(3)
-    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / (2 * math.sin(angle))
-    return angle * axis
 
 
 def _target(uv, d, phi=0.0, theta=0.0, found=True):
@@ -91,7 +83,7 @@ def _observe(p_target, phi_target_b0, p_cam, roll):
     u = CAM.fx * t_cam[0] / t_cam[2] + CAM.cx
     v = CAM.fy * t_cam[1] / t_cam[2] + CAM.cy
     phi = phi_target_b0 - roll                    # in-plane angle relative to the camera
-    e_r = np.concatenate([p_cam + r_wrist @ E_CAM, _rotvec(r_wrist)])
+    e_r = np.concatenate([p_cam + r_wrist @ E_CAM, rotvec_from_mat(r_wrist)])
     return _target([u, v], t_cam[2], phi=phi), r_wrist, e_r
 
 
@@ -202,12 +194,12 @@ def test_random_inputs_match_reference(seed, pname):
     kept = dict(t_v=rng.normal(scale=0.1, size=6), t_v_t=float(rng.uniform(-2.5, 0.0)), x_f=rng.normal(size=3),
                 f_on=bool(seed % 2))
     state = replace(_state(rng.normal(scale=0.3, size=6), np.concatenate([rng.normal(size=3),
-                                                                           _rotvec(_random_rotation(rng))]),
+                                                                           rotvec_from_mat(_random_rotation(rng))]),
                            0.0, True), **{k: jnp.asarray(v, jnp.float32) for k, v in kept.items()})
     target = _target(rng.uniform([0, 0], [CAM.width, CAM.height]), rng.uniform(0.2, 1.0),
                      phi=rng.uniform(-1, 1), theta=rng.uniform(-0.5, 0.5))
     r_wrist = _random_rotation(rng)
-    e_r = np.concatenate([rng.normal(size=3), _rotvec(_random_rotation(rng))])
+    e_r = np.concatenate([rng.normal(size=3), rotvec_from_mat(_random_rotation(rng))])
     t = float(rng.uniform(0.1, 0.9))
     shift = rng.normal(scale=0.02, size=3)
     v, s_attf, new = attractive_jit(target, E_CAM, r_wrist, e_r, t, state, params, CAM, shift)

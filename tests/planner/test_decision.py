@@ -8,7 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ariojax.kinematics import forward_kinematics, gripper_pose, so3_exp, so3_log
+from ariojax.jmath import so3_exp, so3_log
+from ariojax.kinematics import forward_kinematics, gripper_pose
+from ariojax.npmath import mat_from_rotvec, rotvec_from_mat
 from ariojax.params import PlannerParams, camera_params, paper_params, replace
 from ariojax.planner import decision
 from ariojax.planner.control import joint_rates
@@ -16,7 +18,6 @@ from ariojax.planner.escape import EscapeResult
 from ariojax.planner.types import (PATH_SLOTS, AttractiveState, EscapeAction, Mode, PivotState, PlannerState,
                                    TargetObs)
 from ariojax.reference import decision as ref
-from ariojax.reference.so3 import mat_from_rotvec, rotvec_from_mat
 from ariojax.reference.step import gripper_pose as np_gripper_pose
 from ariojax.reference.step import jacobian as np_jac, forward_kinematics as np_fk
 from ariojax.robot import load_robot_params

@@ -14,12 +14,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from ariojax.npmath import mat_from_rotvec
 from ariojax.params import PlannerParams, camera_params, paper_params, replace
 from ariojax.planner import Mode, init_state, plan_step
 from ariojax.planner.types import EscapeAction, Observation, TargetObs
 from ariojax.reference import step as ref
 from ariojax.reference.repulsive import repulsive_terms
-from ariojax.reference.so3 import mat_from_rotvec
 from ariojax.robot import load_robot_params
 
 import scenes  # tests/planner is on sys.path

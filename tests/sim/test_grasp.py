@@ -5,8 +5,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from ariojax.jmath import quat_to_mat
 from ariojax.sim.grasp import carried_pose, grasp_region, in_grasp_region, relative_pose
-from ariojax.sim.rollout import quat_to_mat
 from ariojax.sim.scene import SceneSpec, build_world
 
 
