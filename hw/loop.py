@@ -45,7 +45,7 @@ import threading
 import time
 import traceback
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import jax
 import numpy as np
@@ -373,6 +373,144 @@ class _Tick:
     dropped: str | None = None
 
 
+@dataclasses.dataclass(frozen=True)
+class TickState:
+    """What one planner tick hands the next: the planner's state (PlannerState), the watchdog's
+    (``watchdog.WatchdogState``) and the perception stage's (``Perception.state`` and on)."""
+
+    planner: Any
+    watchdog: wd.WatchdogState
+    perception: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class TickInputs:
+    """One planner tick's inputs besides the driver's readings: the cycle ``k``, its time ``t_tick`` (driver
+    clock), the command executing (``latest``: the frozen-camera rule asks whether the robot moves) and the
+    P_ext ``pose`` (the socket's newest, else the fixed one, else None)."""
+
+    k: int
+    t_tick: float
+    latest: dict
+    pose: np.ndarray | None
+
+
+@dataclasses.dataclass(frozen=True)
+class TickContext:
+    """What stays fixed over a session's ticks: the driver, camera, perception stage, loop config, the
+    compiled ``step(state, obs)``, the planner period, the session's start ``t0`` and, for a replay,
+    ``p_ext_fn`` (the recorded P_ext, read after the tick's frame)."""
+
+    driver: Any
+    camera: CameraParams
+    perception: Perception
+    cfg: LoopConfig
+    step: Callable
+    dt_plan: float
+    t0: float
+    p_ext_fn: Callable[[], np.ndarray | None] | None = None
+
+
+def planner_tick(ctx: TickContext, state: TickState, inp: TickInputs) -> tuple[TickState, _Tick]:
+    """One planner tick (reads, checks, perception, plan_step) -> (the next TickState, the tick's outcome).
+
+    The planner's state advances only on a planned cycle with a finite command; the watchdog's and the
+    perception's as far as the tick got. No exception escapes but KeyboardInterrupt and EndOfStream."""
+    rec = {"cycle": inp.k, "t_tick": inp.t_tick, "now": None, "t": None, "planned": False, "frame": None, "q": None,
+           "odom": None, "target": None, "p_ext": None, "has_p_ext": False, "command": None, "info": None,
+           "timing": {}, "reason": None}
+    r0 = time.perf_counter()
+    try:
+        frame = ctx.driver.read_frame()
+        js = ctx.driver.read_joints()
+        od = ctx.driver.read_odometry()
+        now = float(ctx.driver.now())
+        truth = getattr(ctx.driver, "ground_truth", None)
+        if callable(truth):  # simulator truth, logged for analysis only
+            rec["sim"] = truth()
+    except (KeyboardInterrupt, EndOfStream):
+        raise
+    except Exception as e:
+        rec["reason"] = f"driver exception: {type(e).__name__}: {e}"
+        rec["driver_error"] = f"{type(e).__name__}: {e}"
+        return state, _Tick(rec, None, None, None, rec["reason"], False)
+    c0 = time.perf_counter()
+    rec["timing"] = {"read_ms": 1e3 * (c0 - r0)}
+    rec["now"] = now
+    rec["q"] = None if js is None else np.asarray(js.q)
+    rec["odom"] = None if od is None else [od.x, od.y, od.yaw]
+    if frame is not None:
+        rec["frame"] = {"seq": int(frame.seq), "t_color": float(frame.t_color), "t_depth": float(frame.t_depth)}
+
+    depth = None if frame is None else frame.depth
+    color = None if frame is None else frame.color
+    wstate, pstate = state.watchdog, state.perception
+
+    def stop_tick(r):   # the state as far as this tick got (watchdog, perception)
+        rec["reason"] = r
+        return TickState(state.planner, wstate, pstate), _Tick(
+            rec, depth if isinstance(depth, np.ndarray) else None, color if isinstance(color, np.ndarray) else None,
+            None, r, False)
+
+    try:
+        check_joints(js)
+        check_odometry(od)
+        if frame is not None:
+            check_frame(frame, ctx.camera)
+    except ValueError as e:
+        return stop_tick(f"invalid input: {e}")
+    wstate, r = wd.check_deadline(wstate, now, inp.t_tick, ctx.dt_plan, ctx.cfg.watchdog)
+    if r:
+        return stop_tick(r)
+    moving = bool(np.any(inp.latest["qdot"] != 0) or np.any(inp.latest["wheels"] != 0))
+    wstate, r = wd.check_frame(wstate, frame, now, ctx.dt_plan, ctx.cfg.watchdog, moving)
+    if r:
+        return stop_tick(r)
+    r = wd.check_finite(**{"frame.depth": depth, "joints.q": js.q, "odometry": rec["odom"]})
+    if r:
+        return stop_tick(r)
+    if frame is None:
+        rec["timing"]["total_ms"] = 1e3 * (time.perf_counter() - c0)
+        return TickState(state.planner, wstate, pstate), _Tick(rec, None, None, None, None, False)
+
+    c1 = time.perf_counter()
+    try:
+        pstate, target = ctx.perception.fn(pstate, frame, ctx.camera)
+    except ValueError as e:
+        return stop_tick(f"invalid input: {e}")
+    c2 = time.perf_counter()
+    rec["target"] = target_dict(target)
+    r = wd.check_finite(**{f"target.{n}": getattr(target, n) for n in ("uv", "d", "wh", "phi", "theta")})
+    if r:
+        return stop_tick(r)
+    pose = ctx.p_ext_fn() if ctx.p_ext_fn is not None else inp.pose
+    t_rel = float(frame.t_depth) - ctx.t0
+    rec.update(t=float(np.float32(t_rel)), p_ext=None if pose is None else np.asarray(pose, np.float32),
+               has_p_ext=pose is not None)
+    obs = make_observation_np(frame.depth, target, js.q, t_rel, pose)
+    new_state, cmd, info = ctx.step(state.planner, obs)
+    cmd, info = command_np(cmd), info_np(info)
+    c3 = time.perf_counter()
+    rec.update(planned=True, command=cmd, info=info)
+    rec["timing"].update(perception_ms=1e3 * (c2 - c1), plan_ms=1e3 * (c3 - c2), total_ms=1e3 * (c3 - c0))
+    r = wd.check_finite(**{"command.qdot": cmd["qdot"], "command.wheels": cmd["wheels"],
+                           "command.v_base": cmd["v_base"]})
+    if r:
+        return TickState(state.planner, wstate, pstate), _Tick(rec, frame.depth, color, target.mask, r, True)
+    state = TickState(new_state, wstate, pstate)
+    try:
+        t_ready = float(ctx.driver.now())
+    except (KeyboardInterrupt, EndOfStream):
+        raise
+    except Exception as e:
+        rec["reason"] = f"driver exception: {type(e).__name__}: {e}"
+        return state, _Tick(rec, frame.depth, color, target.mask, rec["reason"], True)
+    rec["t_ready"] = t_ready
+    dropped = wd.check_command_deadline(t_ready, inp.t_tick, ctx.dt_plan, ctx.cfg.watchdog)
+    rec["dropped"] = dropped
+    return state, _Tick(rec, frame.depth, color, target.mask, None, True, dropped)
+
+
 def _session_record(driver_name: str, scenario, cfg: LoopConfig, params: PlannerParams, robot: RobotParams,
                     camera: CameraParams, perception: Perception, t0: float, dt_plan: float, dt_exec: float,
                     extra: dict | None) -> dict:
@@ -461,9 +599,7 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
         log.write(hwlog.TOPIC_EXEC, t, {"t": t, "cycle": cycle, "qdot": command["qdot"], "wheels": command["wheels"],
                                         "gripper": command["gripper"], "stop": False})
 
-    state = init_state(robot)
-    wstate = None
-    pstate = perception.state
+    planner0 = init_state(robot)
     socket_pose: np.ndarray | None = None
     latest = zero_command()
     latest_cycle = -1               # the cycle whose command ``latest`` is (-1: none yet)
@@ -475,101 +611,6 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
     t0 = float("nan")
     late_bound = cfg.watchdog.command_deadline_periods * dt_plan
 
-    def tick(k: int, t_tick: float) -> _Tick:
-        """One planner tick (reads, checks, perception, plan_step); no exception escapes but KeyboardInterrupt."""
-        nonlocal state, wstate, pstate
-        rec = {"cycle": k, "t_tick": t_tick, "now": None, "t": None, "planned": False, "frame": None, "q": None,
-               "odom": None, "target": None, "p_ext": None, "has_p_ext": False, "command": None, "info": None,
-               "timing": {}, "reason": None}
-        r0 = time.perf_counter()
-        try:
-            frame = driver.read_frame()
-            js = driver.read_joints()
-            od = driver.read_odometry()
-            now = float(driver.now())
-            truth = getattr(driver, "ground_truth", None)
-            if callable(truth):  # simulator truth, logged for analysis only
-                rec["sim"] = truth()
-        except (KeyboardInterrupt, EndOfStream):
-            raise
-        except Exception as e:
-            rec["reason"] = f"driver exception: {type(e).__name__}: {e}"
-            rec["driver_error"] = f"{type(e).__name__}: {e}"
-            return _Tick(rec, None, None, None, rec["reason"], False)
-        c0 = time.perf_counter()
-        rec["timing"] = {"read_ms": 1e3 * (c0 - r0)}
-        rec["now"] = now
-        rec["q"] = None if js is None else np.asarray(js.q)
-        rec["odom"] = None if od is None else [od.x, od.y, od.yaw]
-        if frame is not None:
-            rec["frame"] = {"seq": int(frame.seq), "t_color": float(frame.t_color), "t_depth": float(frame.t_depth)}
-
-        depth = None if frame is None else frame.depth
-        color = None if frame is None else frame.color
-
-        def stop_tick(r):
-            rec["reason"] = r
-            return _Tick(rec, depth if isinstance(depth, np.ndarray) else None,
-                         color if isinstance(color, np.ndarray) else None, None, r, False)
-
-        try:
-            check_joints(js)
-            check_odometry(od)
-            if frame is not None:
-                check_frame(frame, camera)
-        except ValueError as e:
-            return stop_tick(f"invalid input: {e}")
-        wstate, r = wd.check_deadline(wstate, now, t_tick, dt_plan, cfg.watchdog)
-        if r:
-            return stop_tick(r)
-        moving = bool(np.any(latest["qdot"] != 0) or np.any(latest["wheels"] != 0))
-        wstate, r = wd.check_frame(wstate, frame, now, dt_plan, cfg.watchdog, moving)
-        if r:
-            return stop_tick(r)
-        r = wd.check_finite(**{"frame.depth": depth, "joints.q": js.q, "odometry": rec["odom"]})
-        if r:
-            return stop_tick(r)
-        if frame is None:
-            rec["timing"]["total_ms"] = 1e3 * (time.perf_counter() - c0)
-            return _Tick(rec, None, None, None, None, False)
-
-        c1 = time.perf_counter()
-        try:
-            pstate, target = perception.fn(pstate, frame, camera)
-        except ValueError as e:
-            return stop_tick(f"invalid input: {e}")
-        c2 = time.perf_counter()
-        rec["target"] = target_dict(target)
-        r = wd.check_finite(**{f"target.{n}": getattr(target, n) for n in ("uv", "d", "wh", "phi", "theta")})
-        if r:
-            return stop_tick(r)
-        pose = p_ext_fn() if p_ext_fn is not None else (socket_pose if socket_pose is not None else p_ext)
-        t_rel = float(frame.t_depth) - t0
-        rec.update(t=float(np.float32(t_rel)), p_ext=None if pose is None else np.asarray(pose, np.float32),
-                   has_p_ext=pose is not None)
-        obs = make_observation_np(frame.depth, target, js.q, t_rel, pose)
-        new_state, cmd, info = step(state, obs)
-        cmd, info = command_np(cmd), info_np(info)
-        c3 = time.perf_counter()
-        rec.update(planned=True, command=cmd, info=info)
-        rec["timing"].update(perception_ms=1e3 * (c2 - c1), plan_ms=1e3 * (c3 - c2), total_ms=1e3 * (c3 - c0))
-        r = wd.check_finite(**{"command.qdot": cmd["qdot"], "command.wheels": cmd["wheels"],
-                               "command.v_base": cmd["v_base"]})
-        if r:
-            return _Tick(rec, frame.depth, color, target.mask, r, True)
-        state = new_state
-        try:
-            t_ready = float(driver.now())
-        except (KeyboardInterrupt, EndOfStream):
-            raise
-        except Exception as e:
-            rec["reason"] = f"driver exception: {type(e).__name__}: {e}"
-            return _Tick(rec, frame.depth, color, target.mask, rec["reason"], True)
-        rec["t_ready"] = t_ready
-        dropped = wd.check_command_deadline(t_ready, t_tick, dt_plan, cfg.watchdog)
-        rec["dropped"] = dropped
-        return _Tick(rec, frame.depth, color, target.mask, None, True, dropped)
-
     try:
         try:
             driver.stop()
@@ -579,7 +620,8 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
             raise
         except Exception as e:
             raise _DriverFault(f"driver exception: {type(e).__name__}: {e}") from e
-        wstate = wd.WatchdogState(t_start=t0)
+        tick_state = TickState(planner=planner0, watchdog=wd.WatchdogState(t_start=t0), perception=perception.state)
+        ctx = TickContext(driver, camera, perception, cfg, step, dt_plan, t0, p_ext_fn)
         log.write(hwlog.TOPIC_SESSION, t0, _session_record(driver_name, scenario, cfg, params, robot, camera,
                                                            perception, t0, dt_plan, dt_exec, session_extra))
         event(t0, "start", f"plan_step compiled in {compile_s:.2f} s",
@@ -607,7 +649,8 @@ def _run(driver, params, robot, camera, perception, cfg, log: _SessionLog, dt_pl
                             socket_pose = ev.pose if ev.kind == "accepted" else None
                         event(t_plan, f"p_ext_{ev.kind}", ev.error,
                               {"pose": ev.pose, "peer": ev.peer, "applied": i == last})
-                res = tick(k, t_plan)
+                tick_state, res = planner_tick(ctx, tick_state, TickInputs(
+                    k, t_plan, latest, socket_pose if socket_pose is not None else p_ext))
                 cycles += 1
                 l0 = time.perf_counter()
                 if res.depth is not None:

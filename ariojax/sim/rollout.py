@@ -6,9 +6,10 @@ runs a batch of scenes (``in_axes=(None, 0, 0)`` a batch of PlannerParams, ``(0,
 Inside, ``scene_model`` writes the scene's sizes and colours into the MJX model, so under vmap those
 model fields are batched and one compiled model serves the batch.
 
-Loop structure (DESIGN.md section 4): an outer ``lax.scan`` over planner ticks and an inner
-``lax.scan`` over the physics substeps of one tick (n_sub = dt_plan / timestep, static), so the
-planner is traced once. One tick at time t_i = i dt_plan:
+Loop structure (docs/architecture.md): an outer ``lax.scan`` over planner ticks (its carry a
+:class:`TickCarry`) and an inner ``lax.scan`` over the physics substeps of one tick (a
+:class:`SubstepCarry`; n_sub = dt_plan / timestep, static), so the planner is traced once. One
+tick at time t_i = i dt_plan:
 1. refresh the kinematics at the current joints and mocap poses (``mjx.kinematics``, ``camlight``);
 2. render the wrist camera (``render.render``), apply the sensor model (``sensor.sense_depth``),
    perceive the target (``perceive(rgb, depth, seg)``, default the segmentation detector of
@@ -95,6 +96,36 @@ class GraspState:
     hold_pos: Any
     hold_quat: Any
     z_attach: Any
+
+
+@pytree_dataclass
+class SubstepCarry:
+    """The inner ``lax.scan``'s state over one tick's physics substeps: the MJX ``data``, the ``grasp``
+    state, the command ``queue`` (``actuation``), the episode's ``metrics`` so far and ``e_prev`` (3,), the
+    grasp site's position after the previous substep (the path length's increment)."""
+
+    data: Any
+    grasp: GraspState
+    queue: Any
+    metrics: Any
+    e_prev: Any
+
+
+@pytree_dataclass
+class TickCarry:
+    """The outer ``lax.scan``'s state from planner tick to tick: ``data``, ``grasp``, ``queue`` and
+    ``metrics`` as in :class:`SubstepCarry`, the ``planner``'s PlannerState, ``obs_buffer`` (the ring of the
+    last observations, an Observation with a leading axis: the sensor delay), the PRNG ``key`` and
+    ``prev_mode`` () int32, the planner's mode at the previous tick."""
+
+    data: Any
+    grasp: GraspState
+    queue: Any
+    metrics: Any
+    planner: Any
+    obs_buffer: Any
+    key: Any
+    prev_mode: Any
 
 
 @pytree_dataclass
@@ -244,8 +275,8 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
 
         obs_shapes_sizes = scene.obstacles.size
 
-        def substep(carry, _):
-            d, gs, queue, met, p_prev = carry
+        def substep(c: SubstepCarry, _) -> tuple[SubstepCarry, None]:
+            d, gs, queue, met, p_prev = c.data, c.grasp, c.queue, c.metrics, c.e_prev
             t = d.time
             qdot, v, w, close = actuation.executing(queue, t, params.dt_exec)
             g_pos, g_rot, g_quat = grip_frame(d)
@@ -281,10 +312,10 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
                 c_e = c_g = jnp.asarray(mt.NO_OBSTACLE_DIST, jnp.float32)
             met = mt.update_substep(met, t, e_pos - p_prev, contacts, c_e, c_g, gs.attached, success,
                                     cap_hit(model, d))
-            return (d, gs, queue, met, e_pos), None
+            return SubstepCarry(data=d, grasp=gs, queue=queue, metrics=met, e_prev=e_pos), None
 
-        def tick(carry, i):
-            d, gs, queue, met, pstate, buf, key, prev_mode = carry
+        def tick(c: TickCarry, i) -> tuple[TickCarry, Trajectory]:
+            d, gs, queue, met, key = c.data, c.grasp, c.queue, c.metrics, c.key
             t = d.time
             key, k_depth, k_det = jax.random.split(key, 3)
             g_pos, g_rot, g_quat = grip_frame(d)
@@ -297,9 +328,9 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
             now = Observation(depth=depth, target=target, q=q, t=t, p_ext=scene.p_ext, has_p_ext=scene.has_p_ext)
             slot = i % L
             buf = jax.tree.map(lambda b, x: jnp.where(i == 0, jnp.broadcast_to(x, b.shape), b.at[slot].set(x)),
-                               buf, now)
+                               c.obs_buffer, now)
             obs = jax.tree.map(lambda b: b[(i - delay) % L], buf)
-            pstate, cmd, info = plan_step(pstate, obs, params, robot, camera)
+            pstate, cmd, info = plan_step(c.planner, obs, params, robot, camera)
             queue = actuation.push(queue, cmd, t + latency, robot)
             e_prev = d.site_xpos[site]
             rec = Trajectory(
@@ -310,9 +341,11 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
                 mocap_pos=mp, mocap_quat=mq,
                 depth=depth if config.record_frames else jnp.zeros((0, 0), jnp.float32),
                 rgb=frame.rgb if config.record_frames else jnp.zeros((0, 0, 3), jnp.uint8))
-            (d, gs, queue, met, _), _ = jax.lax.scan(substep, (d, gs, queue, met, e_prev), None, length=n_sub)
-            met = mt.update_tick(met, prev_mode, cmd.mode, obs.target.found, info.sanitized)
-            return (d, gs, queue, met, pstate, buf, key, cmd.mode), rec
+            sub, _ = jax.lax.scan(substep, SubstepCarry(data=d, grasp=gs, queue=queue, metrics=met, e_prev=e_prev),
+                                  None, length=n_sub)
+            met = mt.update_tick(sub.metrics, c.prev_mode, cmd.mode, obs.target.found, info.sanitized)
+            return TickCarry(data=sub.data, grasp=sub.grasp, queue=sub.queue, metrics=met, planner=pstate,
+                             obs_buffer=buf, key=key, prev_mode=cmd.mode), rec
 
         empty = Observation(depth=jnp.zeros((L, camera.height, camera.width), jnp.float32),
                             target=jax.tree.map(lambda x: jnp.broadcast_to(x, (L,) + jnp.shape(x)),
@@ -320,10 +353,11 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
                             q=jnp.zeros((L, 6), jnp.float32), t=jnp.zeros(L, jnp.float32),
                             p_ext=jnp.zeros((L, 6), jnp.float32), has_p_ext=jnp.zeros(L, bool))
         pstate = init_state(robot)
-        carry = (d, gs, actuation.empty_queue(config.cmd_slots), mt.initial_metrics(), pstate, empty, key,
-                 jnp.asarray(pstate.mode, jnp.int32))
+        carry = TickCarry(data=d, grasp=gs, queue=actuation.empty_queue(config.cmd_slots),
+                          metrics=mt.initial_metrics(), planner=pstate, obs_buffer=empty, key=key,
+                          prev_mode=jnp.asarray(pstate.mode, jnp.int32))
         carry, recs = jax.lax.scan(tick, carry, jnp.arange(n_ticks))
         recs = jax.tree.map(lambda x: x[::config.record_every], recs)
-        return carry[3], recs
+        return carry.metrics, recs
 
     return rollout
