@@ -20,6 +20,10 @@ import numpy as np
 
 from ariojax.params import PlannerParams, load_params
 
+# The robot side's other modules (the loop, the drivers, the simulator, a camera SDK) are imported in the
+# functions that use them, to keep start-up light: the ``ariojax`` parser imports this module for DRIVERS
+# (no import cycle is behind these imports; nothing here is imported by the modules they name).
+
 
 @dataclasses.dataclass(frozen=True)
 class RobotScenario:
