@@ -1,6 +1,6 @@
 """Scenario families as data: a TOML schema with validation, and ``sample(family, key, n) -> Scene``.
 
-A family file describes a distribution of scenes (DESIGN.md section 5). Every numeric field is a fixed
+A family file describes a distribution of scenes (docs/architecture.md, "Scenario families"). Every numeric field is a fixed
 value or a distribution:
 
     x = 0.7                      # fixed

@@ -107,15 +107,13 @@ SCENE_BYTES = 100_000        # per scene besides the frame (physics data, planne
 
 
 def per_scene_bytes(width: int, height: int, n_geoms: int, render_method: str = "fused") -> int:
-    """Peak device memory of one scene in flight, about 2x what was measured (margin).
+    """Peak device memory of one scene in flight, with a margin of about 2x over the use recorded in
+    ``benchmarks/results/gpu_*.jsonl`` (tabled in docs/benchmarks.md).
 
-    Measured (benchmarks/results/gpu_*.jsonl), full 20 s rollouts with 28 geoms and the fused caster: on
-    an H100 at 160x120, 0.87 MB a scene (XLA memory analysis, batch 4096) and 1.1 MB (peak bytes in use,
-    batch 10000); on an H200, 0.79-0.96 MB at 160x120 (batches 256-4096) and 0.22 MB at 80x60. So the
-    memory goes with the pixel count, 46-58 bytes a pixel, with almost nothing per scene besides. The
-    vmapped ``mjx.ray`` frame alone took 8.1 MB a scene, because it materialises geoms x pixels.
-    Fused: FUSED_BYTES_PER_PIXEL x pixels + SCENE_BYTES (2.0 MB at 160x120, 0.58 MB at 80x60); "mjx":
-    24 bytes x geoms x pixels + 4 MB (16.9 MB at 160x120 with 28 geoms)."""
+    With the fused caster the memory goes with the pixel count, with little per scene besides; the
+    vmapped ``mjx.ray`` frame materialises geoms x pixels. Fused: FUSED_BYTES_PER_PIXEL x pixels +
+    SCENE_BYTES (2.0 MB at 160x120, 0.58 MB at 80x60); "mjx": 24 bytes x geoms x pixels + 4 MB (16.9 MB
+    at 160x120 with 28 geoms)."""
     px = width * height
     if render_method == "mjx":
         return int(px * n_geoms * 4 * 6 + 4e6)

@@ -1,4 +1,5 @@
-"""Shared benchmark helpers: CPU set-up, timing of jitted and host calls, JSON lines (DESIGN.md sec. 6).
+"""Shared benchmark helpers: CPU set-up, timing of jitted and host calls, JSON lines (keys:
+docs/architecture.md, "Benchmark output").
 
 Call :func:`setup_cpu` before anything imports JAX (it sets the XLA flag the project uses on CPU and
 can pin the process to a few cores); the timing helpers import JAX lazily.

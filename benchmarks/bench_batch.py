@@ -5,7 +5,7 @@ Each row is one (family, resolution, batch): ``jit(vmap(rollout))`` of ``ariojax
 closed-loop episode of ``--horizon`` s (planner at 1 / dt_plan = 4 Hz, physics 0.01 s). The family's own
 model layout is used (``scenario.merged_spec([family])``, what ``ariojax sweep FAMILY`` compiles).
 
-JSON lines (DESIGN.md section 6 keys): bench="batch", device, family, resolution, batch, horizon_s,
+JSON lines (keys: docs/architecture.md, "Benchmark output"): bench="batch", device, family, resolution, batch, horizon_s,
 episodes_per_s (batch / median wall time of ``--reps`` timed calls after compile), seconds_for_10k_episodes
 (10,000 / episodes_per_s), median_s, times_s, compile_s (``lower().compile()``), peak_mem_per_scene_mb
 (device ``memory_stats()['peak_bytes_in_use']`` / batch when the process peak rose during this row, else

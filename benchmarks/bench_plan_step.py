@@ -1,6 +1,6 @@
 """Benchmark: jitted plan_step vs the NumPy reference plan_step, single calls on the CPU.
 
-Prints one JSON object a line (DESIGN.md section 6 keys) per resolution, case and ``call``:
+Prints one JSON object a line (keys: docs/architecture.md, "Benchmark output") per resolution, case and ``call``:
 
 - ``call: jit``: ``jax.jit(plan_step)`` with its pytrees in and out and PlannerParams as arguments
   (what a user who jits plan_step gets, e.g. to change parameters between calls);

@@ -1,6 +1,6 @@
 """Benchmark: jitted ``repulsive_vector`` (eqs 4-6) vs its NumPy reference, single calls on the CPU.
 
-Prints one JSON line per resolution with the DESIGN.md section 6 keys: bench, device, resolution,
+Prints one JSON line per resolution with the keys of docs/architecture.md ("Benchmark output"): bench, device, resolution,
 batch, median_ms (>= 200 jitted calls, each ``block_until_ready``), reference_median_ms (the NumPy
 reference on the same inputs, same run), speedup_vs_reference, compile_s, plus p10/p90, threads,
 the number of obstacle pixels in C and the 1-minute load average (the machine may be shared).

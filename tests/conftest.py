@@ -1,4 +1,4 @@
-"""Test-wide settings: CPU XLA flags that avoid the vmapped-mjx.step hang (DESIGN.md section 4)."""
+"""Test-wide settings: CPU XLA flags that avoid the vmapped-mjx.step hang (docs/architecture.md, "The simulated world")."""
 
 import os
 

@@ -1,7 +1,7 @@
 """Smoke tests of the batch benchmarks (benchmarks/bench_batch.py, bench_cpu_baseline.py) at tiny sizes.
 
 They run the scripts as a user would (subprocess, CPU) and check the JSON lines: the keys of
-DESIGN.md section 6, sane values, and that the GPU table picks up the CPU baseline of the same
+docs/architecture.md ("Benchmark output"), sane values, and that the GPU table picks up the CPU baseline of the same
 family and resolution. The bench_batch run compiles a full MJX rollout on the CPU (minutes on two
 cores): marked slow. The CPU baseline runs MuJoCo C with the NumPy reference planner (no plan_step
 compile), 0.5 s episodes.

@@ -1,6 +1,6 @@
 <!--
   ARIO (Agile Robot In Office), the wheeled mobile manipulator of Wu, Lin, Wang, Fu.
-  No dimensions are published; these are plausible office-robot numbers (DESIGN.md section 4).
+  No dimensions are published; these are plausible office-robot numbers.
 
   THIS FILE IS THE SINGLE SOURCE of ARIO's link geometry, joint ranges and velocity limits.
   It lives inside the package (ariojax/data/ario.xml) so that `pip install .` ships it;

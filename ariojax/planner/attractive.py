@@ -1,6 +1,6 @@
 """Sec. III-A, eqs (1)-(3): the attractive action (D(T, E), S_att, target velocity T_v, V_attf).
 
-Reading (DESIGN.md section 3, docs/architecture.md): t = backproject(target.uv, target.d) in the
+Reading (docs/architecture.md, "Reading the paper"): t = backproject(target.uv, target.d) in the
 camera frame, D(T, E) = t - e (eq 1); S_att_trans = R_wrist D and S_att_rot = R_wrist r_cam with
 r_cam = [psi_T = 0, theta_T, phi_T] (a camera-frame rotation vector), both in B0. Eq (2): T_v =
 dS_att/dt + dE_R/dt by finite differences between planner steps; the rotational part of dE_R is the

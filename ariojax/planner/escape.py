@@ -1,6 +1,6 @@
 """Sec. III-C: the local-minimum test, the gap analysis (area moments) and the Table I escape action.
 
-Reading (DESIGN.md section 3, "Local minimum and escape"):
+Reading (docs/architecture.md, "Reading the paper", local minimum and escape):
 
 - **Local minimum** is suspected when the target is found, at least ``lm_min_px`` obstacle pixels
   of C \\ T lie in front of the target (depth < target depth - ``depth_margin``), V_repf (taken into

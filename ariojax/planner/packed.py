@@ -1,9 +1,9 @@
 """plan_step as one call of a robot's control loop: the configuration bound, inputs and outputs packed.
 
-Why (measured, docs/benchmarks.md): on XLA's CPU backend every array that a jitted call takes or hands
-back has a fixed cost (a buffer, a PjRt handle, a Python object, about 5 us each here). ``plan_step``
-returns 30 arrays, and at 320x240 handing them back cost 0.17 ms of a 0.62 ms call: more than the
-repulsive pass. ``single_step(params, robot, camera)`` returns ``step(state, obs) -> (state, Command,
+Why: on XLA's CPU backend every array that a jitted call takes or hands back has a fixed cost (a
+buffer, a PjRt handle, a Python object). ``plan_step`` returns 30 arrays, and handing them back one by
+one costs more than the repulsive pass (the timings: docs/benchmarks.md).
+``single_step(params, robot, camera)`` returns ``step(state, obs) -> (state, Command,
 StepInfo)`` with the values of ``jax.jit(plan_step)``; inside its one jitted call
 
 - the state and the observation's small leaves arrive as one array per dtype (the depth image and the

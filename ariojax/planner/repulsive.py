@@ -1,6 +1,6 @@
 """Sec. III-B, eqs (4)-(6): the repulsive action in depth space, target exclusion, and the pivot.
 
-Reading (DESIGN.md section 3). C is the ellipsoid centred at E with semi-axes a = (c_ax, c_ay, c_az)
+Reading (docs/architecture.md, "Reading the paper"). C is the ellipsoid centred at E with semi-axes a = (c_ax, c_ay, c_az)
 in the camera frame. Obstacle points are the valid depth pixels (``camera.valid_depth_mask``'s
 rule) outside the target mask; Flacco's occlusion rule: a pixel nearer than E (depth < e_z) is taken at
 E's depth, since the space it hides is assumed occupied. With r = o - e and the quadratic form

@@ -1,4 +1,4 @@
-"""plan_step: the one entry point per frame (DESIGN.md section 2), composing Secs. III-A to IV.
+"""plan_step: the one entry point per frame (the contract: docs/architecture.md), composing Secs. III-A to IV.
 
 Order: sanitize the inputs -> forward kinematics (R_wrist, E_R, the joint origins) and the Jacobian ->
 attractive vector (eqs 1-3) and the kept target velocity -> the support surface (``corridor``) and the

@@ -1,4 +1,4 @@
-"""The planner's contract (DESIGN.md section 2): observation, command, step info and state.
+"""The planner's contract (docs/architecture.md, "The contract"): observation, command, step info and state.
 
 All are frozen dataclass pytrees with fixed shapes, so ``jax.vmap`` and ``lax.scan`` work over any
 leading batch axis. Shapes below are for one robot; H, W are the depth image size.

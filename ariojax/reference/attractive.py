@@ -1,7 +1,7 @@
 """NumPy reference of Sec. III-A, eqs (1)-(3): D(T, E), S_att, the target velocity T_v, V_attf.
 
-Float64, written from DESIGN.md section 3, docs/architecture.md and the docstrings of
-:mod:`ariojax.planner.attractive` (not from the JAX code); rotations are composed as unit quaternions
+Float64, following docs/architecture.md ("Reading the paper") and the docstrings of
+:mod:`ariojax.planner.attractive`, independently of the JAX code; rotations are composed as unit quaternions
 here (the JAX code uses rotation matrices). The kept target velocity (``kept_velocity``) is the
 alpha-beta filter written out with plain branches. Same signatures as :mod:`ariojax.planner.attractive`,
 NumPy in and out.

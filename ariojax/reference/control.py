@@ -1,6 +1,6 @@
 """NumPy reference of Sec. IV (eq 11, velocity scaling, joint-range clip, differential drive), float64.
 
-Written from DESIGN.md section 3 "Control", the paper and the docstring of ``ariojax.planner.control``,
+Follows docs/architecture.md ("Reading the paper"), the paper and the docstring of ``ariojax.planner.control``,
 independently of its code: the pseudo-inverse through ``np.linalg.pinv`` (undamped) or the explicit damped
 normal equations, of the weighted task (the gripper's yaw row scaled by yaw_weight, a seventh row
 yaw_center qdot_1 = -yaw_center SHOULDER_RATE q_1).

@@ -1,7 +1,7 @@
 """NumPy reference of the motion decision, Sec. III-C: eqs (7)-(10), the phases, the retreat and the base motion.
 
-Float64, plain Python control flow, written from DESIGN.md section 3 "Motion decision" and the module
-docstring of :mod:`ariojax.planner.decision` (not from its code): each phase rule and each switch as an
+Float64, plain Python control flow, following docs/architecture.md ("Reading the paper") and the module
+docstring of :mod:`ariojax.planner.decision`, independently of its code: each phase rule and each switch as an
 ``if``. The home pose is an input (the caller's NumPy forward kinematics); rotations are matrices here and
 rotation vectors in the state, as in the JAX planner.
 """

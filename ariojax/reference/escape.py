@@ -1,7 +1,7 @@
 """NumPy / OpenCV reference of Sec. III-C: local-minimum test, gap moments and the Table I action.
 
-Written from DESIGN.md section 3 and the brief of :mod:`ariojax.planner.escape` (not from the JAX
-code): full-resolution ``cv2.connectedComponentsWithStats`` (4-connectivity), the largest
+Follows docs/architecture.md ("Reading the paper") and the docstring of :mod:`ariojax.planner.escape`,
+independently of the JAX code: full-resolution ``cv2.connectedComponentsWithStats`` (4-connectivity), the largest
 component's contour (``cv2.findContours``) and ``cv2.moments`` on it (Green's formula, as the
 paper). ``cv2.findContours`` traces pixel *centres*, which shrinks a region by half a pixel on each
 side; to measure the pixel region itself the component's bounding-box crop is upsampled

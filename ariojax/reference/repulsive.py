@@ -1,7 +1,7 @@
 """NumPy reference of Sec. III-B: ellipsoid C, eqs (4)-(6), target exclusion, Flacco occlusion, pivot.
 
-A direct float64 transcription of DESIGN.md section 3 and of the docstring of
-:mod:`ariojax.planner.repulsive` (not of its code): back-project every valid pixel, keep those in C
+A direct float64 transcription of the readings in docs/architecture.md ("Reading the paper") and of the docstring of
+:mod:`ariojax.planner.repulsive`, independent of its code: back-project every valid pixel, keep those in C
 outside the target mask, compute C(O) as the ellipsoid's radius along E->O, eq (5) from |D| and C(O),
 eq (4) per point, eq (6) sum/normalise with the closest point's magnitude (closest by |o - e| or, with
 ``rep_closest_q``, by the C-normalised form; ties: the first point in column-major pixel order). Point
@@ -163,7 +163,7 @@ def link_repulsion(points, ok, starts, ends, params: PlannerParams) -> np.ndarra
 
 
 def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):
-    """Pivot on the B0 vector -> (v_repf (3,), new PivotState); see DESIGN.md section 3."""
+    """Pivot on the B0 vector -> (v_repf (3,), new PivotState); the reading: docs/architecture.md, "Pivot"."""
     v = np.asarray(v_rep_r, dtype=np.float64)
     new_state = PivotState(v_rep_r=v.copy(), t=float(t), valid=True)
     dt = float(t) - float(state.t)

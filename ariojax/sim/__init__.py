@@ -1,4 +1,4 @@
-"""The MJX world (DESIGN.md section 4): scene assembly, wrist-camera rendering, sensor model,
+"""The MJX world (docs/architecture.md, "The simulated world"): scene assembly, wrist-camera rendering, sensor model,
 scripted mocap paths, geometric grasping, the closed-loop rollout and its metrics.
 
 Entry points: ``scene.build_world``, ``scene.make_scene`` / ``scenario.load_scenario``,

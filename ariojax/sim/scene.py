@@ -10,12 +10,11 @@ model's ``geom_size``/``geom_rbound``/``geom_aabb``/``geom_rgba`` (``tree_replac
 ``jax.vmap`` those fields become batched and one compiled model serves a whole batch (as MuJoCo
 Playground's randomize.py does; ``batched_model`` gives the (model, in_axes) pair explicitly).
 
-Contacts and solver (speed; DESIGN.md section 4: every contact pair costs): robot-vs-world contacts
-are frictionless (SCENE_CONDIM 1, the scene geoms have priority 1 so their condim wins) and the scene
+Contacts and solver (speed: every contact pair costs, docs/architecture.md "The simulated world"):
+robot-vs-world contacts are frictionless (SCENE_CONDIM 1, the scene geoms have priority 1 so their condim wins) and the scene
 model's constraint solver runs at most SOLVER_ITERATIONS iterations: the contacts are there to be
 detected (metrics) and to keep the robot out of obstacles, not for manipulation (grasping is
 geometric). With implicitfast the velocity servos are integrated implicitly, outside the solver.
-(Measured on CPU, batch 64 x 300 steps: 58 s -> 37 s.)
 
 Contact caps (speed, off by default): ``SceneSpec.max_geom_pairs`` k > 0 adds MJX's ``max_geom_pairs``
 numeric (the broad phase keeps the k nearest candidate pairs, by bounding sphere, of each geom-type

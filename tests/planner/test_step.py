@@ -1,4 +1,4 @@
-"""plan_step (DESIGN.md section 2): phases on constructed observations, fuzzing, vmap, NumPy reference, for
+"""plan_step (docs/architecture.md, "The contract"): phases on constructed observations, fuzzing, vmap, NumPy reference, for
 the paper's readings (``paper_params()``) and the shipped planner (``PlannerParams()``).
 
 Oracle: ``ariojax.reference.step.plan_step`` (all NumPy references composed), hand-derived values and
