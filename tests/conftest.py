@@ -15,4 +15,24 @@ import jax  # noqa: E402
 
 _CACHE = pathlib.Path(os.environ.get("ARIOJAX_TEST_CACHE", pathlib.Path(__file__).parent.parent / ".pytest_cache" / "jax"))
 jax.config.update("jax_compilation_cache_dir", str(_CACHE))
+os.environ["ARIOJAX_CACHE"] = str(_CACHE)   # the CLI called in-process (and its subprocesses) use it too
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+# Files whose tests compile the same program share a worker (pytest-xdist ``--dist loadgroup``), so the
+# second file loads it from the persistent cache instead of compiling it concurrently on the other
+# worker; every other file is a group of its own (whole files per worker: module fixtures compile once).
+import pytest  # noqa: E402
+
+SHARED_PROGRAM_GROUPS = {
+    "tests/sim/test_rollout.py": "sim-rollout",   # the session fixture's rollout (tests/sim/conftest.py)
+    "tests/sim/test_cli_run.py": "sim-rollout",   # ``ariojax run`` on the same world, camera and horizon
+}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    root = pathlib.Path(str(config.rootpath))
+    for item in items:
+        rel = pathlib.Path(str(item.path)).relative_to(root).as_posix()
+        item.add_marker(pytest.mark.xdist_group(SHARED_PROGRAM_GROUPS.get(rel, rel)))

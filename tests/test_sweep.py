@@ -180,6 +180,7 @@ def _ray_workers_running(task: bytes = b"ray::ray_chunk") -> list[int]:
     return pids
 
 
+@pytest.mark.slow                                                 # a Ray cluster and its workers' compiles
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")   # Ray starts its daemons (fork + exec)
 def test_a_ray_sweep_equals_the_local_one_and_survives_a_killed_worker(baseline, tmp_path):
     """A real local Ray cluster: the sweep's chunks run as Ray tasks (the workers load the compiled rollout
@@ -477,8 +478,9 @@ def test_the_run_directory_is_locked(tmp_path):
             print("opened")
     """)
 
-    def other():
-        return subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120).stdout
+    def other():   # run from tmp_path: the probe imports the same installed ariojax as this process
+        return subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120,
+                              cwd=tmp_path).stdout
 
     results.open_run_dir(out, cfg)
     assert other().startswith("refused:") and "in use by another process" in other()
@@ -486,7 +488,7 @@ def test_the_run_directory_is_locked(tmp_path):
     assert other().strip() == "opened"
     holder = subprocess.Popen([sys.executable, "-c", probe.replace('print("opened")', 'print("opened", flush=True)\n'
                                                                    '    import time; time.sleep(600)')],
-                              stdout=subprocess.PIPE, text=True)
+                              stdout=subprocess.PIPE, text=True, cwd=tmp_path)
     try:
         assert holder.stdout.readline().strip() == "opened"
         with pytest.raises(ValueError, match="in use by another process"):

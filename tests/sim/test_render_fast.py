@@ -17,7 +17,7 @@ from ariojax import scenario as sc
 from ariojax.robot import load_camera_params, load_robot_params
 from ariojax.sim.paths import path_position, path_quat
 from ariojax.sim.render import render, visible_geoms
-from ariojax.sim.scene import build_world, park_position, scene_model
+from ariojax.sim.scene import SceneSpec, build_world, park_position, scene_model
 
 W, H = 40, 30
 
@@ -60,6 +60,7 @@ def clutter():
     return world, scenes, q_arm, compiled
 
 
+@pytest.mark.slow   # two more render programs; the default caster is checked against MuJoCo C in test_render.py
 def test_fused_equals_mjx_ray(clutter):
     world, scenes, q_arm, compiled = clutter
     a = compiled["fused"](scenes, q_arm)
@@ -88,6 +89,7 @@ def test_fused_equals_mjx_ray(clutter):
             assert int(g) not in seen
 
 
+@pytest.mark.slow
 def test_fused_memory_is_less_than_half(clutter):
     world, scenes, _, compiled = clutter
     n_geoms = len(visible_geoms(world.model))
@@ -101,8 +103,8 @@ def test_fused_memory_is_less_than_half(clutter):
     assert fused < ref / 2
 
 
-def test_render_method_is_checked(clutter):
-    world = clutter[0]
+def test_render_method_is_checked():
+    world = build_world(SceneSpec())
     camera = load_camera_params(width=8, height=6, color_scale=1.0)
     with pytest.raises(ValueError, match="method"):
         render(world.model, world.data0, world.index.wrist_cam, camera, method="warp")
