@@ -256,7 +256,8 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     tr = {k: np.asarray(jax.device_get(v)) for k, v in vars(traj).items() if k not in ("depth", "rgb")}
     np.savez_compressed(out / "trajectory.npz", **tr)
     plot.plot_trajectory(traj, out / "trajectory.png", title=f"{Path(scenario_path).name} (seed {seed}): "
-                         f"{'success' if metrics['success'] else 'no grasp'}")
+                         f"{'success' if metrics['success'] else 'no grasp'}",
+                         bodies=plot.scene_bodies(world, sc.scene), t_first_contact=metrics["t_first_contact"])
     host_traj = jax.tree.map(lambda x: np.asarray(jax.device_get(x)), traj)
     header = {"scenario": str(scenario_path), "seed": int(seed), "resolution": f"{sc.width}x{sc.height}",
               "horizon_s": float(config.horizon_s), "params_toml": result["params_toml"]}
