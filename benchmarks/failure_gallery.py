@@ -18,8 +18,8 @@ simulator changed since the search) is reported and gets no strip.
 
 The default entries (``DEFAULT_ENTRIES``) are failing scenes found by such a search over seeds
 (scene 0 of each seed, the scene ``ariojax run FAMILY.toml --seed S`` samples); ``--search FAMILY
---seeds A-B`` runs the search with this tool (one compile, then one episode per seed, about 2 s
-each on a CPU) and prints the failing seeds; ``--strips N`` also draws the first N.
+--seeds A-B`` runs the search with this tool (one compile, then one episode per seed) and prints
+the failing seeds; ``--strips N`` also draws the first N.
 
     python benchmarks/failure_gallery.py                       # the default entries
     python benchmarks/failure_gallery.py gap:23 wall_up:0,14     # chosen entries
@@ -44,8 +44,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 # Failing (not clean) episodes of `ariojax run scenarios/FAMILY.toml --seed SEED`, up to 3 a family, found by
-# searching seeds 0-191 (0-63 for wall_up, left_right and target_lost, 0-127 for moving_target); clutter had
-# no failing seed in 0-191, gap and static_target_family one each, side_sweep two.
+# searching seeds 0-191 (0-63 for wall_up, left_right and target_lost, 0-127 for moving_target); an empty or
+# short list: no more failing seeds in that range.
 DEFAULT_ENTRIES: dict[str, list[int]] = {
     "static_target_family": [11],
     "moving_target": [18, 25, 101],
