@@ -237,7 +237,8 @@ def recheck_flagged(metrics, batch: tuple, run_exact: Callable, size: int, n_dev
                     log: Callable[[str], None] = print):
     """Rerun the episodes a contact cap may have changed (``contact_cap_substeps > 0``) with
     ``run_exact`` (the uncapped model's runner), ``size`` scenes a call; return (metrics with their rows
-    replaced, (n,) bool: which rows were rerun). ``batch``: the chunk's (scenes, keys)."""
+    replaced, (n,) bool: which rows were rerun). ``batch``: the chunk's inputs of ``run_exact``, e.g.
+    (scenes, params, keys), each batched on axis 0."""
     flagged = np.flatnonzero(np.asarray(metrics.contact_cap_substeps) > 0)
     rerun = np.zeros(len(np.asarray(metrics.contact_cap_substeps)), bool)
     if flagged.size == 0:
@@ -255,6 +256,11 @@ def recheck_flagged(metrics, batch: tuple, run_exact: Callable, size: int, n_dev
         out[flagged] = ex
         return out
     return jax.tree.map(put_rows, metrics, exact), rerun
+
+
+def broadcast_params(params: PlannerParams, n: int) -> PlannerParams:
+    """``params`` with every leaf repeated along a new leading (episode) axis of length ``n``."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), params)
 
 
 def episode_keys(fam_key, start: int, n: int):
@@ -290,7 +296,7 @@ def compute_chunk(config: SweepConfig, fam, spec, params: PlannerParams, k: int,
     n_dev = len(jax.devices())
     camera = load_camera_params(width=config.width, height=config.height)
     horizon = config.horizon_s or fam.horizon_s
-    world, runner, _ = sweep_runner(spec, camera, float(horizon), float(params.dt_plan))
+    world, runner, _ = sweep_runner(spec, camera, float(horizon), float(params.dt_plan), params_batched=True)
     start, count = k * chunk, min(chunk, config.n - k * chunk)
     key = sc.family_key(config.seed, fam)
     scenes = sc.sample(fam, key, count, robot, start=start, spec=spec)
@@ -300,14 +306,14 @@ def compute_chunk(config: SweepConfig, fam, spec, params: PlannerParams, k: int,
         validate_scenes(world, scenes, name=f"{fam.source}: scene")
     mesh = _mesh()
     put = lambda t: shard(t, mesh)  # noqa: E731
-    metrics = run_chunk(lambda s, k: runner(s, params, k), (scenes, keys), chunk, n_dev, put, log)
+    batch = (scenes, broadcast_params(params, count), keys)   # the search's program: params per episode
+    metrics = run_chunk(runner, batch, chunk, n_dev, put, log)
     extra = {}
     if (spec.max_geom_pairs or spec.max_contact_points) and config.recheck:
         _, exact, _ = sweep_runner(dataclasses.replace(spec, max_geom_pairs=0, max_contact_points=0),
-                                   camera, float(horizon), float(params.dt_plan))
+                                   camera, float(horizon), float(params.dt_plan), params_batched=True)
         size = int(math.ceil(max(chunk // RECHECK_SHARE, 1) / n_dev) * n_dev)
-        metrics, rerun = recheck_flagged(metrics, (scenes, keys), lambda s, k: exact(s, params, k), size,
-                                         n_dev, put, log)
+        metrics, rerun = recheck_flagged(metrics, batch, exact, size, n_dev, put, log)
         extra["contact_cap_rechecked"] = rerun
     return {"family": np.array([fam.name] * count), "seed": np.full(count, config.seed),
             "scene": np.arange(start, start + count), **scene_columns(scenes), **param_columns(params),

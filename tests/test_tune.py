@@ -412,6 +412,7 @@ def cheap_metrics(evaluator):
     return evaluate([_dg(v) for v in CHEAP]), setup
 
 
+@pytest.mark.slow   # the known-optimum family's own compiled rollout (5 s episodes)
 def test_batched_trials_equal_separate_evaluations(cheap_metrics, evaluator):
     """A trial's episodes do not depend on the other trials of its batch nor on its slot: K sets together
     == the set alone, bit for bit (same compiled runner)."""
@@ -432,9 +433,9 @@ DISCRETE = ("success", "t_grasp", "attached", "ever_attached", "gripper_contact"
 
 @pytest.mark.slow
 def test_batched_trials_equal_one_sweep_per_parameter_set(cheap_metrics, tmp_path):
-    """K parameter sets in one batched call == K sweeps (run_sweep: params unbatched, its own compiled
-    program): every discrete outcome identical, float accumulations (path length, clearances) within
-    float32 rounding (XLA fuses the two programs differently)."""
+    """K parameter sets in one batched call == K sweeps (run_sweep, which runs the same batched program with
+    its parameter set repeated): every discrete outcome identical, float accumulations (path length,
+    clearances) within float32 rounding."""
     from ariojax.sweep import SweepConfig, run_sweep
 
     m, _ = cheap_metrics
@@ -451,6 +452,34 @@ def test_batched_trials_equal_one_sweep_per_parameter_set(cheap_metrics, tmp_pat
                                            err_msg=f"{col} of d_g = {v}")
 
 
+# test_sweep.py's families, size and horizon: the sweep there compiles the program this test runs (both
+# files share a worker, tests/conftest.py), so the default run compiles it once
+SWEEP_FAMS = ("scenarios/static_target_family.toml", "scenarios/gap.toml")
+
+
+def test_a_batch_of_trials_equals_a_sweep_of_each(spaces, tmp_path):
+    """Two parameter sets in one evaluator call (make_evaluator, episodes of both sets in one chunk) give
+    each set's sweep rows (run_sweep), bit for bit, and the sets really differ on these scenes."""
+    from ariojax.sweep import SweepConfig, run_sweep
+
+    base = PlannerParams()
+    sets = [base, replace(base, gamma=float(base.gamma) * 0.25, v_max=float(base.v_max) * 0.5)]
+    cfg = tune.TuneConfig(families=SWEEP_FAMS, n=4, space=str(spaces["cheap"]), strategy="grid", width=8, height=6,
+                          horizon_s=1.0, chunk=2)
+    evaluate, setup, chunk = tune.make_evaluator(cfg, base, log=lambda s: None)
+    assert chunk == 2
+    m = evaluate(sets)
+    assert m["success"].shape == (2, 8)
+    for k, p in enumerate(sets):
+        df = run_sweep(SweepConfig(families=SWEEP_FAMS, n=4, seed=0, width=8, height=6, chunk=2, horizon_s=1.0),
+                       tmp_path / f"s{k}", p, progress=False, log=lambda s: None)
+        assert df.family.tolist() == setup.family.tolist()
+        for col, arr in m.items():
+            np.testing.assert_array_equal(df[col].to_numpy(), arr[k], err_msg=f"{col} of set {k}")
+    assert not all(np.array_equal(m[c][0], m[c][1]) for c in ("path_length", "min_clearance", "t_grasp"))
+
+
+@pytest.mark.slow   # the known-optimum family's own compiled rollout (5 s episodes)
 def test_known_optimum_mechanisms(cheap_metrics):
     """The cheap variant of the oracle: d_g too small never grasps (target lost), inside the region every
     episode succeeds without collision, too large grasps beside the target."""
@@ -473,6 +502,7 @@ def cheap_run(evaluator, spaces, tmp_path_factory):
     return out, tune.run_tune(_cfg(spaces["cheap"]), out, BASE, progress=False, log=lambda s: None, evaluator=evaluator)
 
 
+@pytest.mark.slow   # the known-optimum family's own compiled rollout (5 s episodes)
 def test_run_tune_outputs_and_resume(evaluator, spaces, cheap_run, cheap_metrics):
     out, df = cheap_run
     cfg = _cfg(spaces["cheap"])
@@ -502,6 +532,7 @@ def test_run_tune_outputs_and_resume(evaluator, spaces, cheap_run, cheap_metrics
         tune.run_tune(dataclasses.replace(cfg, seed=1), out, BASE, progress=False, log=lambda s: None, evaluator=evaluator)
 
 
+@pytest.mark.slow   # the known-optimum family's own compiled rollout (5 s episodes)
 def test_api_doc_tune_example(cheap_run, cheap_metrics, tmp_path, capsys):
     """docs/api.md's search example runs as written and gives this file's cheap grid: it is the same search
     (family, space file, resolution, horizon, scenes, chunk), so with that run's directory in its place
