@@ -259,8 +259,10 @@ def recheck_flagged(metrics, batch: tuple, run_exact: Callable, size: int, n_dev
 
 
 def broadcast_params(params: PlannerParams, n: int) -> PlannerParams:
-    """``params`` with every leaf repeated along a new leading (episode) axis of length ``n``."""
-    return jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (n,) + jnp.shape(x)), params)
+    """``params`` with every leaf repeated along a new leading (episode) axis of length ``n``, as float32
+    (the leaves' type in a parameter search's stacked sets: the same compiled program)."""
+    return jax.tree.map(lambda x: jnp.asarray(np.broadcast_to(np.asarray(x, np.float32), (n,) + np.shape(x))),
+                        params)
 
 
 def episode_keys(fam_key, start: int, n: int):

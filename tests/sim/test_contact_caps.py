@@ -67,6 +67,7 @@ def _dropped_touching_np(world, d_c, k):
     return out
 
 
+@pytest.mark.slow  # two more MJX models compiled; the cap check's own cases below stay in the default run
 def test_capped_step_keeps_every_penetrating_contact_and_is_not_flagged():
     """k = 3 pairs a group and K = 16 solver rows: MuJoCo C's (uncapped) penetrating pairs and
     acceleration, and the check finds nothing the caps could have dropped."""
