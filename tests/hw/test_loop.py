@@ -126,16 +126,21 @@ def test_p_ext_from_the_socket_is_followed(tmp_path, static_world, robot, camera
         if k == 1:
             def client():
                 replies["bad"] = [send_lines(server.path, [line]) for line, _, _ in tps.BAD_LINES]
+
+                def drained():     # a closed connection is uncounted when its thread ends, just after its reply
+                    t_end = time.time() + 5
+                    while server.connections and time.time() < t_end:
+                        time.sleep(0.01)
+                drained()
                 held = [ps._connect(server.path, 5.0) for _ in range(ps.MAX_CONNECTIONS)]
+                replies["held"] = []
                 for c in held:                 # each one served (so counted) before the one too many
                     c.sendall(b'{"clear": true}\n')
-                    c.recv(4096)
+                    replies["held"].append(json.loads(c.recv(4096).decode().splitlines()[0]))
                 replies["cap"] = send_lines(server.path, [b'{"clear": true}\n'])
                 for c in held:
                     c.close()
-                t_end = time.time() + 5
-                while server.connections and time.time() < t_end:
-                    time.sleep(0.01)
+                drained()
                 replies["flood"] = send_lines(server.path, [b'{"clear": true}\n'] * 30)
                 replies["pair"] = send_lines(server.path, [(json.dumps({"p_ext": p}) + "\n").encode()
                                                            for p in (first, pose)])
@@ -149,6 +154,7 @@ def test_p_ext_from_the_socket_is_followed(tmp_path, static_world, robot, camera
     finally:
         server.close()
     assert res.status == "done" and res.reason == "duration", res.reason  # the loop unharmed
+    assert all(r["ok"] for r in replies["held"]), replies["held"]
     assert all(not r[0]["ok"] for r in replies["bad"]) and not replies["cap"][0]["ok"]
     assert [r["ok"] for r in replies["flood"]] == [True] * int(ps.MAX_RATE) + [False]
     assert [r["ok"] for r in replies["pair"]] == [True, True]
