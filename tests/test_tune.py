@@ -428,18 +428,17 @@ def test_batched_trials_equal_separate_evaluations(cheap_metrics, evaluator):
 
 DISCRETE = ("success", "t_grasp", "attached", "ever_attached", "gripper_contact", "robot_contact", "table_contact",
             "t_first_contact", "escapes_triggered", "escapes_resolved", "final_mode", "frames_found", "sanitized",
-            "contact_cap_substeps")
+            "contact_cap_substeps", "clean_success", "contact_before_grasp", "contact_after_grasp")
 
 
 @pytest.mark.slow
 def test_batched_trials_equal_one_sweep_per_parameter_set(cheap_metrics, tmp_path):
-    """K parameter sets in one batched call == K sweeps (run_sweep, which runs the same batched program with
-    its parameter set repeated): every discrete outcome identical, float accumulations (path length,
-    clearances) within float32 rounding."""
+    """K parameter sets in one batched call == K sweeps (run_sweep, which runs the same batched program, at
+    the same chunk size, with its parameter set repeated): every outcome identical."""
     from ariojax.sweep import SweepConfig, run_sweep
 
     m, _ = cheap_metrics
-    cfg = SweepConfig(families=(KNOWN,), n=N_SCENES, seed=0, width=W, height=H, chunk=N_SCENES, horizon_s=HORIZON)
+    cfg = SweepConfig(families=(KNOWN,), n=N_SCENES, seed=0, width=W, height=H, chunk=CHUNK, horizon_s=HORIZON)
     for k, v in enumerate(CHEAP):
         df = run_sweep(cfg, tmp_path / f"sweep{k}", _dg(v), progress=False, log=lambda s: None)
         assert np.allclose(df.p_d_g, v) and set(DISCRETE) | {"path_length", "min_clearance",
