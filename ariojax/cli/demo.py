@@ -7,7 +7,7 @@ import argparse
 from ariojax.cli.sweep import add_sweep_arguments, run_sweep_command
 
 HELP = "small CPU sweep of the paper's scenarios (the README's main job)"
-DEFAULTS = {"horizon": 12.0}
+DEFAULTS = {"horizon": 20.0}   # the families' own episode length: Exp. II's approach takes most of it
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
