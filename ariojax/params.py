@@ -289,16 +289,22 @@ def preset_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "scenarios" / "params"
 
 
-def resolve_params_path(name: str | Path) -> Path:
-    """A parameter file's path, or the name of a shipped preset (``paper`` -> scenarios/params/paper.toml)."""
+def resolve_shipped(name: str | Path, folder: Path, what: str, shipped: str, hidden: tuple[str, ...] = ()) -> Path:
+    """``name`` as a path when it is one (exists or ends in .toml), else ``folder / name.toml``; an unknown
+    name is a ValueError listing the shipped names (``what`` file, ``shipped``: e.g. "parameter", "preset")."""
     p = Path(name)
     if p.exists() or p.suffix == ".toml":
         return p
-    cand = preset_dir() / f"{name}.toml"
+    cand = folder / f"{name}.toml"
     if cand.exists():
         return cand
-    known = sorted(x.stem for x in preset_dir().glob("*.toml") if x.stem != "ablation")
-    raise ValueError(f"{name}: no such parameter file, and not a shipped preset (known: {', '.join(known)})")
+    known = sorted(x.stem for x in folder.glob("*.toml") if x.stem not in hidden)
+    raise ValueError(f"{name}: no such {what} file, and not a shipped {shipped} (known: {', '.join(known)})")
+
+
+def resolve_params_path(name: str | Path) -> Path:
+    """A parameter file's path, or the name of a shipped preset (``paper`` -> scenarios/params/paper.toml)."""
+    return resolve_shipped(name, preset_dir(), "parameter", "preset", hidden=("ablation",))
 
 
 def load_params(path: str | Path | None, base: PlannerParams | None = None) -> PlannerParams:

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ariojax.jmath import rpy_to_quat
-from ariojax.params import RobotParams, read_toml
+from ariojax.params import RobotParams, read_toml, resolve_shipped
 from ariojax.sim.paths import Path, PathKind
 from ariojax.sim.scene import SHAPES, Body, Scene, SceneSpec, Sensor, park_position
 
@@ -401,14 +401,7 @@ def scenario_dir() -> FsPath:
 
 def resolve_family_path(name: str | FsPath) -> FsPath:
     """A family file path, or the name of a shipped family (``gap`` -> scenarios/gap.toml)."""
-    p = FsPath(name)
-    if p.exists() or p.suffix == ".toml":
-        return p
-    cand = scenario_dir() / f"{name}.toml"
-    if cand.exists():
-        return cand
-    known = sorted(x.stem for x in scenario_dir().glob("*.toml"))
-    raise ValueError(f"{name}: no such family file, and not a shipped family (known: {', '.join(known)})")
+    return resolve_shipped(name, scenario_dir(), "family", "family")
 
 
 # ----------------------------------------------------------------------------- sampling (JAX)

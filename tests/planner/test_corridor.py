@@ -14,8 +14,6 @@ from ariojax.params import PlannerParams, camera_params, replace
 from ariojax.planner import corridor as cor
 from ariojax.planner.types import TargetObs
 from ariojax.reference import corridor as ref
-from ariojax.reference.step import forward_kinematics
-from ariojax.robot import load_robot_params
 
 import scenes  # tests/planner is on sys.path
 
@@ -28,12 +26,6 @@ support_jit = jax.jit(cor.support_height)
 support_mask_jit = jax.jit(cor.support_mask, static_argnames="stride")
 area_jit = jax.jit(cor.corridor_area)
 points_jit = jax.jit(cor.points_in_corridor)
-
-
-@pytest.fixture(scope="module")
-def home():
-    robot = jax.tree.map(np.asarray, load_robot_params())
-    return robot, forward_kinematics(robot.q_home, robot)
 
 
 def _scene(home, *extra, camera=CAM):

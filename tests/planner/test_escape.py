@@ -22,8 +22,6 @@ from ariojax.planner import escape as esc
 from ariojax.planner.types import EscapeAction, TargetObs
 from ariojax.reference import escape as ref
 from ariojax.reference.corridor import target_centre
-from ariojax.reference.step import forward_kinematics
-from ariojax.robot import load_robot_params
 
 import scenes  # tests/planner is on sys.path
 
@@ -513,12 +511,6 @@ _region = jax.jit(esc.gap_region, static_argnums=(1, 2))
 _table_i = jax.jit(esc.table_i_action)
 _extent = jax.jit(esc.obstacle_extent)
 _disp = jax.jit(esc.escape_displacement)
-
-
-@pytest.fixture(scope="module")
-def home():
-    robot = jax.tree.map(np.asarray, load_robot_params())
-    return robot, forward_kinematics(robot.q_home, robot)
 
 
 def _scene_boxes(name):
