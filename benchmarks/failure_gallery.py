@@ -33,7 +33,6 @@ of the entries' metrics and reasons.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -61,33 +60,22 @@ DEFAULT_ENTRIES: dict[str, list[int]] = {
 MODE_NAMES = ["SEARCH", "APPROACH", "ESCAPE", "GRASP_APPROACH", "GRASPED"]
 
 
-def family_path(family: str) -> Path:
-    p = Path(family)
-    return p if p.suffix == ".toml" else ROOT / "scenarios" / f"{family}.toml"
-
-
 class FamilyRunner:
     """The compiled episode of ``ariojax run FAMILY.toml`` for one family (any seed)."""
 
     def __init__(self, family: str):
-        import jax
-
         from ariojax.params import load_params
-        from ariojax.robot import load_camera_params, load_robot_params
-        from ariojax.sim.episode import enable_compilation_cache, load_any_scenario
-        from ariojax.sim.rollout import make_rollout
-        from ariojax.sim.scene import build_world
+        from ariojax.robot import load_robot_params
+        from ariojax.scenario import resolve_family_path
+        from ariojax.sim.episode import enable_compilation_cache, episode_program, load_any_scenario
 
         enable_compilation_cache()
-        self.path = family_path(family)
+        self.path = resolve_family_path(family)
         self.robot = load_robot_params()
         self._load = lambda seed: load_any_scenario(self.path, self.robot, seed)
         sc = self._load(0)
         self.params = load_params(None, base=sc.params)
-        self.config = dataclasses.replace(sc.config, record_frames=True, dt_plan=float(self.params.dt_plan))
-        self.world = build_world(sc.spec)
-        self.camera = load_camera_params(width=sc.width, height=sc.height, color_scale=1.0)
-        self.rollout = jax.jit(make_rollout(self.world, self.camera, self.config))
+        self.config, self.world, self.camera, self.rollout = episode_program(sc, self.params, frames=True)
 
     def run(self, seed: int):
         """(scenario, metrics dict, host trajectory) of the episode with ``seed``."""

@@ -201,6 +201,21 @@ def metrics_table(metrics: dict) -> str:
     return "\n".join(f"{k:<{w}}  {v}" for k, v in rows)
 
 
+def episode_program(sc, params, frames: bool = True):
+    """(RolloutConfig, World, CameraParams, jitted rollout) of ``ariojax run``'s episode of scenario ``sc``
+    under ``params`` (the planner period from params; ``frames``: record the wrist camera's frames)."""
+    import dataclasses
+
+    from ariojax.robot import load_camera_params
+    from ariojax.sim.rollout import make_rollout
+    from ariojax.sim.scene import build_world
+
+    config = dataclasses.replace(sc.config, record_frames=bool(frames), dt_plan=float(params.dt_plan))
+    world = build_world(sc.spec)
+    camera = load_camera_params(width=sc.width, height=sc.height, color_scale=1.0)
+    return config, world, camera, jax.jit(make_rollout(world, camera, config))
+
+
 def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = None,
                 params_path: str | Path | None = None, video: bool = False, width: int | None = None,
                 height: int | None = None, horizon_s: float | None = None, log=print, frames: bool = True,
@@ -210,14 +225,12 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     ``frames``: record the wrist camera's frames (the MCAP's images; always with ``video``); ``live``: an
     ``ariojax.viz.LiveServer`` with EPISODE_SCHEMAS (:func:`episode_live_server`) that serves the
     episode at ``live_speed`` x real time (None: at once)."""
-    import dataclasses
-
     from ariojax.params import load_params, params_to_toml
-    from ariojax.robot import load_camera_params, load_robot_params
+    from ariojax.robot import load_robot_params
     from ariojax.sim import plot
     from ariojax.sim.metrics import metrics_to_dict
-    from ariojax.sim.rollout import check_rollout_inputs, make_rollout
-    from ariojax.sim.scene import build_world, compile_scene
+    from ariojax.sim.rollout import check_rollout_inputs
+    from ariojax.sim.scene import compile_scene
     from ariojax.sim.validate import validate_scenes
 
     enable_compilation_cache()
@@ -227,13 +240,10 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     sc = load_any_scenario(scenario_path, robot, 0 if seed is None else seed, width, height, horizon_s)
     seed = sc.seed if seed is None else seed
     params = load_params(params_path, base=sc.params)
-    config = dataclasses.replace(sc.config, record_frames=bool(video or frames), dt_plan=float(params.dt_plan))
     t0 = time.perf_counter()
-    world = build_world(sc.spec)
+    config, world, camera, rollout = episode_program(sc, params, frames=bool(video or frames))
     validate_scenes(world, sc.scene)
     check_rollout_inputs(world, config, sc.scene, params)
-    camera = load_camera_params(width=sc.width, height=sc.height, color_scale=1.0)
-    rollout = jax.jit(make_rollout(world, camera, config))
     key = jax.random.PRNGKey(seed)
     t_build = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), cpu_seconds()
