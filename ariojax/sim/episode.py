@@ -203,15 +203,19 @@ def metrics_table(metrics: dict) -> str:
 
 def episode_program(sc, params, frames: bool = True):
     """(RolloutConfig, World, CameraParams, jitted rollout) of ``ariojax run``'s episode of scenario ``sc``
-    under ``params`` (the planner period from params; ``frames``: record the wrist camera's frames)."""
+    under ``params`` (the planner period from params; ``frames``: record the wrist camera's frames). The
+    scene and the inputs are validated before the rollout is built (a bad scene costs no compile)."""
     import dataclasses
 
     from ariojax.robot import load_camera_params
-    from ariojax.sim.rollout import make_rollout
+    from ariojax.sim.rollout import check_rollout_inputs, make_rollout
     from ariojax.sim.scene import build_world
+    from ariojax.sim.validate import validate_scenes
 
     config = dataclasses.replace(sc.config, record_frames=bool(frames), dt_plan=float(params.dt_plan))
     world = build_world(sc.spec)
+    validate_scenes(world, sc.scene)
+    check_rollout_inputs(world, config, sc.scene, params)
     camera = load_camera_params(width=sc.width, height=sc.height, color_scale=1.0)
     return config, world, camera, jax.jit(make_rollout(world, camera, config))
 
@@ -229,9 +233,7 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     from ariojax.robot import load_robot_params
     from ariojax.sim import plot
     from ariojax.sim.metrics import metrics_to_dict
-    from ariojax.sim.rollout import check_rollout_inputs
     from ariojax.sim.scene import compile_scene
-    from ariojax.sim.validate import validate_scenes
 
     enable_compilation_cache()
     out = Path(out)
@@ -242,8 +244,6 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     params = load_params(params_path, base=sc.params)
     t0 = time.perf_counter()
     config, world, camera, rollout = episode_program(sc, params, frames=bool(video or frames))
-    validate_scenes(world, sc.scene)
-    check_rollout_inputs(world, config, sc.scene, params)
     key = jax.random.PRNGKey(seed)
     t_build = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), cpu_seconds()
