@@ -141,6 +141,11 @@ class PlannerParams:
                             "width beyond its median depth (0.5: the axis of a round object)")
     ga_track: float = leaf(1.0, 0.0, 1.0, "1: the grasp point follows the target while it is seen in "
                            "GRASP_APPROACH; 0: fixed on entering it")
+    aim_level: float = leaf(1.0, 0.0, 1.0, "1: the grasp_aim offset runs along the line of sight's horizontal "
+                            "direction (the axis of an upright target seen from above); 0: along the line of sight")
+    track_whole: float = leaf(1.0, 0.0, 1.0, "1: with ga_track the grasp point is measured again only while the "
+                              "target's mask does not touch the image border (a cut blob's centre and width are "
+                              "off); 0: whenever it is seen")
     ga_max_speed: float = leaf(0.06, 0.0, 10.0, "GRASP_APPROACH starts only while the estimated target speed "
                                "|T_v| is at most this, m/s (10: no limit)")
     ga_abort: float = leaf(1.0, 0.0, 1.0, "1: GRASP_APPROACH is abandoned when the target leaves the view or "
@@ -156,6 +161,8 @@ class PlannerParams:
     lat_comp: float = leaf(1.0, 0.0, 1.0, "1: the displacement the previous command still makes during the "
                            "latency alpha is subtracted before the gain (a one-step predictor)")
     grasp_tol: float = leaf(0.02, 0.001, 0.2, "open-loop grasp approach tolerance, m")
+    grasp_rot_tol: float = leaf(0.3, 0.01, 3.2, "with lm_test = 1 the jaws close only with the wrist this near "
+                                "the grasp orientation, rad")
     ga_clear: float = leaf(0.0, 0.0, 2.0, "grasp-approach guard: GRASP_APPROACH is entered only when the "
                            "closest obstacle point of C is at least ga_clear |D(T, E)| from E "
                            "(0 disables the guard)")

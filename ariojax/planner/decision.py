@@ -40,7 +40,7 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
   (``corridor``) not blocked. The grasp point is fixed in B0 on entry (:func:`grasp_point`: the
   target point nearest E, or with ``grasp_aim`` a on the line of sight through the target's centre, a
   target widths beyond its median depth); with ``ga_track`` it is re-measured while the target is seen
-  beyond d_min + TRACK_MARGIN and otherwise moved with the kept target velocity (``vel_ff`` dt_plan T_v per
+  beyond d_min + TRACK_MARGIN (with ``track_whole``: and its mask clear of the image border) and otherwise moved with the kept target velocity (``vel_ff`` dt_plan T_v per
   step). E servoes to it with no repulsion, the base still; the orientation is held (the paper) or, with
   ``lm_test`` = 1, servoed to ``grasp_r`` (the attraction's orientation when the target was last seen,
   the gap's while ``hold_on``). With ``ga_abort`` the phase is left (for the phase the other inputs
@@ -48,7 +48,7 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
   the grasp point along the image's u axis (at the grasp point's depth, with the grasp point in front of
   the camera), the corridor is blocked (``lm_test`` = 1) or ``ga_timeout_s`` after the phase was entered.
 - GRASPED: E within ``grasp_tol`` of the grasp point (and, ``lm_test`` = 1, the wrist within
-  GRASP_ROT_TOL of grasp_r with no gap orientation held): the gripper closes (the arm holds still on that
+  ``grasp_rot_tol`` of grasp_r with no gap orientation held): the gripper closes (the arm holds still on that
   step, but for the arm-link repulsion). Then, without perception: the paper executes ``P_ext``, without one lifts by LIFT_HEIGHT then
   goes home. With ``retreat``: a lift by ``lift_height`` first in any case (up, or after a ROTATE up
   within the gap's plane: without the part along ``gap_n``), then back along the recorded approach path
@@ -85,7 +85,6 @@ from ariojax.planner.attractive import bearing, grasp_roll
 from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerState, TargetObs
 
 LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
-GRASP_ROT_TOL = 0.1  # rad: with lm_test = 1 the jaws close within this of the grasp orientation
 ROT_TOL = 0.05      # rad: a ROTATE escape (lm_test = 1) is done when the wrist is this near the gap's angle
 REGRASP_MARGIN = 0.1   # m: a target seen this far beyond E after the jaws closed was missed
 TRACK_MARGIN = 0.01  # ga_track: the target is tracked while its depth is at least d_min + this, m
@@ -215,10 +214,11 @@ def target_distance(target: TargetObs, e_cam, camera: CameraParams) -> jnp.ndarr
 
 
 def grasp_point(depth, target: TargetObs, e_cam, p_grip, r_wrist, camera: CameraParams,
-                aim=0.0) -> jnp.ndarray:
+                aim=0.0, level=0.0) -> jnp.ndarray:
     """The grasp point in B0 (3,). ``aim`` = 0 (the paper): the target-mask pixel's 3-D point closest to E
-    (fallback: the target's uv, d). ``aim`` > 0: the point on the line of sight through the target's centre
-    (uv), ``aim`` times its measured width (wh[1] px at depth d) beyond its median depth d."""
+    (fallback: the target's uv, d). ``aim`` > 0: from the target's centre (uv at its median depth d),
+    ``aim`` times its measured width (wh[1] px at depth d) further along the line of sight, or with
+    ``level`` = 1 along the line of sight's horizontal part in B0 (an upright target seen from above)."""
     pts = point_cloud(depth, camera)
     ok = target.mask & valid_depth_mask(depth, camera)
     d2 = jnp.where(ok, jnp.sum((pts - e_cam) ** 2, axis=-1), jnp.inf).reshape(-1)
@@ -228,8 +228,13 @@ def grasp_point(depth, target: TargetObs, e_cam, p_grip, r_wrist, camera: Camera
     width = jnp.maximum(target.wh[1], 0.0) * target.d / camera.fx
     ray2 = sumsq(centre)
     ray = centre / jnp.sqrt(jnp.where(ray2 > 0, ray2, 1.0))
-    x = jnp.where(aim > 0, centre + aim * width * ray, nearest)
-    return p_grip + r_wrist @ (x - e_cam)
+    ray_b = r_wrist @ ray
+    flat = ray_b * jnp.array([1.0, 1.0, 0.0], ray_b.dtype)
+    flat2 = sumsq(flat)
+    flat = jnp.where(flat2 > 1e-6, flat / jnp.sqrt(jnp.where(flat2 > 1e-6, flat2, 1.0)), ray_b)
+    step = jnp.where(level > 0.5, flat, ray_b)
+    x = jnp.where(aim > 0, centre, nearest)
+    return p_grip + r_wrist @ (x - e_cam) + jnp.where(aim > 0, aim * width, 0.0) * step
 
 
 def base_motion(p_expected, q, robot: RobotParams, params: PlannerParams) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -252,16 +257,24 @@ def arm_share(v_p, v_base) -> jnp.ndarray:
     return v_p - jnp.concatenate([v_base, jnp.zeros(4, v_p.dtype)])
 
 
+def touches_border(mask) -> jnp.ndarray:
+    """() bool: a mask pixel (H, W) lies on the image border (the blob may be cut by the frame)."""
+    mask = jnp.asarray(mask, bool)
+    return jnp.any(mask[0]) | jnp.any(mask[-1]) | jnp.any(mask[:, 0]) | jnp.any(mask[:, -1])
+
+
 def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False, missed=False) -> jnp.ndarray:
     """The phase machine (module docstring); all () -> () int32. ``near``: the target within d_g with
     the way clear (the GRASP_APPROACH entry test, guard included); ``abort_ga``: GRASP_APPROACH is left
-    for the phase the other inputs give; ``missed``: likewise GRASPED (the grasp missed the target)."""
+    for the phase the other inputs give (APPROACH where they give GRASP_APPROACH), unless ``at_grasp``; ``missed``: likewise GRASPED (the grasp missed the target)."""
     m = jnp.where(found, Mode.APPROACH, Mode.SEARCH)
     m = jnp.where(found & local_min, Mode.ESCAPE, m)
     m = jnp.where(holding, Mode.ESCAPE, m)
     m = jnp.where(found & near, Mode.GRASP_APPROACH, m)
-    in_ga = (mode == Mode.GRASP_APPROACH) & ~jnp.asarray(abort_ga, bool)
+    in_ga = (mode == Mode.GRASP_APPROACH) & (~jnp.asarray(abort_ga, bool) | at_grasp)
     m = jnp.where(in_ga, jnp.where(at_grasp, Mode.GRASPED, Mode.GRASP_APPROACH), m)
+    # an abandoned grasp approach the other inputs would give again restarts from APPROACH (a fresh entry)
+    m = jnp.where((mode == Mode.GRASP_APPROACH) & ~in_ga & (m == Mode.GRASP_APPROACH), Mode.APPROACH, m)
     m = jnp.where((mode == Mode.GRASPED) & ~jnp.asarray(missed, bool), Mode.GRASPED, m)
     return m.astype(jnp.int32)
 
@@ -305,7 +318,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     at_grasp = sumsq(state.grasp_point - p_e) < params.grasp_tol ** 2
     # lm_test = 1: the jaws close only once the wrist has turned to the grasp orientation (off the gap's)
     ga_rot_err2 = sumsq(so3_log(so3_exp(state.grasp_r) @ kin.r_grip.T))
-    at_grasp = at_grasp & (~corridor | (~state.hold_on & (ga_rot_err2 < GRASP_ROT_TOL ** 2)))
+    at_grasp = at_grasp & (~corridor | (~state.hold_on & (ga_rot_err2 < params.grasp_rot_tol ** 2)))
     # an abortable grasp approach: left when the target is out of view (no mask pixel at all: not merely
     # too near for depth), when the corridor to it is blocked (lm_test = 1) or after ga_timeout_s
     gone = ~jnp.any(jnp.asarray(target.mask, bool))
@@ -360,14 +373,15 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     # grasp point: fixed on entering GRASP_APPROACH; with ga_track it follows the target while the target
     # is seen clear of the camera's blind zone (computed only then)
     enter_ga = (new_mode == Mode.GRASP_APPROACH) & (mode != Mode.GRASP_APPROACH)
-    seen = found & (target.d >= camera.d_min + TRACK_MARGIN)
+    seen = found & (target.d >= camera.d_min + TRACK_MARGIN) & ((params.track_whole < 0.5) | ~touches_border(target.mask))
     track = (new_mode == Mode.GRASP_APPROACH) & (mode == Mode.GRASP_APPROACH) & seen & (params.ga_track > 0.5)
     t_v = jnp.zeros(6, p_e.dtype) if t_v is None else jnp.asarray(t_v, p_e.dtype)
     t_v_now = t_v
     t_v = jnp.concatenate([t_v[:3], jnp.zeros(3, p_e.dtype)])
     drift = jnp.where(mode == Mode.GRASP_APPROACH, params.vel_ff * params.dt_plan, 0.0) * t_v[:3]
     gp = jax.lax.cond(enter_ga | track,
-                      lambda: grasp_point(depth, target, robot.e_cam, p_e, kin.r_cam, camera, params.grasp_aim),
+                      lambda: grasp_point(depth, target, robot.e_cam, p_e, kin.r_cam, camera, params.grasp_aim,
+                                          params.aim_level),
                       lambda: state.grasp_point + drift)
 
     # the external command (eq 9): SEARCH -> P_ext or home. GRASPED (paper): P_ext, else lift then home;

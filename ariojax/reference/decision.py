@@ -19,7 +19,6 @@ from ariojax.reference.attractive import bearing, jaw_roll, relative_rotvec
 from ariojax.reference.corridor import valid
 
 LIFT_HEIGHT = 0.15
-GRASP_ROT_TOL = 0.1
 ROT_TOL = 0.05
 REGRASP_MARGIN = 0.1
 TRACK_MARGIN = 0.01
@@ -90,15 +89,20 @@ def _centre(target, camera: CameraParams) -> np.ndarray:
     return np.array([(u - float(camera.cx)) * d / float(camera.fx), (v - float(camera.cy)) * d / float(camera.fy), d])
 
 
-def grasp_point(depth, target, e_cam, p_grip, r_wrist, camera: CameraParams, aim=0.0) -> np.ndarray:
+def grasp_point(depth, target, e_cam, p_grip, r_wrist, camera: CameraParams, aim=0.0, level=0.0) -> np.ndarray:
     """The grasp point in B0. aim = 0: the valid target-mask pixel's point closest to E (no such pixel: the
-    target's centre). aim > 0: on the ray through the centre, aim x (wh[1] d / fx) beyond it."""
+    target's centre). aim > 0: aim x (wh[1] d / fx) beyond the centre along its ray, or (level = 1) along
+    the ray's horizontal direction in B0."""
     depth = np.asarray(depth, np.float64)
     e_cam = np.asarray(e_cam, np.float64)
+    r_wrist = np.asarray(r_wrist, np.float64)
     centre = _centre(target, camera)
     if float(aim) > 0:
         width = max(float(np.asarray(target.wh, np.float64)[1]), 0.0) * float(target.d) / float(camera.fx)
-        x = centre + float(aim) * width * centre / np.linalg.norm(centre)
+        ray = r_wrist @ (centre / np.linalg.norm(centre))              # the line of sight in B0
+        if float(level) > 0.5 and np.hypot(ray[0], ray[1]) > 1e-3:
+            ray = np.array([ray[0], ray[1], 0.0]) / np.hypot(ray[0], ray[1])
+        return np.asarray(p_grip, np.float64) + r_wrist @ (centre - e_cam) + float(aim) * width * ray
     else:
         ok = np.asarray(target.mask, bool) & valid(depth, camera)
         if ok.any():
@@ -179,7 +183,7 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
 
     at_grasp = float(np.linalg.norm(gp_prev - p_e)) < g("grasp_tol")
     if corridor:
-        at_grasp = at_grasp and not bool(state.hold_on) and _angle(mat_from_rotvec(state.grasp_r), r_e) < GRASP_ROT_TOL
+        at_grasp = at_grasp and not bool(state.hold_on) and _angle(mat_from_rotvec(state.grasp_r), r_e) < g("grasp_rot_tol")
 
     gone = not np.asarray(target.mask, bool).any()
     g_cam = r_cam.T @ (gp_prev - p_cam)
@@ -194,10 +198,10 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
 
     if prev == Mode.GRASPED and not missed:
         mode = Mode.GRASPED
-    elif prev == Mode.GRASP_APPROACH and not abort:
+    elif prev == Mode.GRASP_APPROACH and (not abort or at_grasp):   # at the grasp point the jaws close
         mode = Mode.GRASPED if at_grasp else Mode.GRASP_APPROACH
-    elif found and near:
-        mode = Mode.GRASP_APPROACH
+    elif found and near:    # an abandoned grasp approach is entered afresh, through APPROACH
+        mode = Mode.APPROACH if prev == Mode.GRASP_APPROACH else Mode.GRASP_APPROACH
     elif holding:
         mode = Mode.ESCAPE
     elif found and bool(esc.local_minimum):
@@ -239,15 +243,18 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
 
     # the grasp point and orientation
     enter = mode == Mode.GRASP_APPROACH and prev != Mode.GRASP_APPROACH
-    seen = found and float(target.d) >= float(camera.d_min) + TRACK_MARGIN
+    m = np.asarray(target.mask, bool)
+    cut = bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any())   # the blob reaches the frame's edge
+    in_range = found and float(target.d) >= float(camera.d_min) + TRACK_MARGIN
+    seen = in_range and not (g("track_whole") > 0.5 and cut)
     track = mode == Mode.GRASP_APPROACH and prev == Mode.GRASP_APPROACH and seen and g("ga_track") > 0.5
     if enter or track:
-        gp = grasp_point(depth, target, e_cam, p_e, r_cam, camera, g("grasp_aim"))
+        gp = grasp_point(depth, target, e_cam, p_e, r_cam, camera, g("grasp_aim"), g("aim_level"))
     elif prev == Mode.GRASP_APPROACH:
         gp = gp_prev + g("vel_ff") * dt * t_v[:3]
     else:
         gp = gp_prev.copy()
-    if (enter or track) and seen:
+    if (enter or track) and in_range:
         grasp_r = rotvec_from_mat(mat_from_rotvec(np.asarray(s_attf, np.float64)[3:]) @ r_e)
     elif enter:
         grasp_r = rotvec_from_mat(r_e)

@@ -302,6 +302,31 @@ def test_grasp_point_on_the_axis_of_a_round_target():
                                                             CAM, aim), atol=1e-5)
 
 
+def test_grasp_point_aim_runs_level_for_a_target_seen_from_above():
+    """aim_level: the camera looks 45 degrees down; the aim offset (aim x wh[1] d / fx) runs along the line
+    of sight's horizontal direction, so the point stays at the seen centre's height; without it, along the
+    line of sight (lower by the offset's sine). Hand-derived, and the reference agrees."""
+    c = s = np.sqrt(0.5)
+    r = np.array([[0.0, -s, c], [-1.0, 0.0, 0.0], [0.0, -c, -s]])      # columns: the camera's x, y, z in B0
+    e = np.array([0.0, 0.0, 0.1])
+    target = _target(True, [CAM.cx, CAM.cy], 0.2, wh=(30.0, 15.0))
+    width = 15.0 * 0.2 / CAM.fx
+    seen = r @ (np.array([0.0, 0.0, 0.2]) - e)                          # the centre, with E at B0's origin
+    want = {1.0: seen + 0.9 * width * np.array([1.0, 0.0, 0.0]), 0.0: seen + 0.9 * width * np.array([c, 0.0, -s])}
+    np_target = jax.tree.map(np.asarray, target)
+    for level, w in want.items():
+        got = np.asarray(grasp_point_jit(call_depth(), target, jnp.asarray(e, F32), jnp.zeros(3, F32),
+                                         jnp.asarray(r, F32), CAM, jnp.float32(0.9), jnp.float32(level)))
+        np.testing.assert_allclose(got, w, atol=1e-6)
+        np.testing.assert_allclose(ref.grasp_point(call_depth(), np_target, e, np.zeros(3), r, CAM, 0.9, level), w,
+                                   atol=1e-9)
+
+
+def call_depth():
+    """A flat depth image at 0.2 m (the grasp point with aim > 0 reads only the TargetObs)."""
+    return np.full((CAM.height, CAM.width), 0.2, np.float32)
+
+
 def test_grasp_point_is_the_mask_point_closest_to_e(robot):
     """aim 0: a tilted plane seen through a mask: the closest mask pixel to E, moved into B0."""
     h, w = CAM.height, CAM.width
@@ -373,7 +398,7 @@ def test_grasp_approach_tracks_a_seen_target(robot, call):
     moved = _target(True, [CAM.cx + 3.0, CAM.cy], 0.19)
     d = call.run(state, moved, SHIPPED, t=1.5)
     want = grasp_point_jit(call.depth, moved, robot.e_cam, call.kin.p_grip, call.kin.r_cam, CAM,
-                           jnp.float32(SHIPPED.grasp_aim))
+                           jnp.float32(SHIPPED.grasp_aim), jnp.float32(SHIPPED.aim_level))
     assert int(d.mode) == Mode.GRASP_APPROACH
     np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(want), atol=1e-6)
     d = call.run(state, moved, PAPER, t=1.5)
@@ -382,6 +407,24 @@ def test_grasp_approach_tracks_a_seen_target(robot, call):
     t_v = np.array([0.02, 0.01, 0.0, 0.0, 0.0, 0.0])
     d = call.run(state, replace(moved, d=jnp.float32(0.155)), SHIPPED, t=1.5, t_v=t_v)
     np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(state.grasp_point) + 0.1 * t_v[:3], atol=1e-6)
+
+
+@pytest.mark.parametrize("edge", ["top", "bottom", "left", "right"])
+def test_grasp_approach_does_not_track_a_blob_cut_by_the_frame(robot, call, edge):
+    """track_whole: a target mask that reaches the image border (the target partly out of view, its centre
+    and width biased) leaves the grasp point to the kept velocity; without the switch it is re-measured."""
+    state = _in_ga(robot, call)
+    mask = MASK.copy()
+    cut = {"top": (0, slice(36, 44)), "bottom": (-1, slice(36, 44)), "left": (slice(26, 34), 0),
+           "right": (slice(26, 34), -1)}[edge]
+    mask[cut] = True
+    moved = _target(True, [CAM.cx + 3.0, CAM.cy], 0.19, mask)
+    d = call.run(state, moved, SHIPPED, t=1.5)
+    np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(state.grasp_point), atol=1e-7)
+    d = call.run(state, moved, replace(SHIPPED, track_whole=0.0), t=1.5)
+    want = grasp_point_jit(call.depth, moved, robot.e_cam, call.kin.p_grip, call.kin.r_cam, CAM,
+                           jnp.float32(SHIPPED.grasp_aim), jnp.float32(SHIPPED.aim_level))
+    np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(want), atol=1e-6)
 
 
 @pytest.mark.parametrize("case", ["gone", "sideways", "timeout", "blocked"])
@@ -410,12 +453,9 @@ def test_grasp_approach_is_abandoned(robot, call, case):
         assert int(call.run(state, target, SHIPPED, t=1.0 + SHIPPED.ga_timeout_s - 0.1).mode) == Mode.GRASP_APPROACH
 
 
-@pytest.mark.xfail(strict=True, reason="planner bug: past ga_timeout_s with the target still within d_g the phase "
-                   "is derived as GRASP_APPROACH again without a new entry (mode_t is not reset), and a grasp "
-                   "approach that was 'abandoned' no longer tests at_grasp: GRASPED is never reached")
 def test_a_timed_out_grasp_approach_at_the_grasp_point_is_not_stuck(robot, call):
-    """Documented: after ga_timeout_s the approach is abandoned for the phase the other inputs give; with the
-    target still near that is a fresh grasp approach, which at the grasp point ends in GRASPED."""
+    """After ga_timeout_s at the grasp point the jaws close (GRASPED); away from it, with the target still near,
+    the approach restarts through APPROACH (a fresh entry: new grasp point, new timeout)."""
     gp = np.asarray(call.kin.p_grip)
     state = replace(_in_ga(robot, call), grasp_point=jnp.asarray(gp, F32))
     near = _target(True, [CAM.cx, CAM.cy], 0.19)
@@ -426,7 +466,20 @@ def test_a_timed_out_grasp_approach_at_the_grasp_point_is_not_stuck(robot, call)
         modes.append(int(d.mode))
         state = replace(state, mode=d.mode, grasp_point=d.grasp_point, grasp_r=d.grasp_r,
                         mode_t=jnp.where(d.mode != state.mode, jnp.float32(t + 0.1 * k), state.mode_t))
-    assert Mode.GRASPED in modes or modes[-1] != Mode.GRASP_APPROACH, modes
+    assert modes[0] == Mode.GRASPED, modes
+    away = _in_ga(robot, call)                         # the grasp point 0.1 m ahead along the optical axis
+    assert int(call.run(away, near, SHIPPED, t=t).mode) == Mode.APPROACH
+    assert int(call.run(away, near, SHIPPED, t=1.5).mode) == Mode.GRASP_APPROACH    # before the timeout
+
+
+def test_the_jaws_close_within_grasp_rot_tol_of_the_grasp_orientation(robot, call):
+    """grasp_rot_tol (lm_test = 1): at the grasp point with the wrist 0.2 rad off grasp_r the jaws close with
+    the default tolerance (0.3 rad), not with 0.1 rad; the reference agrees on the phase."""
+    r_off = so3_log(so3_exp(jnp.asarray([0.0, 0.0, 0.2], F32)) @ call.kin.r_grip)
+    state = replace(_in_ga(robot, call), grasp_point=call.kin.p_grip, grasp_r=r_off)
+    near = _target(True, [CAM.cx, CAM.cy], 0.19)
+    assert int(call.run(state, near, SHIPPED, t=1.5).mode) == Mode.GRASPED
+    assert int(call.run(state, near, replace(SHIPPED, grasp_rot_tol=0.1), t=1.5).mode) == Mode.GRASP_APPROACH
 
 
 @pytest.mark.parametrize("pname", sorted(PARAM_SETS))
@@ -581,6 +634,8 @@ def _random_case(rng, robot, kin_fn, params, at_grasp=False, enter=None):
         d = float(rng.uniform(0.16, 0.19))
     mask = np.zeros((CAM.height, CAM.width), bool)
     mask[int(uv[1]) - 4:int(uv[1]) + 4, int(uv[0]) - 4:int(uv[0]) + 4] = found or rng.random() < 0.5
+    if uv[0] < 34:                                     # the blob cut by the frame (track_whole)
+        mask[int(uv[1]), :int(uv[0])] = mask.any()
     depth = np.where(mask, d, rng.uniform(0.0, 1.2, size=mask.shape)).astype(np.float32)
     gp = p_e + (rng.normal(size=3) * 0.01 if rng.random() < 0.5 else rng.normal(size=3) * 0.1)
     if rng.random() < 0.3:                             # E at the lift point
