@@ -144,8 +144,8 @@ class PlannerParams:
     aim_level: float = leaf(1.0, 0.0, 1.0, "1: the grasp_aim offset runs along the line of sight's horizontal "
                             "direction (the axis of an upright target seen from above); 0: along the line of sight")
     track_whole: float = leaf(1.0, 0.0, 1.0, "1: with ga_track the grasp point is measured again only while the "
-                              "target's mask does not touch the image border (a cut blob's centre and width are "
-                              "off); 0: whenever it is seen")
+                              "target is measured whole: its mask clear of the image border and its depth valid "
+                              "(a blob cut by the frame or the camera's minimum range is off); 0: whenever seen")
     ga_max_speed: float = leaf(0.06, 0.0, 10.0, "GRASP_APPROACH starts only while the estimated target speed "
                                "|T_v| is at most this, m/s (10: no limit)")
     ga_abort: float = leaf(1.0, 0.0, 1.0, "1: GRASP_APPROACH is abandoned when the target leaves the view or "
@@ -160,6 +160,8 @@ class PlannerParams:
                          "approach commands (1: a moving target is followed without lag)")
     lat_comp: float = leaf(1.0, 0.0, 1.0, "1: the displacement the previous command still makes during the "
                            "latency alpha is subtracted before the gain (a one-step predictor)")
+    lost_retrace: float = leaf(1.0, 0.0, 1.0, "1: a target lost in GRASP_APPROACH is searched for only after "
+                               "the gripper has gone back along its recorded approach path; 0: SEARCH at once")
     grasp_tol: float = leaf(0.02, 0.001, 0.2, "open-loop grasp approach tolerance, m")
     grasp_rot_tol: float = leaf(0.3, 0.01, 3.2, "with lm_test = 1 the jaws close only with the wrist this near "
                                 "the grasp orientation, rad")

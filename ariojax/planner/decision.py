@@ -13,7 +13,9 @@ orientation is held), translation only in GRASP_APPROACH; the other servoed goal
 
 Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
 
-- SEARCH: target not found; eq (9) toward ``P_ext`` (``obs.p_ext`` when ``has_p_ext``, else the home
+- SEARCH: target not found; with ``lost_retrace``, when it was lost in GRASP_APPROACH, first back along the
+  recorded approach path (``path_p``, newest first, each waypoint within ``path_tol``, with the orientation E
+  had there; the path shortens behind E); then eq (9) toward ``P_ext`` (``obs.p_ext`` when ``has_p_ext``, else the home
   pose: ``robot.q_home`` through the kinematics with the current base yaw; with ``search_turn`` a target
   measured before is looked for where it was last estimated: the home pose turned toward it), plus
   repulsion, eq (10).
@@ -40,7 +42,7 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
   (``corridor``) not blocked. The grasp point is fixed in B0 on entry (:func:`grasp_point`: the
   target point nearest E, or with ``grasp_aim`` a on the line of sight through the target's centre, a
   target widths beyond its median depth); with ``ga_track`` it is re-measured while the target is seen
-  beyond d_min + TRACK_MARGIN (with ``track_whole``: and its mask clear of the image border) and otherwise moved with the kept target velocity (``vel_ff`` dt_plan T_v per
+  beyond d_min + TRACK_MARGIN (with ``track_whole``: and measured whole, :func:`whole_blob`) and otherwise moved with the kept target velocity (``vel_ff`` dt_plan T_v per
   step). E servoes to it with no repulsion, the base still; the orientation is held (the paper) or, with
   ``lm_test`` = 1, servoed to ``grasp_r`` (the attraction's orientation when the target was last seen,
   the gap's while ``hold_on``). With ``ga_abort`` the phase is left (for the phase the other inputs
@@ -88,6 +90,7 @@ LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
 ROT_TOL = 0.05      # rad: a ROTATE escape (lm_test = 1) is done when the wrist is this near the gap's angle
 REGRASP_MARGIN = 0.1   # m: a target seen this far beyond E after the jaws closed was missed
 TRACK_MARGIN = 0.01  # ga_track: the target is tracked while its depth is at least d_min + this, m
+TRACK_VALID = 0.9    # track_whole: the share of the target's pixels that must have valid depth
 
 
 @pytree_dataclass
@@ -257,10 +260,14 @@ def arm_share(v_p, v_base) -> jnp.ndarray:
     return v_p - jnp.concatenate([v_base, jnp.zeros(4, v_p.dtype)])
 
 
-def touches_border(mask) -> jnp.ndarray:
-    """() bool: a mask pixel (H, W) lies on the image border (the blob may be cut by the frame)."""
+def whole_blob(mask, depth, camera: CameraParams) -> jnp.ndarray:
+    """() bool: the target is measured whole: no mask pixel (H, W) on the image border (a blob cut by the
+    frame) and at least TRACK_VALID of its pixels with valid depth (none nearer than d_min)."""
     mask = jnp.asarray(mask, bool)
-    return jnp.any(mask[0]) | jnp.any(mask[-1]) | jnp.any(mask[:, 0]) | jnp.any(mask[:, -1])
+    cut = jnp.any(mask[0]) | jnp.any(mask[-1]) | jnp.any(mask[:, 0]) | jnp.any(mask[:, -1])
+    n = jnp.sum(mask)
+    n_valid = jnp.sum(mask & valid_depth_mask(depth, camera))
+    return ~cut & (n_valid >= TRACK_VALID * n)
 
 
 def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False, missed=False) -> jnp.ndarray:
@@ -373,7 +380,8 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     # grasp point: fixed on entering GRASP_APPROACH; with ga_track it follows the target while the target
     # is seen clear of the camera's blind zone (computed only then)
     enter_ga = (new_mode == Mode.GRASP_APPROACH) & (mode != Mode.GRASP_APPROACH)
-    seen = found & (target.d >= camera.d_min + TRACK_MARGIN) & ((params.track_whole < 0.5) | ~touches_border(target.mask))
+    seen = found & (target.d >= camera.d_min + TRACK_MARGIN) & ((params.track_whole < 0.5)
+                                                                | whole_blob(target.mask, depth, camera))
     track = (new_mode == Mode.GRASP_APPROACH) & (mode == Mode.GRASP_APPROACH) & seen & (params.ga_track > 0.5)
     t_v = jnp.zeros(6, p_e.dtype) if t_v is None else jnp.asarray(t_v, p_e.dtype)
     t_v_now = t_v
@@ -410,6 +418,18 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     wp = state.path_p[jnp.clip(i_path, 0, n_path - 1)] + up
     wp_r = so3_exp(state.path_r[jnp.clip(i_path, 0, n_path - 1)])   # the orientation E had there
     retracing = retreat & lifted & (i_path >= 0)
+    # lost_retrace: a target lost in the grasp approach (too near to be seen, or the approach abandoned) is
+    # searched for only after E has gone back along the recorded path (where it has been, known clear);
+    # the path shortens behind it. Outside SEARCH and GRASPED no retrace is under way (path_i = -1)
+    back = params.lost_retrace > 0.5
+    i_path = jnp.where(back & (new_mode == Mode.SEARCH) & (mode == Mode.GRASP_APPROACH), state.path_n - 1, i_path)
+    i_path = jnp.where((new_mode == Mode.SEARCH) | (new_mode == Mode.GRASPED), i_path, -1)
+    s_active = back & (new_mode == Mode.SEARCH) & (i_path >= 0)
+    wp_s = state.path_p[jnp.clip(i_path, 0, n_path - 1)]
+    i_path = jnp.where(s_active & (sumsq(wp_s - p_e) < params.path_tol ** 2), i_path - 1, i_path)
+    s_retracing = s_active & (i_path >= 0)
+    wp_s = state.path_p[jnp.clip(i_path, 0, n_path - 1)]
+    wp_s_r = so3_exp(state.path_r[jnp.clip(i_path, 0, n_path - 1)])
 
     def external():
         seen_on, x_seen = (jnp.asarray(False), jnp.zeros(3, jnp.float32)) if last_seen is None else last_seen
@@ -418,9 +438,10 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
         # the retreat's end without P_ext (after a grasp only: SEARCH goes home)
         at_end = retreat & (new_mode == Mode.GRASPED)
         hold = jnp.where(at_end, state.path_p[0] + up, home.p_grip)
-        goal_p = jnp.where(use_lift, lift_p, jnp.where(retracing, wp, jnp.where(has_p_ext, p_ext[:3], hold)))
+        goal_p = jnp.where(use_lift, lift_p, jnp.where(retracing, wp, jnp.where(
+            s_retracing, wp_s, jnp.where(has_p_ext, p_ext[:3], hold))))
         r_ext = jnp.where(has_p_ext, so3_exp(p_ext[3:]), jnp.where(at_end, kin.r_grip, home.r_grip))
-        goal_r = jnp.where(use_lift, kin.r_grip, jnp.where(retracing, wp_r, r_ext))
+        goal_r = jnp.where(use_lift, kin.r_grip, jnp.where(retracing, wp_r, jnp.where(s_retracing, wp_s_r, r_ext)))
         return goal_p, twist_toward(goal_p, goal_r, p_e, kin.r_grip, params, state.v_prev)
 
     goal_ext, v_ext = jax.lax.cond(~found | (mode >= Mode.GRASP_APPROACH), external,
@@ -488,6 +509,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     path_r = jnp.where(add, state.path_r.at[slot].set(so3_log(kin.r_grip)), state.path_r)
     path_n = jnp.where(add, jnp.minimum(state.path_n + 1, n_path), state.path_n).astype(jnp.int32)
     path_n = jnp.where(new_mode == Mode.GRASPED, state.path_n, path_n)
+    path_n = jnp.where(s_active, jnp.maximum(i_path + 1, 0), path_n).astype(jnp.int32)
     path_p = jnp.where(new_mode == Mode.GRASPED, state.path_p - shift, path_p)
 
     return Decision(mode=new_mode, v_p=v_p, v_arm=arm_share(v_p, v_base), v_fwd=v_fwd, v_base=v_base,

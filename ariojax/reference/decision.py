@@ -22,6 +22,7 @@ LIFT_HEIGHT = 0.15
 ROT_TOL = 0.05
 REGRASP_MARGIN = 0.1
 TRACK_MARGIN = 0.01
+TRACK_VALID = 0.9
 EZ = np.array([0.0, 0.0, 1.0])
 
 
@@ -245,6 +246,7 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
     enter = mode == Mode.GRASP_APPROACH and prev != Mode.GRASP_APPROACH
     m = np.asarray(target.mask, bool)
     cut = bool(m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any())   # the blob reaches the frame's edge
+    cut = cut or (m & valid(np.asarray(depth, np.float64), camera)).sum() < TRACK_VALID * m.sum()   # or d_min
     in_range = found and float(target.d) >= float(camera.d_min) + TRACK_MARGIN
     seen = in_range and not (g("track_whole") > 0.5 and cut)
     track = mode == Mode.GRASP_APPROACH and prev == Mode.GRASP_APPROACH and seen and g("ga_track") > 0.5
@@ -279,6 +281,17 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
             and float(np.linalg.norm(waypoint(i_path) - p_e)) < g("path_tol")):
         i_path -= 1
     retracing = retreat and lifted and i_path >= 0
+    # lost_retrace: lost in the grasp approach -> back along the recorded path first (newest waypoint first)
+    back = g("lost_retrace") > 0.5
+    if back and mode == Mode.SEARCH and prev == Mode.GRASP_APPROACH:
+        i_path = int(state.path_n) - 1
+    if mode not in (Mode.SEARCH, Mode.GRASPED):
+        i_path = -1
+    s_active = back and mode == Mode.SEARCH and i_path >= 0
+    at = lambda i: min(max(i, 0), n_slots - 1)  # noqa: E731
+    if s_active and float(np.linalg.norm(path[at(i_path)] - p_e)) < g("path_tol"):
+        i_path -= 1
+    s_retracing = s_active and i_path >= 0
 
     # the external goal (eq 9): SEARCH and the grasp phases
     goal_ext, v_ext = p_e.copy(), np.zeros(6)
@@ -288,6 +301,8 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
             goal_ext, goal_r = lift_p, r_e
         elif retracing:               # the waypoint, with the orientation E had there
             goal_ext, goal_r = waypoint(i_path), mat_from_rotvec(path_r[min(max(i_path, 0), n_slots - 1)])
+        elif s_retracing:             # back along the approach path, before searching
+            goal_ext, goal_r = path[at(i_path)].copy(), mat_from_rotvec(path_r[at(i_path)])
         elif bool(has_p_ext):
             goal_ext, goal_r = np.asarray(p_ext, np.float64)[:3], mat_from_rotvec(np.asarray(p_ext, np.float64)[3:])
         elif mode == Mode.GRASPED and retreat:
@@ -365,6 +380,8 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
             path_r = path_r.copy()
             path_r[min(path_n, n_slots - 1)] = rotvec_from_mat(r_e)
             path_n = min(path_n + 1, n_slots)
+    if s_active:                      # the retraced part of the path is dropped
+        path_n = max(i_path + 1, 0)
 
     return dict(mode=int(mode), v_p=v_p, v_arm=v_p - np.concatenate([v_base, np.zeros(4)]), v_fwd=v_fwd,
                 v_base=v_base, gripper=mode == Mode.GRASPED, escape_action=int(action), escape_until=escape_until,

@@ -79,8 +79,9 @@ class Call:
         self.depth = jnp.zeros((CAM.height, CAM.width), F32)
 
     def run(self, state, target, params, esc=None, t=1.0, v_attf=np.zeros(6), s_attf=np.zeros(6), v_repf=np.zeros(3),
-            p_ext=np.zeros(6), has=False, d_min=100.0, t_v=np.zeros(6), v_link=np.zeros(3), kin=None):
-        return self.decide(state, target, self.depth, jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
+            p_ext=np.zeros(6), has=False, d_min=100.0, t_v=np.zeros(6), v_link=np.zeros(3), kin=None, depth=None):
+        depth = self.depth if depth is None else jnp.asarray(depth, F32)
+        return self.decide(state, target, depth, jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
                            jnp.asarray(v_repf, F32), _esc() if esc is None else esc, self.kin if kin is None else kin,
                            self.q, jnp.asarray(t, F32), jnp.asarray(p_ext, F32), jnp.asarray(has), params,
                            jnp.asarray(d_min, F32), jnp.asarray(t_v, F32), jnp.asarray(v_link, F32))
@@ -396,12 +397,13 @@ def test_grasp_approach_tracks_a_seen_target(robot, call):
     TRACK_MARGIN), so it follows a moved target; the paper keeps the point fixed on entry."""
     state = _in_ga(robot, call)
     moved = _target(True, [CAM.cx + 3.0, CAM.cy], 0.19)
-    d = call.run(state, moved, SHIPPED, t=1.5)
-    want = grasp_point_jit(call.depth, moved, robot.e_cam, call.kin.p_grip, call.kin.r_cam, CAM,
+    seen = np.where(MASK, 0.19, 0.0).astype(np.float32)      # the target's pixels measured (track_whole)
+    d = call.run(state, moved, SHIPPED, t=1.5, depth=seen)
+    want = grasp_point_jit(seen, moved, robot.e_cam, call.kin.p_grip, call.kin.r_cam, CAM,
                            jnp.float32(SHIPPED.grasp_aim), jnp.float32(SHIPPED.aim_level))
     assert int(d.mode) == Mode.GRASP_APPROACH
     np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(want), atol=1e-6)
-    d = call.run(state, moved, PAPER, t=1.5)
+    d = call.run(state, moved, PAPER, t=1.5, depth=seen)
     np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(state.grasp_point), atol=1e-7)
     # too near to be seen: the point moves with the kept target velocity (vel_ff dt_plan T_v a step)
     t_v = np.array([0.02, 0.01, 0.0, 0.0, 0.0, 0.0])
@@ -409,20 +411,39 @@ def test_grasp_approach_tracks_a_seen_target(robot, call):
     np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(state.grasp_point) + 0.1 * t_v[:3], atol=1e-6)
 
 
-@pytest.mark.parametrize("edge", ["top", "bottom", "left", "right"])
-def test_grasp_approach_does_not_track_a_blob_cut_by_the_frame(robot, call, edge):
-    """track_whole: a target mask that reaches the image border (the target partly out of view, its centre
-    and width biased) leaves the grasp point to the kept velocity; without the switch it is re-measured."""
+@pytest.mark.parametrize("edge", ["top", "bottom", "left", "right", "too near"])
+def test_grasp_approach_does_not_track_a_target_not_measured_whole(robot, call, edge):
+    """track_whole: a target mask that reaches the image border (the target partly out of view), or with more
+    than a tenth of its pixels nearer than d_min (no depth), biases the centre, depth and width: the grasp
+    point is left to the kept velocity; without the switch it is re-measured. A whole blob is tracked."""
     state = _in_ga(robot, call)
     mask = MASK.copy()
-    cut = {"top": (0, slice(36, 44)), "bottom": (-1, slice(36, 44)), "left": (slice(26, 34), 0),
-           "right": (slice(26, 34), -1)}[edge]
-    mask[cut] = True
+    depth = np.where(mask, 0.19, 0.0)
+    if edge == "too near":
+        depth[26:28, 36:44] = 0.0                   # 16 of the 64 pixels without depth
+    else:
+        cut = {"top": (0, slice(36, 44)), "bottom": (-1, slice(36, 44)), "left": (slice(26, 34), 0),
+               "right": (slice(26, 34), -1)}[edge]
+        mask[cut] = True
+        depth[cut] = 0.19
     moved = _target(True, [CAM.cx + 3.0, CAM.cy], 0.19, mask)
-    d = call.run(state, moved, SHIPPED, t=1.5)
+    d = call.run(state, moved, SHIPPED, t=1.5, depth=depth)
     np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(state.grasp_point), atol=1e-7)
-    d = call.run(state, moved, replace(SHIPPED, track_whole=0.0), t=1.5)
-    want = grasp_point_jit(call.depth, moved, robot.e_cam, call.kin.p_grip, call.kin.r_cam, CAM,
+    d = call.run(state, moved, replace(SHIPPED, track_whole=0.0), t=1.5, depth=depth)
+    np_target = jax.tree.map(np.asarray, moved)
+    for p in (SHIPPED, replace(SHIPPED, track_whole=0.0)):
+        np_args = [jax.tree.map(np.asarray, state), np_target, depth, np.zeros(6), np.zeros(6), np.zeros(3),
+                   jax.tree.map(np.asarray, _esc()), jax.tree.map(lambda x: np.asarray(x, np.float64), call.kin),
+                   np.asarray(call.q), 1.5, np.zeros(6), False, None]
+        home = np_fk(np.asarray(robot.q_home, float), robot)
+        np_args[-1] = (home.p_grip, home.r_grip)
+        want_ref = ref.decide(*np_args, robot, p, CAM)["grasp_point"]
+        got = call.run(state, moved, p, t=1.5, depth=depth).grasp_point
+        np.testing.assert_allclose(np.asarray(got), want_ref, atol=2e-5)
+    whole = np.where(MASK, 0.19, 0.0)
+    d_whole = call.run(state, _target(True, [CAM.cx + 3.0, CAM.cy], 0.19), SHIPPED, t=1.5, depth=whole)
+    assert np.linalg.norm(np.asarray(d_whole.grasp_point) - np.asarray(state.grasp_point)) > 1e-3
+    want = grasp_point_jit(jnp.asarray(depth, F32), moved, robot.e_cam, call.kin.p_grip, call.kin.r_cam, CAM,
                            jnp.float32(SHIPPED.grasp_aim), jnp.float32(SHIPPED.aim_level))
     np.testing.assert_allclose(np.asarray(d.grasp_point), np.asarray(want), atol=1e-6)
 
@@ -470,6 +491,37 @@ def test_a_timed_out_grasp_approach_at_the_grasp_point_is_not_stuck(robot, call)
     away = _in_ga(robot, call)                         # the grasp point 0.1 m ahead along the optical axis
     assert int(call.run(away, near, SHIPPED, t=t).mode) == Mode.APPROACH
     assert int(call.run(away, near, SHIPPED, t=1.5).mode) == Mode.GRASP_APPROACH    # before the timeout
+
+
+def test_a_target_lost_in_the_grasp_approach_is_searched_for_after_going_back(robot, call):
+    """lost_retrace: lost (no mask) in GRASP_APPROACH -> SEARCH toward the newest recorded waypoint (path_i =
+    path_n - 1), with the orientation E had there; reaching it moves on to the one before and drops the
+    retraced part (path_n); without the switch SEARCH goes straight to the home pose."""
+    p_e = np.asarray(call.kin.p_grip)
+    back = np.array([-1.0, 0.0, 0.3]) / np.linalg.norm([-1.0, 0.0, 0.3])
+    path = np.zeros((PATH_SLOTS, 3), np.float32)
+    path[:3] = [p_e + 0.12 * back, p_e + 0.08 * back, p_e + 0.04 * back]
+    path_r = np.tile(np.asarray(so3_log(call.kin.r_grip)), (PATH_SLOTS, 1))
+    state = replace(_in_ga(robot, call), path_p=jnp.asarray(path), path_r=jnp.asarray(path_r, F32),
+                    path_n=jnp.asarray(3, jnp.int32))
+    lost = _target(False, [CAM.cx, CAM.cy], 0.0, np.zeros_like(MASK))
+    d = call.run(state, lost, SHIPPED, t=1.5)
+    assert int(d.mode) == Mode.SEARCH and int(d.path_i) == 2 and int(d.path_n) == 3
+    v = np.asarray(d.v_p[:3])
+    assert v @ back > 0.95 * np.linalg.norm(v) > 0            # toward path[2], 4 cm back along the approach
+    # at the waypoint: on to the one before, the reached one dropped
+    at_wp = replace(call.kin, p_grip=jnp.asarray(path[2], F32))
+    searching = replace(state, mode=jnp.asarray(Mode.SEARCH, jnp.int32), path_i=d.path_i)
+    d2 = call.run(searching, lost, SHIPPED, t=1.6, kin=at_wp)
+    assert int(d2.path_i) == 1 and int(d2.path_n) == 2
+    # without the switch: no retrace, the home pose (the paper never leaves GRASP_APPROACH)
+    d_paper = call.run(state, lost, replace(SHIPPED, lost_retrace=0.0), t=1.5)
+    assert int(d_paper.mode) == Mode.SEARCH and int(d_paper.path_i) == -1
+    home = forward_kinematics(jnp.asarray(robot.q_home).at[0].set(call.q[0]), robot)
+    to_home = np.asarray(home.p_grip) - p_e
+    if np.linalg.norm(to_home) > 1e-3:
+        vp = np.asarray(d_paper.v_p[:3])
+        assert vp @ to_home > 0.95 * np.linalg.norm(vp) * np.linalg.norm(to_home)
 
 
 def test_the_jaws_close_within_grasp_rot_tol_of_the_grasp_orientation(robot, call):
