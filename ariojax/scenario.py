@@ -41,8 +41,9 @@ import numpy as np
 
 from ariojax.jmath import rpy_to_quat
 from ariojax.params import RobotParams, read_toml, resolve_shipped
+from ariojax.sim import scene as sim_scene
 from ariojax.sim.paths import Path, PathKind
-from ariojax.sim.scene import SHAPES, Body, Scene, SceneSpec, Sensor, park_position
+from ariojax.sim.scene import SHAPES, Body, Scene, SceneSpec, park_position
 
 _SIZE_LEN = {"box": 3, "capsule": 2, "sphere": 1}
 _MOTION_KINDS = {"static": PathKind.STATIC, "line": PathKind.LINE, "arc": PathKind.ARC,
@@ -132,7 +133,8 @@ def _check_keys(ctx: _Ctx, table: str, data: Mapping, allowed: set[str]) -> None
         raise ctx.err(table, f"expected a table, got {data!r}")
     unknown = sorted(set(data) - allowed)
     if unknown:
-        raise ctx.err(f"{table}.{unknown[0]}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        raise ctx.err(f"{table}.{unknown[0]}", f"unknown key (value {data[unknown[0]]!r}; allowed: "
+                                               f"{', '.join(sorted(allowed))})")
 
 
 # ----------------------------------------------------------------------------- family spec
@@ -185,9 +187,7 @@ class Family:
     target: BodySpec
     obstacles: tuple[BodySpec, ...]
     clutter: ClutterSpec | None
-    sensor: tuple[tuple[str, Dist], ...]
-    lift_height: Dist
-    cmd_latency: Dist
+    scalars: tuple[tuple[str, Dist], ...]   # (family-file key, Dist) of every declared scene scalar
     p_ext: tuple[Dist, ...] | None
     n_waypoints: int
 
@@ -205,12 +205,6 @@ class Family:
         return "'range'" not in repr(self) and "'choice'" not in repr(self) and "'randint'" not in repr(self)
 
 
-_SENSOR_FIELDS = {  # name: (default, lo, hi, integer)
-    "noise_k": (0.0, 0.0, 1.0, False), "drop_p": (0.0, 0.0, 1.0, False),
-    "d_min": (0.15, 0.0, 10.0, False), "d_max": (1.0, 0.01, 20.0, False),
-    "delay_ticks": (0, 0, 8, True), "uv_noise_px": (0.0, 0.0, 50.0, False),
-    "miss_p": (0.0, 0.0, 1.0, False),
-}
 _MOTION_FIELDS = {  # name: (vector length or None for scalar, default)
     "t0": (None, 0.0), "speed": (None, 0.0), "delta": (3, (0.0, 0.0, 0.0)),
     "centre_offset": (3, (0.0, 0.0, 0.0)), "axis": (3, (0.0, 0.0, 1.0)), "arc_angle": (None, 2 * math.pi),
@@ -305,11 +299,34 @@ def _parse_clutter(ctx: _Ctx, data) -> ClutterSpec:
     return ClutterSpec(count, slot_shapes, size, region, keep_out, rgba)
 
 
+def scalar_tables() -> dict[str, tuple[sim_scene.Scalar, ...]]:
+    """The family-file tables of the declared scene scalars (``ariojax.sim.scene.scalar_fields``), each with its fields."""
+    out: dict[str, tuple[sim_scene.Scalar, ...]] = {}
+    for f in sim_scene.scalar_fields():
+        out[f.table] = out.get(f.table, ()) + (f,)
+    return out
+
+
+def _parse_scalars(ctx: _Ctx, data: Mapping) -> tuple[tuple[str, Dist], ...]:
+    """Every declared scene scalar's Dist (its default where the file leaves it out), checked against its range."""
+    out = []
+    for table, fields in scalar_tables().items():
+        t = data.get(table, {})
+        _check_keys(ctx, table, t, {f.name for f in fields})
+        out += [(f.key, parse_dist(ctx, f.key, t.get(f.name, f.default), lo=f.lo, hi=f.hi, integer=f.integer))
+                for f in fields]
+    s = dict(out)
+    if s["sensor.d_min"].hi >= s["sensor.d_max"].lo:
+        raise ctx.err("sensor.d_min", f"d_min {s['sensor.d_min'].values} must stay below d_max "
+                                      f"{s['sensor.d_max'].values}")
+    return tuple(out)
+
+
 def family_from_mapping(data: Mapping[str, Any], source: str = "<family>") -> Family:
     """Validate and parse a family mapping (the contents of a TOML file)."""
     ctx = _Ctx(source)
-    _check_keys(ctx, "<top level>", data, {"family", "robot", "table", "target", "obstacles", "clutter",
-                                           "sensor", "success", "p_ext"})
+    _check_keys(ctx, "<top level>", data, {"family", "robot", "table", "target", "obstacles", "clutter", "p_ext",
+                                           *scalar_tables()})
     fam = data.get("family", {})
     _check_keys(ctx, "family", fam, {"name", "description", "horizon_s"})
     name = fam.get("name", FsPath(source).stem)
@@ -343,18 +360,7 @@ def family_from_mapping(data: Mapping[str, Any], source: str = "<family>") -> Fa
         n_wp = max(n_wp, k)
     clutter = _parse_clutter(ctx, data["clutter"]) if "clutter" in data else None
 
-    sen = data.get("sensor", {})
-    _check_keys(ctx, "sensor", sen, set(_SENSOR_FIELDS))
-    sensor = tuple((k, parse_dist(ctx, f"sensor.{k}", sen.get(k, dflt), lo=lo, hi=hi, integer=integer))
-                   for k, (dflt, lo, hi, integer) in _SENSOR_FIELDS.items())
-    s = dict(sensor)
-    if s["d_min"].hi >= s["d_max"].lo:
-        raise ctx.err("sensor.d_min", f"d_min {s['d_min'].values} must stay below d_max {s['d_max'].values}")
-
-    suc = data.get("success", {})
-    _check_keys(ctx, "success", suc, {"lift_height", "cmd_latency"})
-    lift = parse_dist(ctx, "success.lift_height", suc.get("lift_height", 0.05), lo=0.0, hi=1.0)
-    latency = parse_dist(ctx, "success.cmd_latency", suc.get("cmd_latency", -1.0), lo=-1.0, hi=2.0)
+    scalars = _parse_scalars(ctx, data)
     p_ext = None
     if "p_ext" in data:
         pe = data["p_ext"]
@@ -366,7 +372,7 @@ def family_from_mapping(data: Mapping[str, Any], source: str = "<family>") -> Fa
         raise ctx.err("obstacles", f"{n_obs} obstacle slots is more than the 48 supported")
     return Family(name=name, source=source, description=str(fam.get("description", "")), horizon_s=horizon,
                   base=base, q_arm=q_arm, table=table, target=target, obstacles=tuple(obstacles),
-                  clutter=clutter, sensor=sensor, lift_height=lift, cmd_latency=latency, p_ext=p_ext,
+                  clutter=clutter, scalars=scalars, p_ext=p_ext,
                   n_waypoints=max(n_wp, 1))
 
 
@@ -574,15 +580,10 @@ def sample_one(family: Family, key, robot: RobotParams, spec: SceneSpec | None =
         table = _static_body("box", [0.3, 0.4, 0.35], [0.5, 0.5, 0.5, 1.0], park_position(20), False, n_wp)
     q_arm = (jnp.asarray(robot.q_home, jnp.float32)[1:] if family.q_arm is None
              else draw_vec(key, "robot.q_arm", family.q_arm))
-    s = {k: draw(key, f"sensor.{k}", d) for k, d in family.sensor}
-    sensor = Sensor(noise_k=s["noise_k"], drop_p=s["drop_p"], d_min=s["d_min"], d_max=s["d_max"],
-                    delay_ticks=s["delay_ticks"].astype(jnp.int32), uv_noise_px=s["uv_noise_px"],
-                    miss_p=s["miss_p"])
+    scalars = sim_scene.scene_scalars({k: draw(key, k, d) for k, d in family.scalars})
     p_ext = jnp.zeros(6, jnp.float32) if family.p_ext is None else draw_vec(key, "p_ext.pose", family.p_ext)
     return Scene(base=draw_vec(key, "robot.base", family.base), q_arm=q_arm, table=table, target=target,
-                 obstacles=obs, sensor=sensor, cmd_latency=draw(key, "success.cmd_latency", family.cmd_latency),
-                 lift_height=draw(key, "success.lift_height", family.lift_height), p_ext=p_ext,
-                 has_p_ext=jnp.asarray(family.p_ext is not None))
+                 obstacles=obs, **scalars, p_ext=p_ext, has_p_ext=jnp.asarray(family.p_ext is not None))
 
 
 def scene_keys(key, n: int, start: int = 0) -> jnp.ndarray:

@@ -41,6 +41,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 from ariojax import results, scenario as sc
 from ariojax.params import PlannerParams, params_to_toml, replace
 from ariojax.robot import load_camera_params
+from ariojax.sim.scene import scalar_fields
 
 CPU_CHUNK = 16          # scenes per chunk on CPU (compile and memory stay small)
 RAY_RETRIES = 3         # reruns of a chunk task whose Ray worker died
@@ -149,8 +150,9 @@ def scene_columns(scenes) -> dict[str, np.ndarray]:
             "s_target_motion": g(scenes.target.path.kind), "s_target_speed": g(scenes.target.path.speed),
             "s_n_obstacles": act.sum(axis=1) if act.ndim == 2 else np.zeros(len(p0), int),
             "s_base_yaw": g(scenes.base)[:, 2]}
-    for f in ("noise_k", "drop_p", "uv_noise_px", "miss_p", "delay_ticks"):
-        cols[f"s_{f}"] = g(getattr(scenes.sensor, f))
+    for f in scalar_fields():   # the declared scalars marked as columns (ariojax.sim.scene.scene_leaf)
+        if f.column:
+            cols[f"s_{f.name}"] = g(f.get(scenes))
     return cols
 
 

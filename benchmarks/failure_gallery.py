@@ -67,14 +67,14 @@ class FamilyRunner:
         from ariojax.params import load_params
         from ariojax.robot import load_robot_params
         from ariojax.scenario import resolve_family_path
-        from ariojax.sim.episode import enable_compilation_cache, episode_program, load_any_scenario
+        from ariojax.sim.episode import enable_compilation_cache, episode_program, load_scenario
 
         enable_compilation_cache()
         self.path = resolve_family_path(family)
         self.robot = load_robot_params()
-        self._load = lambda seed: load_any_scenario(self.path, self.robot, seed)
+        self._load = lambda seed: load_scenario(self.path, self.robot, seed)
         sc = self._load(0)
-        self.params = load_params(None, base=sc.params)
+        self.params = load_params(None)
         self.config, self.world, self.camera, self.rollout = episode_program(sc, self.params, frames=True)
 
     def run(self, seed: int):

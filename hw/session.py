@@ -2,16 +2,14 @@
 
 ``ariojax.cli.robot`` registers the subcommand's options (``--driver`` from :data:`DRIVERS`, the
 driver constructors by name) and calls :func:`run_session`, then prints :func:`summary` and turns the
-status into the exit code. Scenario files of both kinds work: a *family* (``[family]`` table,
-``ariojax.scenario``; one scene is sampled with ``--seed``) and a *fixed* scenario
-(``[episode]``/``[target]`` tables, ``ariojax.sim.scenario``).
+status into the exit code. ``--scenario`` is a family file or a shipped family's name (``ariojax.scenario``):
+one scene is sampled with ``--seed``; a family of fixed values is that one scene.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import tomllib
 from pathlib import Path
 from typing import Any, Callable
 
@@ -27,34 +25,29 @@ from ariojax.params import PlannerParams, load_params
 
 @dataclasses.dataclass(frozen=True)
 class RobotScenario:
-    """One scene for the robot loop: SceneSpec, Scene, the file's PlannerParams (or None), horizon (s),
-    image size (or None), P_ext (6,) or None, source path, kind 'family' | 'fixed'."""
+    """One scene for the robot loop: SceneSpec, Scene, horizon (s), image size, P_ext (6,) or None, source
+    path, kind 'fixed' (a family of fixed values: one scene) | 'family' (one scene sampled with the seed)."""
 
     spec: object
     scene: object
-    params: PlannerParams | None
     horizon_s: float
-    width: int | None
-    height: int | None
+    width: int
+    height: int
     p_ext: np.ndarray | None
     source: str
     kind: str
 
 
 def load_robot_scenario(path: str | Path, robot, seed: int = 0) -> RobotScenario:
-    """A scenario file or shipped family name -> RobotScenario, through the simulator's own loader
-    (``ariojax.sim.episode.load_any_scenario``: a family is sampled once with ``seed``, as ``ariojax run``)."""
-    from ariojax.scenario import resolve_family_path
-    from ariojax.sim.episode import load_any_scenario
+    """A family file or shipped family name -> RobotScenario, through the simulator's own loader
+    (``ariojax.sim.episode.load_scenario``: scene 0 of ``seed``, as ``ariojax run``)."""
+    from ariojax.sim.episode import load_scenario
     from ariojax.hw.pext_server import validate_pose
-    path = resolve_family_path(path)
-    sc = load_any_scenario(path, robot, seed)
-    p_ext = validate_pose(np.asarray(sc.scene.p_ext, np.float64).tolist(), robot, f"{path}: [p_ext] pose") \
+    sc = load_scenario(path, robot, seed)
+    p_ext = validate_pose(np.asarray(sc.scene.p_ext, np.float64).tolist(), robot, f"{sc.source}: [p_ext] pose") \
         if bool(sc.scene.has_p_ext) else None
-    with open(path, "rb") as f:
-        kind = "family" if "family" in tomllib.load(f) else "fixed"
-    return RobotScenario(sc.spec, sc.scene, sc.params, float(sc.config.horizon_s), sc.width, sc.height, p_ext,
-                         str(path), kind)
+    return RobotScenario(sc.spec, sc.scene, float(sc.config.horizon_s), sc.width, sc.height, p_ext, sc.source,
+                         "fixed" if sc.family.is_fixed else "family")
 
 
 def color_model_for_rgba(rgba):
@@ -134,8 +127,7 @@ def _scenario_and_params(args, robot, need_scenario: str | None = None):
     scenario = load_robot_scenario(args.scenario, robot, args.seed) if args.scenario else None
     if need_scenario and scenario is None:
         raise ValueError(f"--scenario: {need_scenario} needs a scenario file")
-    params = load_params(args.params, base=scenario.params if scenario and scenario.params else None)
-    return scenario, params
+    return scenario, load_params(args.params)
 
 
 def sim_driver(args: argparse.Namespace, robot, start_servers: Callable[[], Any]) -> DriverSetup:
@@ -147,8 +139,8 @@ def sim_driver(args: argparse.Namespace, robot, start_servers: Callable[[], Any]
     p_ext = _p_ext(args, robot, scenario)
     perception_name = args.perception or "camshift"
     server = start_servers()
-    width = args.width or scenario.width or 320
-    height = args.height or scenario.height or 240
+    width = args.width or scenario.width
+    height = args.height or scenario.height
     camera = load_camera_params(width=width, height=height)
     perception = _perception(perception_name, np.asarray(scenario.scene.target.rgba))
     driver = MujocoDriver(build_world(scenario.spec), scenario.scene, camera, realtime=bool(args.realtime),

@@ -1,7 +1,10 @@
 """Scenario families: schema validation messages, deterministic sampling, slot layout."""
 
+import dataclasses
 import glob
 import math
+from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
@@ -10,7 +13,7 @@ import pytest
 from ariojax import scenario as sc
 from ariojax.robot import load_robot_params
 
-FAMILIES = sorted(glob.glob("scenarios/*.toml"))
+SHIPPED = sorted(Path(p).stem for p in glob.glob("scenarios/*.toml"))   # every shipped family (ario.xml aside)
 
 
 @pytest.fixture(scope="module")
@@ -23,20 +26,29 @@ def _base():
                                                "pos": [{"range": [0.6, 0.7]}, 0.0, 0.785]}}
 
 
-def test_every_shipped_family_parses():
-    names = set()
-    for path in FAMILIES:
-        if path.endswith("ario.xml"):
-            continue
-        try:
-            fam = sc.load_family(path)
-        except ValueError as e:
-            if "unknown key" in str(e) and "episode" in str(e):
-                continue  # a fixed single-scenario file of another schema
-            raise
-        names.add(fam.name)
-    assert {"moving_target", "dynamic_obstacle", "gap", "wall_up", "static_target", "left_right",
-            "clutter", "target_lost"} <= names
+def test_the_shipped_families_are_every_toml_in_scenarios():
+    assert {"moving_target", "dynamic_obstacle", "gap", "wall_up", "static_target", "static_target_fixed",
+            "left_right", "clutter", "target_lost", "side_sweep", "tune_known_optimum"} <= set(SHIPPED)
+    assert not any(n.endswith("_family") for n in SHIPPED)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_every_shipped_family_loads_for_sweep_and_run_by_name(name, robot, tmp_path):
+    """``ariojax sweep NAME`` and ``ariojax run NAME`` parse, resolve and load every shipped file (a schema
+    error in any of them fails here); its scene passes the host-side checks."""
+    from ariojax.cli import build_parser
+    from ariojax.sim.episode import load_scenario
+    from ariojax.sim.scene import build_world
+    from ariojax.sim.validate import validate_scenes
+
+    args = build_parser().parse_args(["sweep", name, "--n", "2", "--out", str(tmp_path / "s")])
+    fam = sc.load_families([sc.resolve_family_path(f) for f in args.families])[0]
+    assert fam.name == name and fam.description
+    args = build_parser().parse_args(["run", name, "--out", str(tmp_path / "r")])
+    one = load_scenario(args.scenario, robot, args.seed)
+    assert one.family == fam and one.spec == fam.scene_spec and one.config.horizon_s == fam.horizon_s
+    assert (one.width, one.height) == (80, 60)
+    validate_scenes(build_world(one.spec), one.scene)
 
 
 @pytest.mark.parametrize("mutate, key, words", [
@@ -58,6 +70,15 @@ def test_every_shipped_family_parses():
     (lambda d: d["target"].update(pos=[{"normal": [0.7, 0.1]}, 0.0, 0.7]), "target.pos[0]", "distribution"),
     (lambda d: d["target"].update(pos=[math.nan, 0.0, 0.7]), "target.pos[0]", "finite"),
     (lambda d: d.update(clutter={"count": 3}), "clutter.region", "missing"),
+    (lambda d: d.update(episode={"width": 80}), "<top level>.episode", "unknown key"),
+    (lambda d: d.update(extra={}), "<top level>.extra", "unknown key"),
+    (lambda d: d.update(sensor={"drop": 0.1}), "sensor.drop", "unknown key"),
+    (lambda d: d["family"].update(horizon_s=math.inf), "family.horizon_s", "must be finite"),
+    (lambda d: d.update(timing={"cmd_latency": 5.0}), "timing.cmd_latency", "outside the allowed range"),
+    (lambda d: d.update(success={"cmd_latency": 0.1}), "success.cmd_latency", "unknown key"),
+    (lambda d: d.update(success={"lift_height": 0.0}), "success.lift_height", "outside the allowed range"),
+    (lambda d: d["target"].update(motion={"kind": "line", "delta": [0.1, "x", 0.0]}), "target.motion.delta[1]",
+     "expected a number, got 'x'"),
 ])
 def test_malformed_family_messages(mutate, key, words):
     data = _base()
@@ -165,3 +186,58 @@ def test_sampling_compiles_once_per_family_and_size(robot):
         sc.sample(fam, sc.family_key(seed, fam), 3, robot, start=start)
     assert sc._sampler(fam, None) is fn and before >= 1       # the executable the draws used
     assert fn._cache_size() == before             # (other tests may have drawn other sizes)
+
+
+def test_a_sensor_field_is_declared_once(robot, monkeypatch):
+    """One ``scene_leaf`` line declares a sensor field: the family schema (default, range, integer), the
+    host-side checks and the sweep's columns follow it, and the other fields' samples stay the same."""
+    from ariojax import sweep
+    from ariojax.params import pytree_dataclass
+    from ariojax.sim import scene as sim_scene
+    from ariojax.sim.validate import check_scalars
+
+    fam_data = dict(_base(), sensor={"noise_k": {"range": [0.0, 0.01]}, "glare_p": {"range": [0.1, 0.2]}})
+    before = sc.sample(sc.family_from_mapping(_base() | {"sensor": {"noise_k": {"range": [0.0, 0.01]}}}, "a.toml"),
+                       jax.random.PRNGKey(0), 4, robot)
+
+    @pytree_dataclass
+    class GlareSensor(sim_scene.Sensor):
+        glare_p: Any = sim_scene.scene_leaf(0.0, 0.0, 0.5, "probability of a glare frame")
+
+    monkeypatch.setattr(sim_scene, "Sensor", GlareSensor)
+    assert sim_scene.make_sensor().glare_p == 0.0 and sim_scene.make_sensor(glare_p=0.3).glare_p.dtype == np.float32
+    fam = sc.family_from_mapping(fam_data, "g.toml")
+    assert dict(fam.scalars)["sensor.glare_p"] == sc.Dist("range", (0.1, 0.2))
+    assert dict(sc.family_from_mapping(_base(), "d.toml").scalars)["sensor.glare_p"] == sc.Dist("fixed", (0.0,))
+    with pytest.raises(ValueError, match=r"g\.toml: sensor\.glare_p: 0\.9 is outside the allowed range \[0\.0, 0\.5\]"):
+        sc.family_from_mapping(dict(_base(), sensor={"glare_p": 0.9}), "g.toml")
+    with pytest.raises(ValueError, match=r"sensor\.glare: unknown key \(value 0\.1; allowed: .*glare_p"):
+        sc.family_from_mapping(dict(_base(), sensor={"glare": 0.1}), "g.toml")
+    scenes = sc.sample(fam, jax.random.PRNGKey(0), 4, robot)
+    glare = np.asarray(scenes.sensor.glare_p)
+    assert np.all((glare >= 0.1) & (glare <= 0.2)) and len(set(glare.tolist())) == 4
+    np.testing.assert_array_equal(np.asarray(scenes.sensor.noise_k), np.asarray(before.sensor.noise_k))
+    np.testing.assert_array_equal(np.asarray(scenes.target.path.p0), np.asarray(before.target.path.p0))
+    np.testing.assert_array_equal(sweep.scene_columns(scenes)["s_glare_p"], glare)
+    one = jax.tree.map(lambda x: x[0], scenes)
+    check_scalars(one, "scene")
+    with pytest.raises(ValueError, match=r"scene\.sensor\.glare_p = 0\.75 outside \[0\.0, 0\.5\]"):
+        check_scalars(dataclasses.replace(one, sensor=sim_scene.make_sensor(glare_p=0.75)), "scene")
+
+
+def test_scalar_declarations_drive_schema_checks_and_columns(robot):
+    """The declared scalars (ariojax.sim.scene.scalar_fields) are the family file's [sensor], [timing] and
+    [success] keys with their defaults, and the sweep's ``s_`` columns are those marked as columns."""
+    from ariojax import sweep
+    from ariojax.sim.scene import scalar_fields
+
+    decls = {f.key: f for f in scalar_fields()}
+    assert {"sensor.noise_k", "sensor.drop_p", "sensor.uv_noise_px", "sensor.miss_p", "sensor.delay_ticks",
+            "sensor.d_min", "sensor.d_max", "timing.cmd_latency", "success.lift_height"} == set(decls)
+    assert set(sc.scalar_tables()) == {"sensor", "timing", "success"}
+    fam = sc.family_from_mapping(_base(), "t.toml")
+    assert dict(fam.scalars) == {k: sc.Dist("fixed", (float(f.default),)) for k, f in decls.items()}
+    scenes = sc.sample(fam, jax.random.PRNGKey(0), 2, robot)
+    assert scenes.sensor.delay_ticks.dtype == np.int32 and float(scenes.lift_height[0]) == pytest.approx(0.05)
+    cols = [c for c in sweep.scene_columns(scenes) if c.startswith("s_") and c[2:] in {f.name for f in decls.values()}]
+    assert cols == ["s_noise_k", "s_drop_p", "s_uv_noise_px", "s_miss_p", "s_delay_ticks"]   # the columns' order

@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--driver", choices=tuple(DRIVERS), default="sim",
                    help="sim: MuJoCo C simulation of scenarios/ario.xml; replay: a recorded session; "
                         "realsense: a RealSense camera (pyrealsense2, the [hw] extra)")
-    p.add_argument("--scenario", help="scenario TOML (family or fixed) for --driver sim (and P_ext for others)")
+    p.add_argument("--scenario", help="family TOML or shipped family name for --driver sim (and P_ext for others)")
     p.add_argument("--replay", metavar="LOG", help="recorded session (directory or session.mcap) for --driver replay")
     p.add_argument("--log", metavar="DIR", help="write the session log (MCAP) to DIR/session.mcap")
     p.add_argument("--params", metavar="P.toml", help="PlannerParams overrides ([planner] table)")
@@ -42,9 +42,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="target perception: host CamShift (default; the only one for realsense) or the "
                         "simulator's ground-truth segmentation")
     p.add_argument("--width", type=opt.positive_int,
-                   help="depth image width (default: the scenario's; realsense 320)")
+                   help="depth image width (default: sim 80; realsense 320)")
     p.add_argument("--height", type=opt.positive_int,
-                   help="depth image height (default: the scenario's; realsense 240)")
+                   help="depth image height (default: sim 60; realsense 240)")
     p.add_argument("--seed", type=opt.seed, default=0, help="scene sample of a family file and sensor noise seed")
     p.add_argument("--stop-after-grasp", type=opt.nonneg_float, default=None, metavar="S",
                    help="end the session S seconds after the gripper closes (default 3 for sim)")

@@ -11,16 +11,16 @@ HELP = "one closed-loop episode in the MJX world: metrics, plot, optional video"
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``ariojax run``."""
-    p.add_argument("scenario", help="scenario TOML (fixed values, or a family file: one scene is sampled)")
+    p.add_argument("scenario", help="family TOML or shipped family name (one scene is sampled; fixed values: that scene)")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--seed", type=opt.seed, default=None, help="episode seed (sensor noise; family sampling)")
+    p.add_argument("--seed", type=opt.seed, default=0, help="episode seed: the family's scene and the sensor noise")
     p.add_argument("--params", default=None, help="PlannerParams overrides (TOML)")
     p.add_argument("--video", action="store_true", help="also write episode.gif")
-    p.add_argument("--width", type=opt.positive_int, default=None, help="depth image width (default: the scenario's)")
+    p.add_argument("--width", type=opt.positive_int, default=None, help="depth image width (default 80)")
     p.add_argument("--height", type=opt.positive_int, default=None,
-                   help="depth image height (default: the scenario's)")
+                   help="depth image height (default 60)")
     p.add_argument("--horizon", type=opt.positive_float, default=None,
-                   help="episode length, s (default: the scenario's)")
+                   help="episode length, s (default: the family's horizon_s)")
     p.add_argument("--no-frames", action="store_true",
                    help="do not record the wrist camera's frames (episode.mcap then has no images)")
     opt.add_live_arguments(p)
@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def command(args: argparse.Namespace) -> int:
-    """``ariojax run SCENARIO.toml --out DIR``: one closed-loop episode in the MJX world (ariojax.sim):
+    """``ariojax run FAMILY --out DIR``: one closed-loop episode in the MJX world (ariojax.sim):
     prints the metrics, writes metrics.json, trajectory.npz, trajectory.png, episode.mcap (the Foxglove
     view of every tick) and, with --video, episode.gif (wrist depth | wrist RGB | external view);
     --live serves the episode on Foxglove's WebSocket protocol."""

@@ -1,7 +1,7 @@
 """Host: one closed-loop episode from a scenario file, with its outputs (``ariojax run``).
 
-``run_episode(scenario, out, ...)`` loads the scenario (a fixed-valued file, ``ariojax.sim.scenario``,
-or a family file with a ``[family]`` table, sampled once with the seed), validates it, compiles the
+``run_episode(scenario, out, ...)`` loads the scenario (a family file or a shipped family's name; one scene is
+sampled with the seed, :func:`load_scenario`; a family of fixed values is a single scene), validates it, compiles the
 rollout (JAX's persistent compilation cache under ~/.cache/ariojax/jax), runs it, and writes
 ``metrics.json`` (metrics, timings, settings), ``trajectory.npz`` (the recorded ticks),
 ``trajectory.png`` (``plot``), ``episode.mcap`` (the Foxglove view of every tick, :func:`publish_episode`)
@@ -19,17 +19,23 @@ and the joint-rate command where the trajectory records one).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import resource
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import jax
 import numpy as np
 
-from ariojax.params import read_toml
+if TYPE_CHECKING:   # (the simulator is imported where an episode is loaded or built)
+    from ariojax.scenario import Family
+    from ariojax.sim.rollout import RolloutConfig
+    from ariojax.sim.scene import Scene, SceneSpec
 
 CACHE_DIR = Path.home() / ".cache" / "ariojax" / "jax"
+RUN_WIDTH, RUN_HEIGHT = 80, 60   # the depth image size of a single episode unless given
 
 
 def episode_live_server(host: str = "127.0.0.1", port: int = 8765):
@@ -56,30 +62,38 @@ def cpu_seconds() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def load_any_scenario(path: str | Path, robot, seed: int = 0, width: int | None = None,
-                      height: int | None = None, horizon_s: float | None = None):
-    """(Scenario of ``ariojax.sim.scenario``) from a fixed file or one sample of a family file."""
-    import dataclasses
+@dataclasses.dataclass(frozen=True)
+class EpisodeScene:
+    """One scene of a family for a single episode: the family, the Scene (unbatched), the RolloutConfig, the
+    depth image size, the seed and the file it came from."""
 
-    from ariojax.params import PlannerParams
+    family: Family
+    scene: Scene
+    config: RolloutConfig
+    width: int
+    height: int
+    seed: int
+    source: str
+
+    @property
+    def spec(self) -> SceneSpec:
+        return self.family.scene_spec
+
+
+def load_scenario(name: str | Path, robot, seed: int = 0, width: int | None = None, height: int | None = None,
+                  horizon_s: float | None = None) -> EpisodeScene:
+    """Scene 0 of seed ``seed`` of a family file or shipped family name (a family of fixed values: its one
+    scene); the family's horizon unless ``horizon_s``, RUN_WIDTH x RUN_HEIGHT unless given."""
+    from ariojax.scenario import family_key, load_family, resolve_family_path, sample
     from ariojax.sim.rollout import RolloutConfig
-    from ariojax.sim.scenario import Scenario, parse_scenario
     from ariojax.sim.scene import index_scene
 
-    path = Path(path)
-    data = read_toml(path, "scenario")
-    if "family" in data:
-        from ariojax.scenario import family_from_mapping, family_key, sample
-        fam = family_from_mapping(data, str(path))
-        scene = index_scene(sample(fam, family_key(seed, fam), 1, robot), 0)
-        sc = Scenario(spec=fam.scene_spec, scene=scene, config=RolloutConfig(horizon_s=float(fam.horizon_s)),
-                      params=PlannerParams(), width=80, height=60, seed=seed, source=str(path))
-    else:
-        sc = parse_scenario(data, robot, str(path))
-    cfg = sc.config
-    if horizon_s is not None:
-        cfg = dataclasses.replace(cfg, horizon_s=float(horizon_s))
-    return dataclasses.replace(sc, config=cfg, width=width or sc.width, height=height or sc.height)
+    path = resolve_family_path(name)
+    fam = load_family(path)
+    scene = index_scene(sample(fam, family_key(seed, fam), 1, robot), 0)
+    config = RolloutConfig(horizon_s=float(fam.horizon_s if horizon_s is None else horizon_s),
+                           max_delay_ticks=max(RolloutConfig.max_delay_ticks, int(scene.sensor.delay_ticks)))
+    return EpisodeScene(fam, scene, config, width or RUN_WIDTH, height or RUN_HEIGHT, seed, str(path))
 
 
 _VEC = {"type": "array", "items": {"type": ["number", "null"]}}
@@ -205,8 +219,6 @@ def episode_program(sc, params, frames: bool = True):
     """(RolloutConfig, World, CameraParams, jitted rollout) of ``ariojax run``'s episode of scenario ``sc``
     under ``params`` (the planner period from params; ``frames``: record the wrist camera's frames). The
     scene and the inputs are validated before the rollout is built (a bad scene costs no compile)."""
-    import dataclasses
-
     from ariojax.robot import load_camera_params
     from ariojax.sim.rollout import check_rollout_inputs, make_rollout
     from ariojax.sim.scene import build_world
@@ -220,7 +232,7 @@ def episode_program(sc, params, frames: bool = True):
     return config, world, camera, jax.jit(make_rollout(world, camera, config))
 
 
-def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = None,
+def run_episode(scenario_path: str | Path, out: str | Path, seed: int = 0,
                 params_path: str | Path | None = None, video: bool = False, width: int | None = None,
                 height: int | None = None, horizon_s: float | None = None, log=print, frames: bool = True,
                 live=None, live_speed: float | None = 1.0) -> dict:
@@ -239,9 +251,8 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     robot = load_robot_params()
-    sc = load_any_scenario(scenario_path, robot, 0 if seed is None else seed, width, height, horizon_s)
-    seed = sc.seed if seed is None else seed
-    params = load_params(params_path, base=sc.params)
+    sc = load_scenario(scenario_path, robot, seed, width, height, horizon_s)
+    params = load_params(params_path)
     t0 = time.perf_counter()
     config, world, camera, rollout = episode_program(sc, params, frames=bool(video or frames))
     key = jax.random.PRNGKey(seed)

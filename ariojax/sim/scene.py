@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path as FsPath
-from typing import Any
+from typing import Any, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -100,23 +100,25 @@ class Body:
     active: Any
 
 
+def scene_leaf(default, lo: float, hi: float, doc: str, *, integer: bool = False, column: bool = True,
+               table: str | None = None):
+    """A per-scene scalar leaf declared once: its family-file default, range [lo, hi] and doc; ``integer``: an
+    int32 count; ``column``: an ``s_<name>`` column of the sweep's table; ``table``: its family-file table."""
+    return dataclasses.field(metadata=dict(default=default, lo=lo, hi=hi, doc=doc, integer=integer, column=column,
+                                           table=table))
+
+
 @pytree_dataclass
 class Sensor:
-    """The simulated depth camera and detector.
+    """The simulated depth camera and detector (a family file's ``[sensor]`` table)."""
 
-    noise_k () depth noise sigma = noise_k d^2 (1/m); drop_p () probability a pixel reads 0;
-    d_min, d_max () valid range, m (outside -> 0); delay_ticks () int32 observation latency in planner
-    ticks; uv_noise_px () std of the detected target centre, px; miss_p () probability the detector
-    misses a visible target in a frame.
-    """
-
-    noise_k: Any
-    drop_p: Any
-    d_min: Any
-    d_max: Any
-    delay_ticks: Any
-    uv_noise_px: Any
-    miss_p: Any
+    noise_k: Any = scene_leaf(0.0, 0.0, 1.0, "depth noise sigma = noise_k d^2, 1/m")
+    drop_p: Any = scene_leaf(0.0, 0.0, 1.0, "probability a depth pixel reads 0")
+    uv_noise_px: Any = scene_leaf(0.0, 0.0, 50.0, "std of the detected target centre, px")
+    miss_p: Any = scene_leaf(0.0, 0.0, 1.0, "probability the detector misses a visible target in a frame")
+    delay_ticks: Any = scene_leaf(0, 0, 8, "observation latency, planner ticks", integer=True)
+    d_min: Any = scene_leaf(0.15, 0.0, 10.0, "nearest valid depth, m (nearer reads 0)", column=False)
+    d_max: Any = scene_leaf(1.0, 0.01, 20.0, "farthest valid depth, m (farther reads 0)", column=False)
 
 
 @pytree_dataclass
@@ -125,8 +127,7 @@ class Scene:
 
     base (3,) robot start [x, y, yaw]; q_arm (5,) start arm joints; table, target: Body;
     obstacles: Body with a leading (N,) axis on every leaf (N = SceneSpec.n_obstacles);
-    sensor: Sensor; cmd_latency () s from planning to execution (< 0: use PlannerParams.alpha);
-    lift_height () m, success lift; p_ext (6,) external gripper pose for the planner, has_p_ext () bool.
+    sensor: Sensor; p_ext (6,) external gripper pose for the planner, has_p_ext () bool.
     """
 
     base: Any
@@ -135,10 +136,71 @@ class Scene:
     target: Body
     obstacles: Body
     sensor: Sensor
-    cmd_latency: Any
-    lift_height: Any
+    cmd_latency: Any = scene_leaf(-1.0, -1.0, 2.0, "s from planning to execution (< 0: PlannerParams.alpha)",
+                                  column=False, table="timing")
+    lift_height: Any = scene_leaf(0.05, 0.001, 1.0, "lift above the attach height that counts as success, m",
+                                  column=False, table="success")
     p_ext: Any
     has_p_ext: Any
+
+
+@dataclasses.dataclass(frozen=True)
+class Scalar:
+    """One declared per-scene scalar: family-file key (``sensor.noise_k``), attribute path in a Scene, declaration."""
+
+    key: str
+    attrs: tuple[str, ...]
+    default: float
+    lo: float
+    hi: float
+    doc: str
+    integer: bool
+    column: bool
+
+    @property
+    def name(self) -> str:
+        return self.attrs[-1]
+
+    @property
+    def table(self) -> str:
+        """Its family-file table."""
+        return self.key.split(".")[0]
+
+    def get(self, scene: Scene):
+        """The field's value (leaf) in ``scene``."""
+        for a in self.attrs:
+            scene = getattr(scene, a)
+        return scene
+
+    def cast(self, x):
+        """``x`` as the field's leaf type (int32 or float32)."""
+        return jnp.asarray(x, jnp.int32 if self.integer else jnp.float32)
+
+
+def _scalar(f: dataclasses.Field, key: str, attrs: tuple[str, ...]) -> Scalar:
+    m = f.metadata
+    return Scalar(key, attrs, m["default"], m["lo"], m["hi"], m["doc"], m["integer"], m["column"])
+
+
+def scalar_fields() -> tuple[Scalar, ...]:
+    """Every declared per-scene scalar (``scene_leaf``): the Sensor's fields, then the Scene's own."""
+    sensor = tuple(_scalar(f, f"sensor.{f.name}", ("sensor", f.name)) for f in dataclasses.fields(Sensor))
+    top = tuple(_scalar(f, f"{f.metadata['table']}.{f.name}", (f.name,)) for f in dataclasses.fields(Scene)
+                if "lo" in f.metadata)
+    return sensor + top
+
+
+def scene_scalars(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Scene keyword arguments (``sensor`` and the Scene's own scalars) from ``values`` by family-file key;
+    absent keys take their declared defaults, unknown ones are a ValueError."""
+    decls = scalar_fields()
+    unknown = sorted(set(values) - {s.key for s in decls})
+    if unknown:
+        raise ValueError(f"unknown scene scalar(s) {unknown} (known: {', '.join(s.key for s in decls)})")
+    leaf = {s.key: s.cast(values.get(s.key, s.default)) for s in decls}
+    out = {s.name: leaf[s.key] for s in decls if len(s.attrs) == 1}
+    out["sensor"] = Sensor(**{s.name: leaf[s.key] for s in decls if s.attrs[0] == "sensor"})
+    return out
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -326,13 +388,10 @@ def make_body(shape: str, size, rgba=(0.5, 0.5, 0.5, 1.0), path: Path | None = N
                 active=jnp.asarray(bool(active)))
 
 
-def make_sensor(noise_k: float = 0.0, drop_p: float = 0.0, d_min: float = 0.15, d_max: float = 1.0,
-                delay_ticks: int = 0, uv_noise_px: float = 0.0, miss_p: float = 0.0) -> Sensor:
-    """A Sensor with float32/int32 leaves (defaults: noise-free DS325 range, no latency)."""
-    f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return Sensor(noise_k=f(noise_k), drop_p=f(drop_p), d_min=f(d_min), d_max=f(d_max),
-                  delay_ticks=jnp.asarray(int(delay_ticks), jnp.int32), uv_noise_px=f(uv_noise_px),
-                  miss_p=f(miss_p))
+def make_sensor(**values) -> Sensor:
+    """A Sensor with float32/int32 leaves; fields not named take their declared defaults (noise-free DS325
+    range, no latency)."""
+    return scene_scalars({f"sensor.{k}": v for k, v in values.items()})["sensor"]
 
 
 def inactive_obstacles(spec: SceneSpec) -> list[Body]:
@@ -343,9 +402,9 @@ def inactive_obstacles(spec: SceneSpec) -> list[Body]:
 
 def make_scene(spec: SceneSpec, robot: RobotParams, *, target: Body, table: Body | None = None,
                obstacles: list[Body | None] | None = None, base=(0.0, 0.0, 0.0), q_arm=None,
-               sensor: Sensor | None = None, cmd_latency: float = -1.0, lift_height: float = 0.05,
-               p_ext=None) -> Scene:
-    """One Scene (host constructor). ``obstacles``: a Body or None per slot (None = inactive)."""
+               sensor: Sensor | None = None, p_ext=None, **scalars) -> Scene:
+    """One Scene (host constructor). ``obstacles``: a Body or None per slot (None = inactive); ``scalars``: the
+    Scene's own declared scalars by name (cmd_latency, lift_height; absent: their defaults)."""
     slots = inactive_obstacles(spec)
     for i, b in enumerate(obstacles or []):
         if i >= spec.n_obstacles:
@@ -362,10 +421,15 @@ def make_scene(spec: SceneSpec, robot: RobotParams, *, target: Body, table: Body
         obs = jax.tree.map(lambda x: x[None][:0], make_body("box", [0.05, 0.05, 0.05],
                                                             n_waypoints=spec.n_waypoints))
     f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return Scene(base=f(base), q_arm=f(q_arm), table=table, target=target, obstacles=obs,
-                 sensor=make_sensor() if sensor is None else sensor, cmd_latency=f(cmd_latency),
-                 lift_height=f(lift_height), p_ext=f(np.zeros(6) if p_ext is None else p_ext),
-                 has_p_ext=jnp.asarray(p_ext is not None))
+    by_name = {s.name: s.key for s in scalar_fields() if len(s.attrs) == 1}
+    unknown = sorted(set(scalars) - set(by_name))
+    if unknown:
+        raise TypeError(f"make_scene: unknown scalar(s) {unknown} (known: {', '.join(by_name)})")
+    kw = scene_scalars({by_name[k]: v for k, v in scalars.items()})
+    if sensor is not None:
+        kw["sensor"] = sensor
+    return Scene(base=f(base), q_arm=f(q_arm), table=table, target=target, obstacles=obs, **kw,
+                 p_ext=f(np.zeros(6) if p_ext is None else p_ext), has_p_ext=jnp.asarray(p_ext is not None))
 
 
 def stack_scenes(scenes: list[Scene]) -> Scene:

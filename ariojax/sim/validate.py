@@ -3,7 +3,8 @@
 ``validate_scenes(world, scenes)`` accepts one Scene or a batch (leading axis) and checks, per scene:
 1. every number is finite (NaN/inf name the field path, e.g. ``scene[3].obstacles[1].path.p0``);
 2. ranges: positive sizes of active objects (per shape), rgba in [0, 1] with a visible alpha,
-   path kinds/speeds/waypoint counts/axes/quaternions, sensor probabilities and range, lift height,
+   path kinds/speeds/waypoint counts/axes/quaternions, every declared scalar (sensor, latency, lift
+   height: ``scene.scalar_fields``) and the sensor's d_min < d_max,
    the arm's start joints inside their limits;
 3. geometry at t = 0, with MuJoCo C (``mj_geomDistance`` on the scene's sizes): the target must not
    be inside an obstacle (penetration > GEOM_TOL), nor sink into the table; the robot must not start
@@ -19,7 +20,7 @@ import mujoco
 import numpy as np
 
 from ariojax.sim.paths import PathKind
-from ariojax.sim.scene import Body, Scene, World, park_position, scene_bodies, scene_model
+from ariojax.sim.scene import Body, Scene, World, park_position, scalar_fields, scene_bodies, scene_model
 
 GEOM_TOL = 1e-3      # m: allowed penetration (a target resting on the table touches it)
 DIST_MAX = 10.0
@@ -86,6 +87,19 @@ def _check_body(b: Body, shape: str, name: str, n_max_wp: int) -> None:
         raise ValueError(f"{name}.path.quat0 = {np.asarray(p.quat0).tolist()} must be a non-zero quaternion")
 
 
+def check_scalars(scene: Scene, name: str) -> None:
+    """Every declared scalar (``scene.scalar_fields``) inside its range, and the sensor's d_min < d_max."""
+    for f in scalar_fields():
+        x = np.asarray(f.get(scene))
+        lo, hi = (f.lo, f.hi) if f.integer else (np.float32(f.lo), np.float32(f.hi))  # (the leaf's precision)
+        v = x.item()
+        if not lo <= x <= hi:
+            raise ValueError(f"{name}.{'.'.join(f.attrs)} = {v} outside [{f.lo}, {f.hi}] ({f.doc})")
+    s = scene.sensor
+    if not float(s.d_min) < float(s.d_max):
+        raise ValueError(f"{name}.sensor: d_min = {float(s.d_min)} must be below d_max = {float(s.d_max)}")
+
+
 def check_ranges(world: World, scene: Scene, name: str) -> None:
     """Range checks (module docstring, 2)."""
     k = world.spec.n_waypoints
@@ -94,18 +108,7 @@ def check_ranges(world: World, scene: Scene, name: str) -> None:
         _check_body(b, shape, f"{name}.{part}", k)
     if not bool(scene.target.active):
         raise ValueError(f"{name}.target.active must be True (every scene has a target)")
-    s = scene.sensor
-    for field, lo, hi in [("noise_k", 0.0, np.inf), ("drop_p", 0.0, 1.0), ("miss_p", 0.0, 1.0),
-                          ("uv_noise_px", 0.0, np.inf), ("d_min", 0.0, np.inf), ("d_max", 0.0, np.inf)]:
-        v = float(getattr(s, field))
-        if not lo <= v <= hi:
-            raise ValueError(f"{name}.sensor.{field} = {v} outside [{lo}, {hi}]")
-    if not float(s.d_min) < float(s.d_max):
-        raise ValueError(f"{name}.sensor: d_min = {float(s.d_min)} must be below d_max = {float(s.d_max)}")
-    if int(s.delay_ticks) < 0:
-        raise ValueError(f"{name}.sensor.delay_ticks = {int(s.delay_ticks)} must be >= 0")
-    if float(scene.lift_height) <= 0:
-        raise ValueError(f"{name}.lift_height = {float(scene.lift_height)} must be > 0")
+    check_scalars(scene, name)
     q = np.asarray(scene.q_arm)
     lo, hi = np.asarray(world.robot.q_min)[1:], np.asarray(world.robot.q_max)[1:]
     bad = np.flatnonzero((q < lo - 1e-6) | (q > hi + 1e-6))

@@ -20,10 +20,8 @@ from ariojax.sim.video import compose, depth_to_rgb, episode_video, external_fra
 from sim_setup import HEIGHT, HORIZON_S, SPEC, WIDTH
 
 SCENARIO = f"""
-[episode]
+[family]
 horizon_s = {HORIZON_S}
-width = {WIDTH}
-height = {HEIGHT}
 [table]
 size = [0.25, 0.40, 0.35]
 pos = [0.75, 0.0, 0.35]
@@ -36,9 +34,9 @@ rgba = [0.9, 0.1, 0.1, 1.0]
 shape = "box"
 size = [0.03, 0.03, 0.03]
 pos = [0.49, 0.35, 1.05]
-[obstacles.path]
-kind = "line"
-p1 = [0.49, -0.35, 1.05]
+[obstacles.motion]              # straight to y = -0.35 through four evenly spaced waypoints (the session
+kind = "waypoints"              # fixture's waypoint capacity, SceneSpec.n_waypoints = 4)
+waypoint_offsets = [[0.0, -0.175, 0.0], [0.0, -0.35, 0.0], [0.0, -0.525, 0.0], [0.0, -0.70, 0.0]]
 speed = 0.3
 t0 = 0.25
 [[obstacles]]
@@ -54,7 +52,8 @@ def test_run_writes_metrics_plot_and_trajectory(tmp_path, capsys):
     params = tmp_path / "p.toml"
     params.write_text("[planner]\ngamma = 5.0\n")
     assert main(["run", str(path), "--out", str(tmp_path / "out"), "--seed", "3", "--params", str(params),
-                 "--no-frames"]) == 0   # (without frames: the session fixture's program, already compiled)
+                 "--no-frames", "--width", str(WIDTH), "--height", str(HEIGHT)]) == 0
+    # (without frames: the session fixture's program, already compiled)
     out = capsys.readouterr().out
     assert "success" in out and "min_clearance" in out and "compile" in out
     res = json.loads((tmp_path / "out" / "metrics.json").read_text())
