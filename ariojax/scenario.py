@@ -1,4 +1,4 @@
-"""Scenario families as data: a TOML schema with validation, and ``sample(family, key, n) -> Scene``.
+"""The scenario schema: family TOML files with validation, and ``sample(family, key, n) -> Scene``.
 
 A family file describes a distribution of scenes (docs/architecture.md, "Scenario families"). Every numeric field is a fixed
 value or a distribution:
@@ -9,13 +9,15 @@ value or a distribution:
     n = {randint = [0, 12]}      # integer in [lo, hi], inclusive (counts, ticks)
 
 Vectors are lists whose items are any of those. A file whose fields are all fixed is a single
-scenario (``ariojax run`` samples it once). Positions are world-frame metres with the robot starting
+scene (``ariojax run`` samples it once). Positions are world-frame metres with the robot starting
 at the origin looking along +x; an obstacle's ``pos`` is an offset from the target's sampled start
 when ``relative_to = "target"``.
 
 Tables: ``[family]`` (name, description, horizon_s), ``[robot]`` (base [x, y, yaw], q_arm "home" or
 5 values), ``[table]``, ``[target]``, ``[[obstacles]]``, ``[clutter]`` (count and ranges for random
-primitives), ``[sensor]``, ``[success]``, ``[p_ext]`` (pose [x, y, z, rx, ry, rz] in B0). A body's
+primitives), ``[p_ext]`` (pose [x, y, z, rx, ry, rz] in B0) and the tables of the declared scene
+scalars (``ariojax.sim.scene.scalar_fields``: ``[sensor]``, ``[timing]`` cmd_latency, ``[success]``
+lift_height), whose keys, defaults and ranges come from those declarations. A body's
 ``motion`` table has ``kind`` (static | line | arc | sinusoid | waypoints) and the path fields of
 ``ariojax.sim.paths`` (``delta`` = p1 - p0 for a line, ``centre_offset`` = centre - p0 for an arc,
 ``waypoint_offsets`` relative to p0). Every error names the file, the key and the value.

@@ -25,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import setup_cpu  # noqa: E402
 
-FAMILIES = ("static_target_family", "moving_target", "dynamic_obstacle", "side_sweep", "gap", "wall_up", "left_right",
+FAMILIES = ("static_target", "moving_target", "dynamic_obstacle", "side_sweep", "gap", "wall_up", "left_right",
             "clutter", "target_lost")
 COLUMNS = ("clean_success", "success", "contact_before_grasp", "contact_after_grasp", "gripper_collision",
            "arm_collision", "t_grasp_median_s")

@@ -46,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # searching seeds 0-191 (0-63 for wall_up, left_right and target_lost, 0-127 for moving_target); an empty or
 # short list: no more failing seeds in that range.
 DEFAULT_ENTRIES: dict[str, list[int]] = {
-    "static_target_family": [11],
+    "static_target": [11],
     "moving_target": [18, 25, 101],
     "dynamic_obstacle": [59, 67, 68],
     "side_sweep": [117, 189],

@@ -19,7 +19,7 @@ if [ -d .whl ]; then
 fi
 python3 -c "import mujoco, mujoco.mjx, optuna, ariojax.tune" || exit 1
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.92 ARIOJAX_CACHE=/tmp/ariojax_jc
-FAMILIES="static_target_family moving_target dynamic_obstacle side_sweep gap wall_up left_right clutter target_lost"
+FAMILIES="static_target moving_target dynamic_obstacle side_sweep gap wall_up left_right clutter target_lost"
 RES=${RES:-80x60}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/device_$part.txt"
 run_tune() {

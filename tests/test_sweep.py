@@ -19,7 +19,7 @@ import pytest
 
 from ariojax.sweep import SweepConfig, run_sweep, sweep_runner
 
-FAMS = ("scenarios/static_target_family.toml", "scenarios/gap.toml")
+FAMS = ("scenarios/static_target.toml", "scenarios/gap.toml")
 
 
 def _cfg(seed=0, n=4, chunk=2):
@@ -82,6 +82,17 @@ def test_api_doc_sweep_and_parquet_examples(baseline, tmp_path, capsys):
     pd.testing.assert_frame_equal(ns["df"].reset_index(drop=True), baseline[1].reset_index(drop=True))
     assert (tmp_path / "runs" / "success_vs_target_x.png").stat().st_size > 0
     assert "success" in capsys.readouterr().out
+
+
+def test_the_command_line_sweeps_shipped_families_by_name(baseline, tmp_path):
+    """``ariojax sweep static_target gap`` (shipped names, the baseline's settings) gives the baseline's rows."""
+    from ariojax.cli import main
+
+    out = tmp_path / "cli"
+    assert main(["sweep", "static_target", "gap", "--n", "4", "--resolution", "8x6", "--chunk", "2", "--horizon",
+                 "1.0", "--no-progress", "--out", str(out)]) == 0
+    pd.testing.assert_frame_equal(_read(baseline[0]), _read(out))
+    assert (out / "report.md").exists()
 
 
 @pytest.mark.slow  # a second batch size is a second compile

@@ -453,7 +453,7 @@ def test_batched_trials_equal_one_sweep_per_parameter_set(cheap_metrics, tmp_pat
 
 # test_sweep.py's families, size and horizon: the sweep there compiles the program this test runs (both
 # files share a worker, tests/conftest.py), so the default run compiles it once
-SWEEP_FAMS = ("scenarios/static_target_family.toml", "scenarios/gap.toml")
+SWEEP_FAMS = ("scenarios/static_target.toml", "scenarios/gap.toml")
 
 
 def test_a_batch_of_trials_equals_a_sweep_of_each(spaces, tmp_path):

@@ -24,7 +24,7 @@ def camera():
 @pytest.fixture(scope="session")
 def static_scenario(robot):
     from ariojax.hw.session import load_robot_scenario
-    return load_robot_scenario(REPO / "scenarios" / "static_target_family.toml", robot, seed=0)
+    return load_robot_scenario(REPO / "scenarios" / "static_target.toml", robot, seed=0)
 
 
 @pytest.fixture(scope="session")

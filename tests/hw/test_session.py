@@ -10,7 +10,7 @@ from ariojax.params import PlannerParams
 from ariojax.hw.session import color_model_for_rgba, load_robot_scenario
 
 REPO = Path(__file__).resolve().parents[2]
-STATIC = str(REPO / "scenarios" / "static_target_family.toml")
+STATIC = str(REPO / "scenarios" / "static_target.toml")
 
 
 def _robot_cmd(argv):
@@ -40,7 +40,7 @@ def test_cli_sim_session_then_replay_bit_exact(tmp_path, capsys):
 def test_scenario_files_and_names(robot):
     fam = load_robot_scenario(STATIC, robot, seed=0)
     assert fam.kind == "family" and fam.horizon_s == 20.0 and fam.p_ext is None
-    again = load_robot_scenario("static_target_family", robot, seed=0)       # a shipped family by name
+    again = load_robot_scenario("static_target", robot, seed=0)       # a shipped family by name
     assert np.array_equal(np.asarray(again.scene.target.path.p0), np.asarray(fam.scene.target.path.p0))
     other = load_robot_scenario(STATIC, robot, seed=1)
     assert not np.array_equal(np.asarray(other.scene.target.path.p0), np.asarray(fam.scene.target.path.p0))

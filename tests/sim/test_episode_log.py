@@ -109,7 +109,7 @@ def test_run_live_serves_the_episode(tmp_path, capsys):
 
     rc = {}
     th = threading.Thread(target=lambda: rc.setdefault("rc", main(
-        ["run", str(Path(__file__).parents[2] / "scenarios" / "static_target_family.toml"), "--out", str(tmp_path / "out"), "--width", "40", "--height", "30",
+        ["run", str(Path(__file__).parents[2] / "scenarios" / "static_target.toml"), "--out", str(tmp_path / "out"), "--width", "40", "--height", "30",
          "--horizon", "2.5", "--live", "--live-port", "0", "--live-speed", "20"])))
     th.start()
     th.join(900)

@@ -90,7 +90,8 @@ cmd_latency = 0.3
     (TARGET + "[episode]\nwidth = 80\n", r"t\.toml: <top level>\.episode: unknown key \(value \{'width': 80\}"),
     ("[robot]\nbase = [0, 0, 0]\n", r"t\.toml: target: missing"),
     (TARGET + "[target.motion]\nkind = \"spiral\"\n", r"t\.toml: target\.motion\.kind: unknown motion 'spiral'"),
-])
+], ids=["unknown-key", "type", "nan", "shape", "size", "sensor-key", "integer", "probability", "latency",
+        "horizon", "episode-table", "no-target", "motion"])
 def test_errors_name_file_key_and_value(tmp_path, text, match):
     path = _file(tmp_path, text)
     with pytest.raises(ValueError, match=match):
