@@ -114,7 +114,7 @@ def test_exit_codes_done_fault_interrupted(status, reason, code, monkeypatch, ca
 @pytest.mark.parametrize("argv, code, message", [
     (["robot", "--driver", "replay", "--replay", "/no/such/log"], 2, "--replay /no/such/log: no session log"),
     (["robot", "--driver", "sim", "--scenario", STATIC, "--log", "FILE"], 2, "exists and is not a directory"),
-    (["robot", "--driver", "sim", "--scenario", "/no/such.toml"], 2, "scenario file not found"),
+    (["robot", "--driver", "sim", "--scenario", "/no/such.toml"], 2, "/no/such.toml: family file not found"),
     (["robot", "--driver", "sim", "--scenario", STATIC, "--pext-socket", "FILE"], 2, "not a socket"),
     (["sweep", "gap", "--out", "FILE", "--n", "1"], 2, "exists and is not a directory"),
 ])
