@@ -273,20 +273,25 @@ def read_toml(path: str | Path, what: str) -> dict:
         raise ValueError(f"{path}: not valid TOML: {e}") from None
 
 
-def preset_dir() -> Path:
-    """Where the shipped parameter presets live: the installed ``ariojax.scenarios.params`` package (built
-    from the repository's ``scenarios/params/``), else that repository folder."""
+def scenario_dir() -> Path:
+    """The shipped ``scenarios/`` folder (family files, ario.xml, params/, spaces/): the installed
+    ``ariojax.scenarios`` package (built from the repository's ``scenarios/``), else that repository folder."""
     import importlib.util
 
     try:
-        spec = importlib.util.find_spec("ariojax.scenarios.params")
+        spec = importlib.util.find_spec("ariojax.scenarios")
     except ModuleNotFoundError:    # (a source tree without the installed package)
         spec = None
     if spec is not None and spec.submodule_search_locations:
         for loc in spec.submodule_search_locations:
-            if (Path(loc) / "paper.toml").exists():
+            if (Path(loc) / "ario.xml").exists():
                 return Path(loc)
-    return Path(__file__).resolve().parent.parent / "scenarios" / "params"
+    return Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def preset_dir() -> Path:
+    """Where the shipped parameter presets live (``scenarios/params/``)."""
+    return scenario_dir() / "params"
 
 
 def resolve_shipped(name: str | Path, folder: Path, what: str, shipped: str, hidden: tuple[str, ...] = ()) -> Path:

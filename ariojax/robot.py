@@ -1,9 +1,8 @@
 """Host-side loader of the ARIO model: RobotParams / CameraParams and MuJoCo index helpers.
 
-The single source of ARIO's geometry and limits is the MJCF ``ariojax/data/ario.xml`` (shipped
-with the package as package data, so ``pip install .`` works without the repository);
-``scenarios/ario.xml`` in the repository ``<include>``\\ s it, so either path loads the same model.
-``load_robot_params()`` without a path reads the packaged file.
+The single source of ARIO's geometry and limits is the MJCF ``scenarios/ario.xml`` (installed with the
+family files as the package ``ariojax.scenarios``, so ``pip install .`` works without the repository;
+:func:`model_path`). ``load_robot_params()`` without a path reads it.
 
 What is read from where (see the comments in the MJCF):
 - chain: the 6 hinges ``CHAIN_JOINTS``; body i's ``body_pos``/``body_quat`` (with any fixed
@@ -29,7 +28,7 @@ import mujoco
 import numpy as np
 
 from ariojax.npmath import quat_mul, quat_to_mat
-from ariojax.params import CameraParams, RobotParams
+from ariojax.params import CameraParams, RobotParams, scenario_dir
 
 CHAIN_JOINTS = ("base_yaw", "shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch",
                 "wrist_roll")
@@ -53,12 +52,12 @@ _Q_MJ_TO_OPTICAL = np.array([0.0, 1.0, 0.0, 0.0])
 
 
 def model_path() -> Path:
-    """Path of the packaged ARIO MJCF (the single source of the model)."""
-    return Path(__file__).resolve().parent / "data" / "ario.xml"
+    """Path of the ARIO MJCF, ``scenarios/ario.xml`` (the single source of the model; installed with the package)."""
+    return scenario_dir() / "ario.xml"
 
 
 def load_model(path: str | Path | None = None) -> mujoco.MjModel:
-    """Compile the ARIO MJCF at ``path`` (default: the packaged file); ValueError names the file."""
+    """Compile the ARIO MJCF at ``path`` (default: :func:`model_path`); ValueError names the file."""
     path = model_path() if path is None else Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: ARIO model file not found")
@@ -192,7 +191,7 @@ def robot_params_from_model(model: mujoco.MjModel, source: str = "<model>",
 
 
 def load_robot_params(path: str | Path | None = None, dtype=jnp.float32) -> RobotParams:
-    """RobotParams from the ARIO MJCF (default: the packaged ``ariojax/data/ario.xml``).
+    """RobotParams from the ARIO MJCF (default: ``scenarios/ario.xml``, :func:`model_path`).
 
     ``dtype`` of the array leaves (float64 needs ``jax_enable_x64``). A missing or malformed file,
     or a model lacking a required element, raises ValueError naming the file.

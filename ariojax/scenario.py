@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ariojax.jmath import rpy_to_quat
-from ariojax.params import RobotParams, read_toml, resolve_shipped
+from ariojax.params import RobotParams, read_toml, resolve_shipped, scenario_dir
 from ariojax.sim import scene as sim_scene
 from ariojax.sim.paths import Path, PathKind
 from ariojax.sim.scene import SHAPES, Body, Scene, SceneSpec, park_position
@@ -392,19 +392,6 @@ def load_families(paths, what: str = "sweep") -> list[Family]:
     if len(set(names)) != len(names):
         raise ValueError(f"family names must be unique in one {what}, got {names}")
     return families
-
-
-def scenario_dir() -> FsPath:
-    """Where the shipped family files live: the installed ``ariojax.scenarios`` package (built from
-    the repository's ``scenarios/``), else the repository's ``scenarios/`` folder."""
-    import importlib.util
-
-    spec = importlib.util.find_spec("ariojax.scenarios")
-    if spec is not None and spec.submodule_search_locations:
-        for loc in spec.submodule_search_locations:
-            if (FsPath(loc) / "moving_target.toml").exists():
-                return FsPath(loc)
-    return FsPath(__file__).resolve().parent.parent / "scenarios"
 
 
 def resolve_family_path(name: str | FsPath) -> FsPath:

@@ -33,12 +33,13 @@ def robot():
 
 # ----------------------------------------------------------------------------- the model file
 
-def test_scenario_file_is_the_packaged_model(robot):
-    """scenarios/ario.xml (include wrapper) and the packaged file give identical RobotParams."""
+def test_scenarios_ario_xml_is_the_one_model_file(robot):
+    """scenarios/ario.xml is the model the loaders read by default, and the repository's only ario.xml."""
+    assert rb.model_path() == SCENARIO_XML
     other = rb.load_robot_params(SCENARIO_XML)
     for a, b in zip(jax.tree_util.tree_leaves(robot), jax.tree_util.tree_leaves(other)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert rb.model_path().is_file() and rb.model_path().parent.name == "data"
+    assert sorted(p.relative_to(REPO).as_posix() for p in REPO.glob("[!.]*/**/ario.xml")) == ["scenarios/ario.xml"]
 
 
 def test_model_respects_mjx_and_naming_rules(model):
@@ -347,7 +348,7 @@ def test_pip_install_non_editable_finds_the_model(tmp_path):
     Needs the network for pip's isolated build (setuptools); dependencies come from this venv.
     """
     src = tmp_path / "src"
-    files = subprocess.run(["git", "ls-files", "pyproject.toml", "README.md", "ariojax", "hw"],
+    files = subprocess.run(["git", "ls-files", "pyproject.toml", "README.md", "ariojax", "hw", "scenarios"],
                            cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
     for f in files:
         (src / f).parent.mkdir(parents=True, exist_ok=True)
