@@ -421,11 +421,8 @@ def make_scene(spec: SceneSpec, robot: RobotParams, *, target: Body, table: Body
         obs = jax.tree.map(lambda x: x[None][:0], make_body("box", [0.05, 0.05, 0.05],
                                                             n_waypoints=spec.n_waypoints))
     f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    by_name = {s.name: s.key for s in scalar_fields() if len(s.attrs) == 1}
-    unknown = sorted(set(scalars) - set(by_name))
-    if unknown:
-        raise TypeError(f"make_scene: unknown scalar(s) {unknown} (known: {', '.join(by_name)})")
-    kw = scene_scalars({by_name[k]: v for k, v in scalars.items()})
+    keys = {s.name: s.key for s in scalar_fields() if len(s.attrs) == 1}
+    kw = scene_scalars({keys.get(k, k): v for k, v in scalars.items()})
     if sensor is not None:
         kw["sensor"] = sensor
     return Scene(base=f(base), q_arm=f(q_arm), table=table, target=target, obstacles=obs, **kw,
