@@ -22,8 +22,10 @@ export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.92 ARIOJAX_CACHE=/tmp
 FAMILIES="static_target moving_target dynamic_obstacle side_sweep gap wall_up left_right clutter target_lost"
 RES=${RES:-80x60}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/device_$part.txt"
+# each part stops at its time limit (TUNE_T / ABL_T seconds) so the other part and the files still come back
 run_tune() {
-  python3 -m ariojax.cli tune $FAMILIES --n "$1" --trials "${TRIALS:-48}" --batch "${BATCH:-16}" \
+  echo "tune start $(date +%T)"
+  timeout "${TUNE_T:-540}" python3 -m ariojax.cli tune $FAMILIES --n "$1" --trials "${TRIALS:-48}" --batch "${BATCH:-16}" \
     --space scenarios/spaces/outcomes_space.toml --objective clean_success=1 --resolution "$RES" \
     --seed 1 --out /tmp/tune_out --no-progress 2>&1 | tail -40
   cp /tmp/tune_out/best_params.toml "$OUT/" 2>/dev/null
@@ -33,7 +35,8 @@ run_tune() {
 run_ablation() {
   rows=()
   [ -n "${ROWS:-}" ] && rows=(--rows "$ROWS")
-  python3 benchmarks/ablation.py --n "$1" --resolution "$RES" --seed "${ABL_SEED:-7}" "${rows[@]}" \
+  echo "ablation start $(date +%T)"
+  timeout "${ABL_T:-540}" python3 benchmarks/ablation.py --n "$1" --resolution "$RES" --seed "${ABL_SEED:-7}" "${rows[@]}" \
     --markdown "$OUT/ablation_${TAG:-all}.md" --episodes "$OUT/ablation_${TAG:-all}.parquet" \
     | tee "$OUT/ablation_${TAG:-all}.jsonl"
 }
