@@ -253,9 +253,9 @@ def substep_timing(world, drv) -> dict:
     for _ in range(200):
         drv._substep()
     sub_us = (time.perf_counter() - t0) / 200 * 1e6
-    m, d = drv.m, mujoco.MjData(drv.m)
-    d.qpos[:] = drv.d.qpos
-    d.mocap_pos[:], d.mocap_quat[:] = drv.d.mocap_pos, drv.d.mocap_quat
+    m, d = drv.sim.m, mujoco.MjData(drv.sim.m)
+    d.qpos[:] = drv.sim.d.qpos
+    d.mocap_pos[:], d.mocap_quat[:] = drv.sim.d.mocap_pos, drv.sim.d.mocap_quat
     t0 = time.perf_counter()
     for _ in range(1000):
         mujoco.mj_step(m, d)

@@ -139,9 +139,9 @@ def closest_pair(world, sc, traj, t_contact: float) -> str:
     ``t_contact`` (replayed in MuJoCo C from the recorded joint and mocap states), as "robot/scene"."""
     import mujoco
 
-    from ariojax.sim.scene import compile_scene
+    from ariojax.sim.scene import scene_mj_model
 
-    m = compile_scene(world, sc.scene)
+    m = scene_mj_model(world, sc.scene)
     d = mujoco.MjData(m)
     t = np.asarray(traj.t)
     k0 = max(int(np.searchsorted(t, t_contact, side="right")) - 1, 0)
@@ -167,9 +167,9 @@ def first_table_tick(world, sc, traj) -> int:
     between two ticks is missed), -1 if none."""
     import mujoco
 
-    from ariojax.sim.scene import compile_scene
+    from ariojax.sim.scene import scene_mj_model
 
-    m = compile_scene(world, sc.scene)
+    m = scene_mj_model(world, sc.scene)
     d = mujoco.MjData(m)
     fromto = np.zeros(6)
     for k in range(len(np.asarray(traj.t))):
@@ -227,13 +227,13 @@ def strip(family: str, seed: int, sc, world, m: dict, traj, why: dict, out_png: 
 
     from ariojax.planner.types import NO_OBSTACLE_DIST, Mode
     from ariojax.sim import plot
-    from ariojax.sim.scene import compile_scene
+    from ariojax.sim.scene import scene_mj_model
     from ariojax.sim.video import depth_to_rgb, external_frames
 
     ticks = key_ticks(traj, m, why)
     ks = [k for k, _ in ticks]
     eye, look = external_view(traj)
-    ext = external_frames(compile_scene(world, sc.scene), traj.qpos[ks], traj.mocap_pos[ks], traj.mocap_quat[ks],
+    ext = external_frames(scene_mj_model(world, sc.scene), traj.qpos[ks], traj.mocap_pos[ks], traj.mocap_quat[ks],
                           width=240, height=180, eye=eye, target=look, fovy_deg=45.0)
     d_max = float(np.asarray(sc.scene.sensor.d_max))
     n = len(ticks)

@@ -111,7 +111,7 @@ def publish_episode(channels, traj, world, scene, robot, camera, params, header:
     import mujoco
 
     from ariojax import viz
-    from ariojax.sim.scene import compile_scene
+    from ariojax.sim.scene import scene_mj_model
 
     tr = {k: np.asarray(v) for k, v in vars(traj).items()}
     n = int(tr["t"].shape[0])
@@ -120,7 +120,7 @@ def publish_episode(channels, traj, world, scene, robot, camera, params, header:
     qs = tr["qpos"][:, idx.chain_qpos]
     xy = tr["qpos"][:, idx.base_xy_qpos]
     links = viz.link_frames(qs, robot)
-    model = compile_scene(world, scene)
+    model = scene_mj_model(world, scene)
     data = mujoco.MjData(model)
     channels.log(TOPIC_EPISODE, 0.0, dict(header, frames=bool(frames)))
     last, t_wall0 = None, clock()
@@ -233,7 +233,7 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
     from ariojax.robot import load_robot_params
     from ariojax.sim import plot
     from ariojax.sim.metrics import metrics_to_dict
-    from ariojax.sim.scene import compile_scene
+    from ariojax.sim.scene import scene_mj_model
 
     enable_compilation_cache()
     out = Path(out)
@@ -277,7 +277,7 @@ def run_episode(scenario_path: str | Path, out: str | Path, seed: int | None = N
                       speed=live_speed if live is not None else None)
     if video:
         from ariojax.sim.video import episode_video
-        episode_video(traj, compile_scene(world, sc.scene), out / "episode.gif", fps=1.0 / config.dt_plan,
+        episode_video(traj, scene_mj_model(world, sc.scene), out / "episode.gif", fps=1.0 / config.dt_plan,
                       d_max=float(sc.scene.sensor.d_max))
     log(f"wrote {out}/metrics.json, trajectory.npz, trajectory.png, {EPISODE_FILE}" + (", episode.gif" if video else ""))
     return result

@@ -1,7 +1,7 @@
-"""Geometric grasping: when the gripper closes on a target inside its grasp region, attach the target.
+"""Geometric grasping: the gripper's grasp region and the target's pose relative to the gripper.
 
-The target is a contact-free mocap body, so grasping is decided geometrically (documented here, used
-by the rollout every physics substep):
+The target is a contact-free mocap body, so grasping is decided geometrically; the attach / hold /
+release rules that use this test every physics substep are ``ariojax.sim.step``'s.
 
 Grasp region. In the frame of the gripper body G (the wrist-roll link carrying the jaws; jaw axis =
 G's y, the fingers' slide axis), the jaws span x in [x_lo, x_hi] and z in [z_lo, z_hi] (the
@@ -12,15 +12,9 @@ grasp region* when
      is <= 0 at one of PINCH_NX x PINCH_NZ sample points of that rectangle), and
   2. its centre lies between the jaws: |c_y| <= o, and
   3. it fits between them: its half extent along the jaw axis (support function) <= o + FIT_TOL.
-
-Attach. While the gripper is commanded closed, the first substep at which the target is in the
-grasp region attaches it: its pose relative to G is stored and from then on the target's mocap pose
-follows G rigidly (so it is carried, lifted, and keeps being seen by the camera where it is).
-While attached the finger servos close only to the target's half width (they cannot pass through
-it). Opening the gripper releases it; it then stays where it was released (mocap bodies do not
-fall). A gripper that has closed past the target's width without attaching must reopen first.
-Success (``ariojax.sim.metrics``): attached and lifted >= Scene.lift_height above its height at
-the moment of attachment.
+A gripper that has closed past the target's width without attaching must therefore reopen first.
+Once attached, the target's pose relative to G (``relative_pose``) is kept and it follows G rigidly
+(``carried_pose``).
 """
 
 from __future__ import annotations

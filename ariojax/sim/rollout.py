@@ -3,7 +3,7 @@
 ``make_rollout(world, camera, config)`` returns ``rollout(scene, params, key) -> (Metrics,
 Trajectory)``, a pure function of a single scene; ``jax.jit(jax.vmap(rollout, in_axes=(0, None, 0)))``
 runs a batch of scenes (``in_axes=(None, 0, 0)`` a batch of PlannerParams, ``(0, 0, 0)`` both).
-Inside, ``scene_model`` writes the scene's sizes and colours into the MJX model, so under vmap those
+Inside, ``scene.scene_model`` writes the scene's sizes and colours into the MJX model, so under vmap those
 model fields are batched and one compiled model serves the batch.
 
 Loop structure (docs/architecture.md): an outer ``lax.scan`` over planner ticks (its carry a
@@ -21,9 +21,10 @@ tick at time t_i = i dt_plan:
    latency (Scene.cmd_latency, or PlannerParams.alpha when negative) and held for dt_exec
    (``actuation``; with dt_exec > dt_plan, as in both the shipped defaults and the paper's
    reading, a new command replaces the old one at the next tick);
-5. n_sub physics substeps (``mjx.step``, implicitfast, dt 0.01 from the model): controls from the
+5. n_sub physics substeps (``mjx.step``, implicitfast, dt 0.01 from the model) around the simulator
+   step of ``ariojax.sim.step`` (the MuJoCo C simulator runs the same one): controls from the
    executing command, mocap poses from the scripted paths (or the gripper, once the target is
-   attached: ``grasp``), then grasp test, contacts, clearances and path length (``metrics``).
+   attached), then the grasp update, contacts, clearances and path length (``metrics``).
 Recording: one Trajectory row per ``record_every`` ticks (positions at the start of the tick and
 that tick's planner output); with ``record_frames`` also the wrist camera's measured depth and RGB.
 Timing notes: after ``mjx.step`` the kinematics in ``Data`` are those at the start of the step, so
@@ -41,17 +42,16 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from ariojax.jmath import quat_to_mat
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.step import init_state, plan_step
 from ariojax.planner.types import Observation, empty_target
-from ariojax.sim import actuation, contact_caps, grasp, metrics as mt
-from ariojax.sim.geometry import support_halfwidth, surface_samples
+from ariojax.sim import actuation, contact_caps, metrics as mt, step
+from ariojax.sim.geometry import surface_samples
 from ariojax.sim.observe import detection_noise, segmentation_perception
-from ariojax.sim.paths import path_position, path_quat
 from ariojax.sim.render import render
-from ariojax.sim.scene import SHAPES, Scene, World, park_position, scene_model
+from ariojax.sim.scene import SHAPES, Scene, World, scene_model
 from ariojax.sim.sensor import sense_depth
+from ariojax.sim.step import GraspState, GripFrame
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,20 +82,6 @@ class RolloutConfig:
 
     def n_sub(self, timestep: float) -> int:
         return int(round(self.dt_plan / timestep))
-
-
-@pytree_dataclass
-class GraspState:
-    """Target attachment: attached, released () bool; rel_pos (3,), rel_quat (4,) pose in the gripper
-    frame; hold_pos (3,), hold_quat (4,) pose where it was released; z_attach () height at attachment."""
-
-    attached: Any
-    released: Any
-    rel_pos: Any
-    rel_quat: Any
-    hold_pos: Any
-    hold_quat: Any
-    z_attach: Any
 
 
 @pytree_dataclass
@@ -197,9 +183,7 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
     L = config.max_delay_ticks + 1
     if perceive is None:
         perceive = segmentation_perception(world.target_geom, camera, config.min_target_px, config.fit_theta)
-    region = grasp.grasp_region(m, world.grip_body, [g for g in idx.gripper_geoms
-                                                     if m.geom(int(g)).name.startswith("finger_")],
-                                idx.finger_qpos)
+    sm = step.step_model(world)
     # gripper surface samples (for min_gripper_clearance), in each gripper geom's frame
     samp_local, samp_rad, samp_geom = [], [], []
     shape_name = {int(v): k for k, v in SHAPES.items()}
@@ -220,86 +204,33 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
     rest_geoms = np.setdiff1d(robot_geoms, gripper_geoms)
     obstacle_geoms = world.obstacle_geoms
     obs_shapes = world.spec.obstacle_shapes
-    t_shape = world.spec.target_shape
-    park = jnp.asarray(np.stack([park_position(i) for i in range(world.spec.n_obstacles)])
-                       if world.spec.n_obstacles else np.zeros((0, 3)), jnp.float32)
     n_obs = world.spec.n_obstacles
     gb = world.grip_body
     site = idx.grip_site
     cam = idx.wrist_cam
-    nu = m.nu
     cap_hit = contact_caps.cap_check(m)
 
-    def mocap_poses(scene: Scene, t, gs: GraspState, grip_pos, grip_rot, grip_quat):
-        """(mocap_pos (nmocap, 3), mocap_quat (nmocap, 4), target pos, target quat) at time t."""
-        tp, tq = path_position(scene.target.path, t), path_quat(scene.target.path, t)
-        cp, cq = grasp.carried_pose(grip_pos, grip_rot, grip_quat, gs.rel_pos, gs.rel_quat)
-        tp = jnp.where(gs.attached, cp, jnp.where(gs.released, gs.hold_pos, tp))
-        tq = jnp.where(gs.attached, cq, jnp.where(gs.released, gs.hold_quat, tq))
-        pos = jnp.zeros((m.nmocap, 3), jnp.float32)
-        quat = jnp.zeros((m.nmocap, 4), jnp.float32).at[:, 0].set(1.0)
-        table_pos = jnp.where(scene.table.active, path_position(scene.table.path, t),
-                              jnp.array([100.0, 0.0, -50.0], jnp.float32))
-        pos = pos.at[world.table_mocap].set(table_pos).at[world.target_mocap].set(tp)
-        quat = quat.at[world.table_mocap].set(path_quat(scene.table.path, t)).at[world.target_mocap].set(tq)
-        if n_obs:
-            op = jax.vmap(path_position, in_axes=(0, None))(scene.obstacles.path, t)
-            oq = jax.vmap(path_quat, in_axes=(0, None))(scene.obstacles.path, t)
-            op = jnp.where(scene.obstacles.active[:, None], op, park)
-            pos = pos.at[world.obstacle_mocap].set(op)
-            quat = quat.at[world.obstacle_mocap].set(oq)
-        return pos, quat, tp, tq
-
-    def grip_frame(d):
-        return d.xpos[gb], d.xmat[gb], d.xquat[gb]
+    def grip_frame(d) -> GripFrame:
+        return GripFrame(pos=d.xpos[gb], rot=d.xmat[gb], quat=d.xquat[gb])
 
     def rollout(scene: Scene, params: PlannerParams, key):
         model = scene_model(world, scene)
         latency = jnp.where(scene.cmd_latency >= 0, scene.cmd_latency, params.alpha)
         delay = jnp.clip(scene.sensor.delay_ticks, 0, L - 1)
-        t_size = scene.target.size
 
         # initial data: joints from the scene, fingers open, servos at rest
         d = world.data0
-        qpos = jnp.asarray(m.qpos0, jnp.float32)
-        qpos = qpos.at[idx.base_xy_qpos].set(scene.base[:2]).at[idx.chain_qpos[0]].set(scene.base[2])
-        qpos = qpos.at[idx.chain_qpos[1:]].set(scene.q_arm).at[idx.finger_qpos].set(region.open_max)
-        ctrl = jnp.zeros(nu, jnp.float32).at[idx.finger_act].set(region.open_max)
-        gs = GraspState(attached=jnp.asarray(False), released=jnp.asarray(False), rel_pos=jnp.zeros(3),
-                        rel_quat=jnp.array([1.0, 0, 0, 0]), hold_pos=jnp.zeros(3),
-                        hold_quat=jnp.array([1.0, 0, 0, 0]), z_attach=jnp.asarray(0.0))
-        mp, mq, _, _ = mocap_poses(scene, 0.0, gs, jnp.zeros(3), jnp.eye(3), jnp.array([1.0, 0, 0, 0]))
-        d = d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), ctrl=ctrl, mocap_pos=mp, mocap_quat=mq,
+        gs = step.initial_grasp()
+        poses = step.mocap_poses(sm, scene, 0.0, gs, step.rest_grip())
+        d = d.replace(qpos=step.initial_qpos(sm, m.qpos0, scene), qvel=jnp.zeros_like(d.qvel),
+                      ctrl=step.initial_ctrl(sm), mocap_pos=poses.pos, mocap_quat=poses.quat,
                       time=jnp.asarray(0.0, d.time.dtype))
         d = mjx.camlight(model, mjx.kinematics(model, d))
 
         obs_shapes_sizes = scene.obstacles.size
 
-        def substep(c: SubstepCarry, _) -> tuple[SubstepCarry, None]:
-            d, gs, queue, met, p_prev = c.data, c.grasp, c.queue, c.metrics, c.e_prev
-            t = d.time
-            qdot, v, w, close = actuation.executing(queue, t, params.dt_exec)
-            g_pos, g_rot, g_quat = grip_frame(d)
-            mp, mq, tp, tq = mocap_poses(scene, t, gs, g_pos, g_rot, g_quat)
-            t_rot = quat_to_mat(tq)
-            half = support_halfwidth(t_shape, t_size, t_rot, g_rot[:, 1])
-            finger = jnp.where(close, jnp.where(gs.attached, jnp.clip(half, 0.0, region.open_max), 0.0),
-                               region.open_max)
-            yaw = d.qpos[idx.chain_qpos[0]]
-            ctrl = actuation.controls(qdot, v, w, finger, yaw, nu, idx.chain_act, idx.base_xy_act, idx.finger_act)
-            opening = jnp.min(d.qpos[idx.finger_qpos])  # jaw opening at time t
-            d = mjx.step(model, d.replace(ctrl=ctrl, mocap_pos=mp, mocap_quat=mq))
-            # after the step, d's kinematics are those at time t (start of the step)
-            g_pos, g_rot, g_quat = grip_frame(d)
-            inside = grasp.in_grasp_region(region, g_pos, g_rot, t_shape, t_size, tp, t_rot, opening)
-            attach = close & ~gs.attached & inside
-            rp, rq = grasp.relative_pose(g_pos, g_rot, g_quat, tp, tq)
-            release = gs.attached & ~close
-            gs = GraspState(attached=(gs.attached | attach) & close, released=(gs.released & ~attach) | release,
-                            rel_pos=jnp.where(attach, rp, gs.rel_pos), rel_quat=jnp.where(attach, rq, gs.rel_quat),
-                            hold_pos=jnp.where(release, tp, gs.hold_pos), hold_quat=jnp.where(release, tq, gs.hold_quat),
-                            z_attach=jnp.where(attach, tp[2], gs.z_attach))
-            success = gs.attached & (tp[2] - gs.z_attach >= scene.lift_height)
+        def measure(met, d, t, e_prev, gs: GraspState, success):
+            """The substep's metrics (contacts, clearances, path length) after the step."""
             contacts = mt.contact_flags(d._impl.contact, gripper_geoms, rest_geoms, robot_geoms, obstacle_geoms,
                                         world.table_geom)
             e_pos = d.site_xpos[site]
@@ -310,17 +241,30 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
                                          scene.obstacles.active)
             else:
                 c_e = c_g = jnp.asarray(mt.NO_OBSTACLE_DIST, jnp.float32)
-            met = mt.update_substep(met, t, e_pos - p_prev, contacts, c_e, c_g, gs.attached, success,
-                                    cap_hit(model, d))
-            return SubstepCarry(data=d, grasp=gs, queue=queue, metrics=met, e_prev=e_pos), None
+            return mt.update_substep(met, t, e_pos - e_prev, contacts, c_e, c_g, gs.attached, success,
+                                     cap_hit(model, d))
+
+        def substep(c: SubstepCarry, _) -> tuple[SubstepCarry, None]:
+            d, gs = c.data, c.grasp
+            t = d.time
+            qdot, v, w, close = actuation.executing(c.queue, t, params.dt_exec)
+            grip = grip_frame(d)
+            poses = step.mocap_poses(sm, scene, t, gs, grip)
+            ctrl = step.substep_controls(sm, scene, gs, grip, poses, qdot, v, w, close, d.qpos[idx.chain_qpos[0]])
+            opening = jnp.min(d.qpos[idx.finger_qpos])  # jaw opening at time t
+            d = mjx.step(model, d.replace(ctrl=ctrl, mocap_pos=poses.pos, mocap_quat=poses.quat))
+            # after the step, d's kinematics are those at time t (start of the step)
+            gs = step.grasp_step(gs, sm, scene, grip_frame(d), poses, opening, close)
+            success = step.grasp_success(gs, poses.target_pos, scene.lift_height)
+            met = measure(c.metrics, d, t, c.e_prev, gs, success)
+            return SubstepCarry(data=d, grasp=gs, queue=c.queue, metrics=met, e_prev=d.site_xpos[site]), None
 
         def tick(c: TickCarry, i) -> tuple[TickCarry, Trajectory]:
             d, gs, queue, met, key = c.data, c.grasp, c.queue, c.metrics, c.key
             t = d.time
             key, k_depth, k_det = jax.random.split(key, 3)
-            g_pos, g_rot, g_quat = grip_frame(d)
-            mp, mq, tp, _ = mocap_poses(scene, t, gs, g_pos, g_rot, g_quat)
-            d = mjx.camlight(model, mjx.kinematics(model, d.replace(mocap_pos=mp, mocap_quat=mq)))
+            poses = step.mocap_poses(sm, scene, t, gs, grip_frame(d))
+            d = mjx.camlight(model, mjx.kinematics(model, d.replace(mocap_pos=poses.pos, mocap_quat=poses.quat)))
             frame = render(model, d, cam, camera, method=config.render_method)
             depth = sense_depth(frame.depth, k_depth, scene.sensor)
             target = detection_noise(perceive(frame.rgb, depth, frame.seg), k_det, scene.sensor)
@@ -334,11 +278,11 @@ def make_rollout(world: World, camera: CameraParams, config: RolloutConfig = Rol
             queue = actuation.push(queue, cmd, t + latency, robot)
             e_prev = d.site_xpos[site]
             rec = Trajectory(
-                t=t, p_grip=e_prev, p_target=tp,
+                t=t, p_grip=e_prev, p_target=poses.target_pos,
                 base=jnp.stack([d.qpos[idx.base_xy_qpos[0]], d.qpos[idx.base_xy_qpos[1]], d.qpos[idx.chain_qpos[0]]]),
                 v_p=info.v_p, v_att=info.v_att, v_rep=info.v_rep, mode=cmd.mode, escape_action=info.escape_action,
                 d_min=info.d_min, found=obs.target.found, close=cmd.gripper, attached=gs.attached, qpos=d.qpos,
-                mocap_pos=mp, mocap_quat=mq,
+                mocap_pos=poses.pos, mocap_quat=poses.quat,
                 depth=depth if config.record_frames else jnp.zeros((0, 0), jnp.float32),
                 rgb=frame.rgb if config.record_frames else jnp.zeros((0, 0, 3), jnp.uint8))
             sub, _ = jax.lax.scan(substep, SubstepCarry(data=d, grasp=gs, queue=queue, metrics=met, e_prev=e_prev),

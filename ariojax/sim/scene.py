@@ -5,10 +5,12 @@ and one shape per obstacle slot (box, capsule or sphere; MJX has no cylinder-box
 ``mjx.ray`` skips cylinders). ``build_world(spec)`` composes ``scenarios/ario.xml`` with those bodies
 through ``mujoco.MjSpec`` and calls ``mjx.put_model`` once. Everything else is a ``Scene`` pytree of
 per-scene numbers (start pose, object sizes, colours, scripted paths, sensor model, latency) that
-batches along a leading axis: ``scene_model(model, scene)`` writes the sizes and colours into the
-model's ``geom_size``/``geom_rbound``/``geom_aabb``/``geom_rgba`` (``tree_replace``), so under
-``jax.vmap`` those fields become batched and one compiled model serves a whole batch (as MuJoCo
-Playground's randomize.py does; ``batched_model`` gives the (model, in_axes) pair explicitly).
+batches along a leading axis. One writer, ``scene_geom_rows(world, scene)``, turns the scene into
+rows of the model's ``geom_size``/``geom_rbound``/``geom_aabb``/``geom_rgba``, and two thin callers
+put them in: ``scene_model`` into the MJX model (``tree_replace``, so under ``jax.vmap`` those fields
+become batched and one compiled model serves a whole batch, as MuJoCo Playground's randomize.py does;
+``batched_model`` gives the (model, in_axes) pair explicitly), ``scene_mj_model`` into a copy of the
+MuJoCo C model (its bounding volumes refitted, for ``mj_multiRay`` and C collision).
 
 Contacts and solver (speed: every contact pair costs, docs/architecture.md "The simulated world"):
 robot-vs-world contacts are frictionless (SCENE_CONDIM 1, the scene geoms have priority 1 so their condim wins) and the scene
@@ -38,6 +40,7 @@ along the body's z, sphere (radius, 0, 0). Positions in the world frame (z up), 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from pathlib import Path as FsPath
 from typing import Any
@@ -56,6 +59,7 @@ SHAPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "capsule": mujoco.mjtGeom.mjGEOM_CAP
           "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}
 PARK_Z = -50.0          # z of a parked (inactive) slot, m
 PARK_SPACING = 5.0      # x spacing of parked slots, m
+TABLE_PARK = (PARK_SPACING * 20, 0.0, PARK_Z)   # where an inactive table waits, m
 SCENE_GROUP = 0         # geom group of the scene bodies (the wrist camera sees groups != 2)
 CAMERA_GEOMGROUP = (1, 1, 0, 1, 1, 1)  # mjx.ray group filter: skip the robot's group 2
 SCENE_CONDIM = 1        # frictionless robot-vs-world contacts (priority 1: the scene geom's condim wins)
@@ -167,7 +171,7 @@ class World:
 
     @property
     def scene_geoms(self) -> np.ndarray:
-        """Geom ids [table, target, obstacles...] (the order ``scene_model`` writes)."""
+        """Geom ids [table, target, obstacles...] (the order of ``scene_geom_rows``)."""
         return np.concatenate([[self.table_geom, self.target_geom], self.obstacle_geoms]).astype(np.int32)
 
     @property
@@ -230,21 +234,6 @@ def build_world(spec: SceneSpec = SceneSpec(), robot_xml: str | FsPath | None = 
                  grip_body=grip_body, source=str(path))
 
 
-def compile_scene(world: World, scene: Scene) -> mujoco.MjModel:
-    """Host: a MuJoCo C model compiled with one (unbatched) scene's sizes and colours in the MJCF, so
-    its bounding volumes (used by ``mj_multiRay`` and C collision) fit them; same geom/body ids as
-    ``world.mj_model``. Inactive objects get alpha 0 (invisible to rays, as in ``scene_model``)."""
-    mspec = compose_spec(world.spec, world.source)
-    names = ["table", "target"] + [f"obstacle_{i}" for i in range(world.spec.n_obstacles)]
-    for name, b in zip(names, scene_bodies(scene)):
-        g = mspec.geom(f"{name}_geom")
-        g.size = np.asarray(b.size, float)
-        rgba = np.asarray(b.rgba, float).copy()
-        rgba[3] *= float(bool(np.asarray(b.active)))
-        g.rgba = rgba
-    return mspec.compile()
-
-
 # ----------------------------------------------------------------------------- geometry helpers
 
 def rbound(shape: str, size) -> jnp.ndarray:
@@ -275,14 +264,15 @@ def scene_bodies(scene: Scene) -> tuple[Body, ...]:
     return (scene.table, scene.target, *obs)
 
 
-def scene_model(world: World, scene: Scene, model=None):
-    """The MJX model of one scene: sizes, bounding radii, boxes and colours written (tree_replace).
+BATCHED_MODEL_FIELDS = ("geom_size", "geom_rbound", "geom_aabb", "geom_rgba")
 
-    Inactive objects get alpha 0 (``mjx.ray`` skips them). Under ``jax.vmap`` over ``scene`` the
-    four written fields come out batched. ``model`` defaults to ``world.model``.
+
+def scene_geom_rows(world: World, scene: Scene) -> dict[str, jnp.ndarray]:
+    """The scene as model arrays: {field: rows (len(world.scene_geoms), ...)} of BATCHED_MODEL_FIELDS.
+
+    Rows in ``world.scene_geoms`` order: sizes, bounding radii, boxes and colours (inactive objects get
+    alpha 0, so rays skip them). ``scene_model`` (MJX) and ``scene_mj_model`` (MuJoCo C) put them in.
     """
-    model = world.model if model is None else model
-    ids = world.scene_geoms
     bodies = scene_bodies(scene)
     sizes = jnp.stack([jnp.asarray(b.size, jnp.float32) for b in bodies])
     rb = jnp.stack([rbound(s, b.size) for s, b in zip(world.scene_shapes, bodies)]).astype(jnp.float32)
@@ -290,15 +280,46 @@ def scene_model(world: World, scene: Scene, model=None):
     rgba = jnp.stack([jnp.asarray(b.rgba, jnp.float32).at[3].multiply(jnp.asarray(b.active, jnp.float32))
                       for b in bodies])
     aabb = jnp.concatenate([jnp.zeros((len(bodies), 3), jnp.float32), half], axis=-1)
-    return model.tree_replace({
-        "geom_size": jnp.asarray(model.geom_size).at[ids].set(sizes),
-        "geom_rbound": jnp.asarray(model.geom_rbound).at[ids].set(rb),
-        "geom_aabb": jnp.asarray(model.geom_aabb).at[ids].set(aabb),
-        "geom_rgba": jnp.asarray(model.geom_rgba).at[ids].set(rgba),
-    })
+    return {"geom_size": sizes, "geom_rbound": rb, "geom_aabb": aabb, "geom_rgba": rgba}
 
 
-BATCHED_MODEL_FIELDS = ("geom_size", "geom_rbound", "geom_aabb", "geom_rgba")
+def scene_model(world: World, scene: Scene, model=None):
+    """The MJX model of one scene: ``scene_geom_rows`` written by ``tree_replace``; ``model`` defaults to
+    ``world.model``. Under ``jax.vmap`` over ``scene`` the four written fields come out batched."""
+    model = world.model if model is None else model
+    ids = world.scene_geoms
+    return model.tree_replace({f: jnp.asarray(getattr(model, f)).at[ids].set(v)
+                               for f, v in scene_geom_rows(world, scene).items()})
+
+
+def scene_mj_model(world: World, scene: Scene) -> mujoco.MjModel:
+    """Host: the MuJoCo C model of one (unbatched) scene: a copy of ``world.mj_model`` with
+    ``scene_geom_rows`` written and the scene bodies' bounding volumes refitted (same ids)."""
+    m = copy.deepcopy(world.mj_model)
+    ids = world.scene_geoms
+    for f, v in scene_geom_rows(world, scene).items():
+        getattr(m, f)[ids] = np.asarray(v)
+    for g in ids:
+        refit_body_bvh(m, int(m.geom_bodyid[g]), int(g))
+    return m
+
+
+def refit_body_bvh(m: mujoco.MjModel, body: int, g: int) -> None:
+    """Refit a one-geom body's bounding-volume node to its geom's current size (in place).
+
+    ``mj_multiRay`` (and MuJoCo C's collision midphase) cull with ``bvh_aabb``, fixed at compile time:
+    a geom enlarged after compiling would be missed by rays outside its old box.
+    """
+    if m.body_bvhnum[body] == 0:  # no BVH (a contact-free body such as the target): nothing culls it
+        return
+    if m.body_bvhnum[body] != 1 or m.body_geomnum[body] != 1:
+        raise ValueError(f"body {m.body(body).name!r}: expected one geom and one BVH node to refit")
+    rot = np.zeros(9)
+    mujoco.mju_quat2Mat(rot, m.geom_quat[g])
+    rot = rot.reshape(3, 3)
+    centre = m.geom_pos[g] + rot @ m.geom_aabb[g, :3]
+    half = np.abs(rot) @ m.geom_aabb[g, 3:]
+    m.bvh_aabb[m.body_bvhadr[body]] = np.concatenate([centre, half])
 
 
 def batched_model(world: World, scenes: Scene):
@@ -353,7 +374,7 @@ def make_scene(spec: SceneSpec, robot: RobotParams, *, target: Body, table: Body
         if b is not None:
             slots[i] = b
     if table is None:
-        table = make_body("box", [0.3, 0.4, 0.35], pos=(PARK_SPACING * 20, 0.0, PARK_Z), active=False,
+        table = make_body("box", [0.3, 0.4, 0.35], pos=TABLE_PARK, active=False,
                           n_waypoints=spec.n_waypoints)
     q_arm = np.asarray(robot.q_home)[1:] if q_arm is None else np.asarray(q_arm, float)
     if slots:

@@ -12,14 +12,12 @@
 
 from __future__ import annotations
 
-import copy
-
 import jax
 import mujoco
 import numpy as np
 
 from ariojax.sim.paths import PathKind
-from ariojax.sim.scene import Body, Scene, World, park_position, scene_bodies, scene_model
+from ariojax.sim.scene import Body, Scene, World, park_position, scene_bodies, scene_mj_model
 
 GEOM_TOL = 1e-3      # m: allowed penetration (a target resting on the table touches it)
 DIST_MAX = 10.0
@@ -124,15 +122,8 @@ def start_pose(path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def host_model(world: World, scene: Scene) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    """A MuJoCo C model/data of the scene at t = 0 (sizes and colours written, joints and mocap set).
-
-    The BVH of the copy is not recomputed, so use ``mj_ray``/``mj_geomDistance`` on it (not
-    ``mj_multiRay``, which culls with the compile-time bounding volumes).
-    """
-    mm = scene_model(world, scene)
-    m = copy.copy(world.mj_model)
-    for f in ("geom_size", "geom_rbound", "geom_aabb", "geom_rgba"):
-        getattr(m, f)[:] = np.asarray(getattr(mm, f))
+    """A MuJoCo C model/data of the scene at t = 0 (``scene_mj_model``; joints and mocap set)."""
+    m = scene_mj_model(world, scene)
     d = mujoco.MjData(m)
     idx = world.index
     base, q_arm = np.asarray(scene.base, float), np.asarray(scene.q_arm, float)

@@ -2,8 +2,8 @@
 
 MuJoCo's OpenGL renderer needs an OpenGL context, which headless machines here lack; the external
 view is therefore ray-cast on the host with MuJoCo C (``mj_multiRay`` with normals, all geom groups
-so the robot is visible, simple headlight shading) on a model compiled with the scene's sizes
-(``scene.compile_scene``), replaying the recorded joint and mocap states of each recorded tick.
+so the robot is visible, simple headlight shading) on the scene's MuJoCo C model
+(``scene.scene_mj_model``), replaying the recorded joint and mocap states of each recorded tick.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
-"""ariojax.hw.mujoco_driver: camera vs MuJoCo's own mj_ray, differential drive, servos, paths, grasp, clocks."""
+"""ariojax.hw.mujoco_driver: the RobotDriver over the C simulator: frames, differential drive, held commands,
+grasp ground truth, clocks, deadman (the simulation itself: tests/sim/test_mujoco_c.py)."""
 
 import math
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -38,55 +38,16 @@ def _scene(world, robot, target_path=None, target_pos=(0.66, 0.0, 0.785), sensor
                       q_arm=[0.0, -1.5, 2.4, -0.6, 0.0], sensor=sensor or make_sensor())
 
 
-def _geom_rgb(m, g):
-    mat = m.geom_matid[g]
-    return (m.mat_rgba[mat] if mat >= 0 else m.geom_rgba[g])[:3]
-
-
-def test_camera_matches_mj_ray(world, robot, camera):
+def test_frame_is_the_simulators_render_bgr_with_the_target_mask(world, robot, camera):
     drv = MujocoDriver(world, _scene(world, robot), camera)
     f = drv.read_frame()
     check_frame(f, camera)
-    m, d = drv.m, drv.d
-    cam = drv.idx.wrist_cam
-    # MuJoCo's camera frame: x right, y up, looking along -z. A depth pixel (u, v) (v down) looks along
-    # [(u - cx)/fx, -(v - cy)/fy, -1] there; mj_ray's distance in units of that vector is the z-depth.
-    rot = d.cam_xmat[cam].reshape(3, 3)
-    group = np.array([1, 1, 0, 1, 1, 1], np.uint8)
-    rng = np.random.default_rng(0)
-    n_target = 0
-    for v, u in zip(rng.integers(0, H, 150), rng.integers(0, W, 150)):
-        vec = rot @ np.array([(u - camera.cx) / camera.fx, -(v - camera.cy) / camera.fy, -1.0])
-        gid = np.zeros(1, np.int32)
-        z = mujoco.mj_ray(m, d, d.cam_xpos[cam], vec, group, 1, -1, gid)
-        expect = z if (gid[0] >= 0 and 0.15 <= z <= 1.0) else 0.0
-        assert f.depth[v, u] == pytest.approx(expect, abs=1e-5)
-        assert f.segmentation[v, u] == (gid[0] == world.target_geom)
-        n_target += int(gid[0] == world.target_geom)
-        # colour pixel (2u, 2v) is the same ray; its colour is the hit geom's flat colour (BGR)
-        if gid[0] >= 0:
-            rgb = np.rint(_geom_rgb(m, gid[0]) * 255).astype(np.uint8)
-            assert np.array_equal(f.color[2 * v, 2 * u], rgb[::-1])
-    assert n_target > 0  # the target is in view
-
-
-def test_colour_resolution_twice_depth(world, robot, camera):
-    f = MujocoDriver(world, _scene(world, robot), camera).read_frame()
-    assert f.color.shape == (2 * H, 2 * W, 3) and f.depth.shape == (H, W)
-    red = (f.color[..., 2] > 200) & (f.color[..., 1] < 60)
-    assert red.sum() >= 3 * f.segmentation.sum()  # ~4x the target's depth pixels
-
-
-def test_sensor_noise_and_range(world, robot, camera):
-    clean = MujocoDriver(world, _scene(world, robot), camera).read_frame().depth
-    noisy = MujocoDriver(world, _scene(world, robot, sensor=make_sensor(noise_k=0.02, drop_p=0.2)), camera,
-                         seed=3).read_frame().depth
-    both = (clean > 0) & (noisy > 0)
-    dropped = (clean > 0) & (noisy == 0)
-    assert 0.1 < dropped.sum() / (clean > 0).sum() < 0.35
-    err = (noisy - clean)[both] / (0.02 * clean[both] ** 2)   # ~ N(0, 1)
-    assert abs(err.mean()) < 0.3 and 0.7 < err.std() < 1.3
-    assert np.all((clean == 0) | ((clean >= 0.15) & (clean <= 1.0)))
+    fr = drv.sim.render()   # the same instant: the same image
+    np.testing.assert_array_equal(f.color, fr.rgb[..., ::-1])
+    np.testing.assert_array_equal(f.depth, drv.sim.measure(fr.depth))   # noise-free sensor: range only
+    np.testing.assert_array_equal(f.segmentation, fr.seg == world.target_geom)
+    assert f.segmentation.sum() > 0 and f.seq == 0 and drv.read_frame().seq == 1
+    assert f.color.shape == (2 * H, 2 * W, 3)
 
 
 def test_differential_drive(world, robot, camera):
@@ -124,19 +85,10 @@ def test_arm_servo_stop_keeps_gripper(world, robot, camera):
     q1 = drv.read_joints().q
     drv.wait_until(1.5)
     np.testing.assert_allclose(drv.read_joints().q, q1, atol=0.02)     # stopped
-    assert np.max(np.abs(drv.d.qvel[drv.idx.chain_dof])) < 0.02
+    assert np.max(np.abs(drv.sim.d.qvel[world.index.chain_dof])) < 0.02
     qdot_now, v, w = drv.commanded
     assert not qdot_now.any() and v == 0.0 and w == 0.0
-    assert np.all(drv.d.qpos[drv.idx.finger_qpos] < 0.005)              # gripper still closed
-
-
-def test_target_follows_its_path(world, robot, camera):
-    p0 = np.array([0.66, 0.0, 0.785])
-    path = make_path(PathKind.LINE, p0, p1=p0 + [0.2, 0.0, 0.0], t0=1.0, speed=0.05)
-    drv = MujocoDriver(world, _scene(world, robot, target_path=path), camera)
-    drv.wait_until(3.0)
-    drv.read_frame()
-    np.testing.assert_allclose(drv.target_position(), p0 + [0.05 * 2.0, 0, 0], atol=1e-4)
+    assert np.all(drv.sim.d.qpos[world.index.finger_qpos] < 0.005)              # gripper still closed
 
 
 def test_grasp_attaches_and_lift_succeeds(world, robot, camera):
@@ -162,13 +114,6 @@ def test_grasp_attaches_and_lift_succeeds(world, robot, camera):
     assert not drv.attached and drv.grasped
 
 
-def test_gripper_closed_away_from_target_attaches_nothing(world, robot, camera):
-    drv = MujocoDriver(world, _scene(world, robot, obstacle=False), camera)
-    drv.send_gripper(True)
-    drv.wait_until(1.0)
-    assert not drv.attached
-
-
 def test_realtime_clock_catches_up(world, robot, camera):
     wall = [100.0]
     slept = []
@@ -182,7 +127,7 @@ def test_realtime_clock_catches_up(world, robot, camera):
     wall[0] += 7.0                               # compiling: the clock has not started yet
     assert drv.now() == 0.0
     drv.wait_until(0.5)
-    assert slept == [pytest.approx(0.5)] and drv.d.time == pytest.approx(0.5, abs=0.006)
+    assert slept == [pytest.approx(0.5)] and drv.sim.time == pytest.approx(0.5, abs=0.006)
     wall[0] += 0.3                               # the loop computed for 0.3 s
     js = drv.read_joints()                       # the simulation caught up, holding the command
     assert js.t == pytest.approx(0.8, abs=0.006) and drv.now() == pytest.approx(0.8)

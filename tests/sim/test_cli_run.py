@@ -14,7 +14,7 @@ from ariojax.cli import main
 from ariojax.params import PlannerParams
 from ariojax.hw.log import read_log
 from ariojax.sim.rollout import Trajectory
-from ariojax.sim.scene import build_world, compile_scene, make_body, make_scene
+from ariojax.sim.scene import build_world, make_body, make_scene, scene_mj_model
 from ariojax.sim.video import compose, depth_to_rgb, episode_video, external_frames
 
 from sim_setup import HEIGHT, HORIZON_S, SPEC, WIDTH
@@ -84,7 +84,7 @@ def test_video_frames_show_the_wrist_camera_and_the_robot(tmp_path):
     scene = make_scene(SPEC, world.robot, target=make_body("capsule", [0.03, 0.05], rgba=(0.9, 0.1, 0.1, 1),
                                                           pos=(0.65, 0.0, 0.78)),
                        table=make_body("box", [0.25, 0.4, 0.35], pos=(0.75, 0, 0.35)))
-    m = compile_scene(world, scene)
+    m = scene_mj_model(world, scene)
     n = 3
     qpos = np.tile(world.mj_model.key_qpos[0], (n, 1))
     qpos[:, 0] = [0.0, 0.1, 0.2]                      # the base drives forward

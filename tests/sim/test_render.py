@@ -1,8 +1,9 @@
 """Wrist-camera rendering (ariojax/sim/render.py) against MuJoCo C's mj_ray and mj_multiRay.
 
 Scene sizes go in through ``scene_model`` (batched geom fields); the MuJoCo C oracle gets them
-independently, compiled into the MJCF (``compile_scene``) for mj_multiRay, and written into a copy of
-the model for mj_ray. Ray directions for the oracle are derived here from MuJoCo's camera frame
+independently, compiled into the MJCF (``_compiled_scene``, MjSpec) for mj_multiRay, and written into a
+copy of the model for mj_ray. The C simulator's model (``scene_mj_model``: the same writer, bounding
+volumes refitted) casts the compiled model's rays. Ray directions for the oracle are derived here from MuJoCo's camera frame
 (x right, y up, looking along -z), not from the renderer's optical-frame code.
 """
 
@@ -16,8 +17,8 @@ from mujoco import mjx
 from ariojax.robot import load_camera_params
 from ariojax.sim.paths import PathKind, make_path
 from ariojax.sim.render import BACKGROUND_RGB, render
-from ariojax.sim.scene import (SceneSpec, build_world, compile_scene, make_body, make_scene, scene_model,
-                               stack_scenes)
+from ariojax.sim.scene import (SceneSpec, build_world, compose_spec, make_body, make_scene, scene_bodies,
+                               scene_mj_model, scene_model, stack_scenes)
 from ariojax.sim.validate import host_model
 
 W, H = 40, 30
@@ -47,6 +48,17 @@ def _scene(world, k: float):
     q_arm = np.array([0.1 * k, -1.2, 1.9, -0.2 + 0.1 * k, 0.2 * k])
     return make_scene(world.spec, world.robot, target=target, table=table, obstacles=obs, q_arm=q_arm,
                       base=(0.02 * k, -0.01 * k, 0.05 * k))
+
+
+def _compiled_scene(world, scene) -> mujoco.MjModel:
+    """The scene's sizes and colours in the MJCF, compiled by MuJoCo (inactive objects alpha 0)."""
+    mspec = compose_spec(world.spec, world.source)
+    names = ["table", "target"] + [f"obstacle_{i}" for i in range(world.spec.n_obstacles)]
+    for name, b in zip(names, scene_bodies(scene)):
+        g = mspec.geom(f"{name}_geom")
+        g.size = np.asarray(b.size, float)
+        g.rgba = np.asarray(b.rgba, float) * [1, 1, 1, float(bool(np.asarray(b.active)))]
+    return mspec.compile()
 
 
 def _oracle_dirs(d_host, cam_id, camera):
@@ -101,19 +113,20 @@ def test_depth_and_segmentation_equal_mj_ray_and_mj_multiRay(world, camera, rend
         assert not seen & set(world.index.robot_geoms.tolist())
         if b == 1:  # obstacle slot 1 inactive: invisible
             assert int(world.obstacle_geoms[1]) not in seen
-        # mj_multiRay on a model compiled with the scene's sizes (its BVH fits them)
-        m_c = compile_scene(world, scene)
-        d_c = mujoco.MjData(m_c)
-        d_c.qpos[:], d_c.mocap_pos[:], d_c.mocap_quat[:] = d_host.qpos, d_host.mocap_pos, d_host.mocap_quat
-        mujoco.mj_kinematics(m_c, d_c)
-        mujoco.mj_camlight(m_c, d_c)
-        nrm = np.linalg.norm(dirs, axis=1)
-        g2, d2 = np.zeros(len(dirs), np.int32), np.zeros(len(dirs))
-        mujoco.mj_multiRay(m_c, d_c, d_c.cam_xpos[cam], (dirs / nrm[:, None]).reshape(-1), GROUPS, 1, -1, g2, d2,
-                           None, len(dirs), 100.0)
-        np.testing.assert_array_equal(seg, g2)
-        want2 = np.where(g2 >= 0, d2 / nrm, 0.0)
-        assert np.max(np.abs(depth - want2)[want2 < NEAR]) < 1e-4
+        # mj_multiRay on a model compiled with the scene's sizes (its BVH fits them), and on the C
+        # simulator's model of the scene (written, BVH refitted): the same hits
+        for m_c in (_compiled_scene(world, scene), scene_mj_model(world, scene)):
+            d_c = mujoco.MjData(m_c)
+            d_c.qpos[:], d_c.mocap_pos[:], d_c.mocap_quat[:] = d_host.qpos, d_host.mocap_pos, d_host.mocap_quat
+            mujoco.mj_kinematics(m_c, d_c)
+            mujoco.mj_camlight(m_c, d_c)
+            nrm = np.linalg.norm(dirs, axis=1)
+            g2, d2 = np.zeros(len(dirs), np.int32), np.zeros(len(dirs))
+            mujoco.mj_multiRay(m_c, d_c, d_c.cam_xpos[cam], (dirs / nrm[:, None]).reshape(-1), GROUPS, 1, -1, g2,
+                               d2, None, len(dirs), 100.0)
+            np.testing.assert_array_equal(seg, g2)
+            want2 = np.where(g2 >= 0, d2 / nrm, 0.0)
+            assert np.max(np.abs(depth - want2)[want2 < NEAR]) < 1e-4
 
 
 def test_rgb_is_the_hit_geoms_flat_colour(world, camera, render_fn):

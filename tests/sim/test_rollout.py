@@ -16,7 +16,7 @@ from ariojax.planner.types import NO_OBSTACLE_DIST, Mode
 from ariojax.sim.metrics import metrics_to_dict
 from ariojax.sim.paths import PathKind, make_path
 from ariojax.sim.rollout import check_rollout_inputs, make_rollout
-from ariojax.sim.scene import (build_world, compile_scene, index_scene, make_body, make_scene, make_sensor,
+from ariojax.sim.scene import (build_world, index_scene, make_body, make_scene, make_sensor, scene_mj_model,
                                stack_scenes)
 from ariojax.sim.validate import validate_scenes
 
@@ -107,7 +107,7 @@ def test_clearance_equals_the_geometric_distance(sim_world, rollout_one, sim_con
     met, tr = _run(sim_world, rollout_one, scene, sim_config)
     assert not met["gripper_contact"] and met["frames_found"] == 0
     # the robot holds its home pose (SEARCH with nothing in view), so the clearance is constant
-    m = compile_scene(sim_world, scene)
+    m = scene_mj_model(sim_world, scene)
     d = mujoco.MjData(m)
     e_dist, g_dist = [], []
     grip = [g for g in sim_world.index.gripper_geoms if m.geom_contype[g]]
