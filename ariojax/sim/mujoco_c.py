@@ -5,7 +5,9 @@ into a copy of the world's MjModel. Each physics substep (``MujocoSim.substep``)
 of ``ariojax.sim.step``, the one the MJX rollout runs, around ``mujoco.mj_step`` at the model timestep
 (0.01 s): mocap poses from the scripted paths (the target carried once attached), the controls of the
 given command (wheel speeds as forward speed and yaw rate along the heading, ``ariojax.sim.actuation``),
-then the grasp update. :attr:`MujocoSim.grasped` latches the rollout's success (attached and lifted).
+then the grasp update from the poses at the start of the step (the kinematics ``mj_step`` leaves in
+``MjData``, as ``mjx.step`` does in the rollout). :attr:`MujocoSim.grasped` latches the rollout's success
+(attached and lifted).
 
 Wrist camera (``MujocoSim.render``) by ``mujoco.mj_multiRay`` (no OpenGL): one ray per colour pixel of a
 camera whose colour image is ``color_scale`` times the depth resolution, registered by CameraParams
@@ -163,13 +165,14 @@ class MujocoSim:
         d.mocap_pos[:] = np.asarray(poses.pos)
         d.mocap_quat[:] = np.asarray(poses.quat)
         d.ctrl[:] = np.asarray(ctrl)
+        opening = float(np.min(d.qpos[self.sm.finger_qpos]))   # jaw opening at time t
         mujoco.mj_step(self.m, d)
-        mujoco.mj_kinematics(self.m, d)  # poses after the step for the grasp test
-        opening = float(np.min(d.qpos[self.sm.finger_qpos]))
+        # after mj_step the kinematics in d are those at time t (as after mjx.step): the grasp test's poses
         self.grasp, success = self._after(self.grasp, self.scene, self.grip_frame(), poses, np.float32(opening),
                                           np.bool_(close))
         if bool(success) and not self.grasped:
             self.grasped, self.t_grasp = True, float(d.time)
+        mujoco.mj_kinematics(self.m, d)   # poses at the new time for the readers
 
     # ------------------------------------------------------------------ camera
     def render(self) -> Frame:
