@@ -139,7 +139,8 @@ def _scenario_and_params(args, robot, need_scenario: str | None = None):
 
 
 def sim_driver(args: argparse.Namespace, robot, start_servers: Callable[[], Any]) -> DriverSetup:
-    """``--driver sim``: the MuJoCo C simulation of the scenario (``ariojax.hw.mujoco_driver``)."""
+    """``--driver sim``: the MuJoCo C simulation of the scenario (``ariojax.sim.mujoco_c`` through
+    ``ariojax.hw.mujoco_driver``)."""
     from ariojax.hw.mujoco_driver import MujocoDriver
     from ariojax.robot import load_camera_params
     from ariojax.sim.scene import build_world

@@ -27,6 +27,7 @@ import pytest  # noqa: E402
 SHARED_PROGRAM_GROUPS = {
     "tests/sim/test_rollout.py": "sim-rollout",   # the session fixture's rollout (tests/sim/conftest.py)
     "tests/sim/test_cli_run.py": "sim-rollout",   # ``ariojax run`` on the same world, camera and horizon
+    "tests/sim/test_mujoco_c.py": "sim-rollout",  # the C episode against the session fixture's rollout
     "tests/test_sweep.py": "sweep-program",       # the batched rollout of test_sweep's families and size
     "tests/test_tune.py": "sweep-program",        # make_evaluator on the same families and size
 }

@@ -182,8 +182,10 @@ def update_grasp(gs: GraspState, close, inside, rel_pos, rel_quat, t_pos, t_quat
     attach = close & ~gs.attached & inside
     release = gs.attached & ~close
     return GraspState(attached=(gs.attached | attach) & close, released=(gs.released & ~attach) | release,
-                      rel_pos=jnp.where(attach, rel_pos, gs.rel_pos), rel_quat=jnp.where(attach, rel_quat, gs.rel_quat),
-                      hold_pos=jnp.where(release, t_pos, gs.hold_pos), hold_quat=jnp.where(release, t_quat, gs.hold_quat),
+                      rel_pos=jnp.where(attach, rel_pos, gs.rel_pos),
+                      rel_quat=jnp.where(attach, rel_quat, gs.rel_quat),
+                      hold_pos=jnp.where(release, t_pos, gs.hold_pos),
+                      hold_quat=jnp.where(release, t_quat, gs.hold_quat),
                       z_attach=jnp.where(attach, t_pos[2], gs.z_attach))
 
 

@@ -14,13 +14,13 @@ import pytest
 from ariojax.params import PlannerParams
 from ariojax.planner.step import init_state, plan_step
 from ariojax.planner.types import Mode, Observation
-from ariojax.robot import load_camera_params, load_robot_params
+from ariojax.robot import load_camera_params
 from ariojax.sim import actuation
 from ariojax.sim.metrics import metrics_to_dict
 from ariojax.sim.mujoco_c import MujocoSim
 from ariojax.sim.observe import segmentation_perception
 from ariojax.sim.paths import PathKind, make_path
-from ariojax.sim.scene import SceneSpec, build_world, make_body, make_scene, make_sensor
+from ariojax.sim.scene import make_body, make_scene, make_sensor
 from ariojax.sim.validate import validate_scenes
 
 W, H = 40, 30
@@ -28,17 +28,18 @@ Q_ARM = [0.0, -1.5, 2.4, -0.6, 0.0]
 
 
 @pytest.fixture(scope="module")
-def robot():
-    return load_robot_params()
+def world(sim_world):
+    return sim_world
 
 
 @pytest.fixture(scope="module")
-def world():
-    return build_world(SceneSpec(target_shape="capsule", obstacle_shapes=("box",)))
+def robot(sim_world):
+    return sim_world.robot
 
 
 @pytest.fixture(scope="module")
 def camera():
+    """The DS325's registration: colour at twice the depth resolution."""
     return load_camera_params(width=W, height=H)
 
 

@@ -3,8 +3,8 @@
 Scene sizes go in through ``scene_model`` (batched geom fields); the MuJoCo C oracle gets them
 independently, compiled into the MJCF (``_compiled_scene``, MjSpec) for mj_multiRay, and written into a
 copy of the model for mj_ray. The C simulator's model (``scene_mj_model``: the same writer, bounding
-volumes refitted) casts the compiled model's rays. Ray directions for the oracle are derived here from MuJoCo's camera frame
-(x right, y up, looking along -z), not from the renderer's optical-frame code.
+volumes refitted) casts the compiled model's rays. Ray directions for the oracle are derived here from
+MuJoCo's camera frame (x right, y up, looking along -z), not from the renderer's optical-frame code.
 """
 
 import jax
