@@ -5,9 +5,10 @@ into a copy of the world's MjModel. Each physics substep (``MujocoSim.substep``)
 of ``ariojax.sim.step``, the one the MJX rollout runs, around ``mujoco.mj_step`` at the model timestep
 (0.01 s): mocap poses from the scripted paths (the target carried once attached), the controls of the
 given command (wheel speeds as forward speed and yaw rate along the heading, ``ariojax.sim.actuation``),
-then the grasp update from the poses at the start of the step (the kinematics ``mj_step`` leaves in
-``MjData``, as ``mjx.step`` does in the rollout). :attr:`MujocoSim.grasped` latches the rollout's success
-(attached and lifted).
+then the grasp update from the poses at the start of the step. The kinematics in ``MjData`` follow the
+rollout's: those ``mj_step`` leaves (of the step's start time, as ``mjx.step``), refreshed at a camera
+frame (as at a planner tick) and by the readers of poses. :attr:`MujocoSim.grasped` latches the
+rollout's success (attached and lifted).
 
 Wrist camera (``MujocoSim.render``) by ``mujoco.mj_multiRay`` (no OpenGL): one ray per colour pixel of a
 camera whose colour image is ``color_scale`` times the depth resolution, registered by CameraParams
@@ -130,7 +131,8 @@ class MujocoSim:
         return np.asarray(self.d.mocap_pos[self.world.target_mocap]).copy()
 
     def grip_position(self) -> np.ndarray:
-        """The gripper centre E in the world (3,)."""
+        """The gripper centre E in the world (3,), now."""
+        mujoco.mj_kinematics(self.m, self.d)
         return np.asarray(self.d.site_xpos[self.world.index.grip_site]).copy()
 
     def ground_truth(self) -> dict:
@@ -172,7 +174,6 @@ class MujocoSim:
                                           np.bool_(close))
         if bool(success) and not self.grasped:
             self.grasped, self.t_grasp = True, float(d.time)
-        mujoco.mj_kinematics(self.m, d)   # poses at the new time for the readers
 
     # ------------------------------------------------------------------ camera
     def render(self) -> Frame:

@@ -192,7 +192,7 @@ def test_c_and_mjx_episodes_agree(sim_world, sim_camera, sim_config, rollout_one
     attached = np.array([r[1] for r in rows])
     modes = np.array([r[2] for r in rows])
     assert met["success"] and sim.grasped
-    assert sim.t_grasp == pytest.approx(met["t_grasp"], abs=0.05)
+    assert sim.t_grasp == pytest.approx(met["t_grasp"], abs=0.02)            # within two substeps
     assert np.max(np.linalg.norm(p_grip - traj.p_grip, axis=1)) < 0.01       # the same path, within 1 cm
     assert np.sum(attached != traj.attached) <= 1                             # attached at the same tick (+-1)
     assert np.mean(modes == traj.mode) >= 0.9 and Mode(modes[-1]) == Mode(traj.mode[-1]) == Mode.GRASPED
