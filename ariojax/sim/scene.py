@@ -354,12 +354,13 @@ def scene_model(world: World, scene: Scene, model=None):
                                for f, v in scene_geom_rows(world, scene).items()})
 
 
-def scene_mj_model(world: World, scene: Scene) -> mujoco.MjModel:
-    """Host: the MuJoCo C model of one (unbatched) scene: a copy of ``world.mj_model`` with
-    ``scene_geom_rows`` written and the scene bodies' bounding volumes refitted (same ids)."""
-    m = copy.deepcopy(world.mj_model)
+def scene_mj_model(world: World, scene: Scene, rows=None, into: mujoco.MjModel | None = None) -> mujoco.MjModel:
+    """Host: the MuJoCo C model of one (unbatched) scene: a copy of ``world.mj_model`` (or ``into``, written
+    in place) with ``scene_geom_rows`` (or the given ``rows``) written and the scene bodies' bounding
+    volumes refitted (same ids)."""
+    m = copy.deepcopy(world.mj_model) if into is None else into
     ids = world.scene_geoms
-    for f, v in scene_geom_rows(world, scene).items():
+    for f, v in (scene_geom_rows(world, scene) if rows is None else rows).items():
         getattr(m, f)[ids] = np.asarray(v)
     for g in ids:
         refit_body_bvh(m, int(m.geom_bodyid[g]), int(g))

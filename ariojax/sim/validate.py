@@ -13,12 +13,15 @@
 
 from __future__ import annotations
 
+import copy
+
 import jax
 import mujoco
 import numpy as np
 
 from ariojax.sim.paths import PathKind
-from ariojax.sim.scene import Body, Scene, World, park_position, scalar_fields, scene_bodies, scene_mj_model
+from ariojax.sim.scene import (Body, Scene, World, park_position, scalar_fields, scene_bodies, scene_geom_rows,
+                               scene_mj_model)
 
 GEOM_TOL = 1e-3      # m: allowed penetration (a target resting on the table touches it)
 DIST_MAX = 10.0
@@ -124,10 +127,16 @@ def start_pose(path) -> tuple[np.ndarray, np.ndarray]:
     return p0, q / max(np.linalg.norm(q), 1e-12)
 
 
-def host_model(world: World, scene: Scene) -> tuple[mujoco.MjModel, mujoco.MjData]:
-    """A MuJoCo C model/data of the scene at t = 0 (``scene_mj_model``; joints and mocap set)."""
-    m = scene_mj_model(world, scene)
-    d = mujoco.MjData(m)
+def host_model(world: World, scene: Scene, rows=None, reuse=None) -> tuple[mujoco.MjModel, mujoco.MjData]:
+    """A MuJoCo C model/data of the scene at t = 0 (``scene_mj_model``; joints and mocap set); ``rows``: its
+    ``scene_geom_rows``; ``reuse``: a (model, data) pair of the world written over instead of new copies."""
+    if reuse is None:
+        m = scene_mj_model(world, scene, rows)
+        d = mujoco.MjData(m)
+    else:
+        m, d = reuse
+        scene_mj_model(world, scene, rows, into=m)
+        mujoco.mj_resetData(m, d)
     idx = world.index
     base, q_arm = np.asarray(scene.base, float), np.asarray(scene.q_arm, float)
     d.qpos[idx.base_xy_qpos] = base[:2]
@@ -149,9 +158,9 @@ def geom_distance(m, d, g1: int, g2: int) -> float:
     return float(mujoco.mj_geomDistance(m, d, int(g1), int(g2), DIST_MAX, None))
 
 
-def check_geometry(world: World, scene: Scene, name: str) -> None:
-    """Overlap checks at t = 0 (module docstring, 3)."""
-    m, d = host_model(world, scene)
+def check_geometry(world: World, scene: Scene, name: str, rows=None, reuse=None) -> None:
+    """Overlap checks at t = 0 (module docstring, 3); ``rows``, ``reuse`` as ``host_model``'s."""
+    m, d = host_model(world, scene, rows, reuse)
     active = [bool(a) for a in np.asarray(scene.obstacles.active)]
     tg = world.target_geom
     for i, g in enumerate(world.obstacle_geoms):
@@ -176,18 +185,23 @@ def check_geometry(world: World, scene: Scene, name: str) -> None:
                                  f"{m.geom(int(rg)).name!r} penetrates {label} by {-dist:.4f} m")
 
 
-def validate_scene(world: World, scene: Scene, name: str = "scene") -> None:
-    """All checks on one (unbatched) scene."""
+def validate_scene(world: World, scene: Scene, name: str = "scene", rows=None, reuse=None) -> None:
+    """All checks on one (unbatched) scene; ``rows``, ``reuse`` as ``host_model``'s."""
     scene = _np(scene)
     check_finite(scene, name)
     check_ranges(world, scene, name)
-    check_geometry(world, scene, name)
+    check_geometry(world, scene, name, rows, reuse)
 
 
 def validate_scenes(world: World, scenes: Scene, name: str = "scene") -> None:
-    """All checks on one scene or a batch (leading axis); messages name ``scene[i]`` for batches."""
+    """All checks on one scene or a batch (leading axis); messages name ``scene[i]`` for batches. A batch's
+    model rows are computed at once and one host model is written over scene by scene."""
     scenes = _np(scenes)
     if np.ndim(scenes.lift_height) == 0:
         return validate_scene(world, scenes, name)
+    rows = jax.device_get(jax.jit(jax.vmap(lambda s: scene_geom_rows(world, s)))(scenes))
+    m = copy.deepcopy(world.mj_model)
+    reuse = (m, mujoco.MjData(m))
     for i in range(np.shape(scenes.lift_height)[0]):
-        validate_scene(world, jax.tree.map(lambda x, i=i: x[i], scenes), f"{name}[{i}]")
+        pick = lambda x, i=i: x[i]  # noqa: E731
+        validate_scene(world, jax.tree.map(pick, scenes), f"{name}[{i}]", jax.tree.map(pick, rows), reuse)
