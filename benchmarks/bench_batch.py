@@ -380,7 +380,7 @@ def profile(fam_name: str, res: str, batch: int, horizon: float, variants: list[
     from ariojax.planner.step import init_state, plan_step
     from ariojax.planner.types import Observation
     from ariojax.robot import load_camera_params
-    from ariojax.sim.observe import segmentation_perception
+    from ariojax.perception.segmentation import segmentation_perception
     from ariojax.sim.render import render
     from ariojax.sim.scene import scene_model
 

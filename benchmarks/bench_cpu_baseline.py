@@ -3,7 +3,7 @@
 What a user without batched MJX would run: per scene, ``ariojax.hw.mujoco_driver.MujocoDriver`` (MuJoCo C
 ``mj_step`` at the model timestep, wrist depth by ``mj_multiRay``, the scene's sensor model, scripted
 mocap paths, the sim's grasp test), the simulator's ground-truth perception
-(``ariojax.hw.perceive.ground_truth_perception``: ``ariojax.sim.observe.target_from_mask``, jitted) and the
+(``ariojax.hw.perceive.ground_truth_perception``: ``ariojax.perception.target.target_from_mask``, jitted) and the
 planner on the CPU: the jitted ``plan_step`` or the NumPy reference ``ariojax.reference.step.plan_step``,
 whichever is faster per step on this machine (``--planner auto`` times both on a real frame first).
 The loop per planner tick (every dt_plan): physics up to the tick, frame, joints, perception,

@@ -4,11 +4,11 @@ A stage is a :class:`Perception`: ``fn(state, frame, camera) -> (state, TargetOb
 initial ``state``. TargetObs fields come back as NumPy arrays with the dtypes ``plan_step`` is
 compiled for (:func:`as_target`), so the jitted step never recompiles.
 
-- :func:`camshift_perception`: ``ariojax.perception.track`` on the BGR frame (the paper's CamShift).
-  No reach check: a target beyond the arm stays "found", so the base drives to it (Exp. I).
+- :func:`camshift_perception`: ``ariojax.perception.tracker.track`` on the BGR frame (the paper's
+  CamShift). No reach check: a target beyond the arm stays "found", so the base drives to it (Exp. I).
 - :func:`ground_truth_perception`: the simulator's target segmentation (``Frame.segmentation``)
-  through the batched simulator's detector ``ariojax.sim.observe.target_from_mask`` (its
-  conventions: wh = [across, along], phi = the short axis' angle, the jaws' closing direction).
+  measured by ``ariojax.perception.target.target_from_mask`` (jitted), as the batched simulator's
+  detector does.
 - :func:`logged_perception`: the target recorded in a session log (``ariojax.hw.replay.ReplayDriver``).
 """
 
@@ -20,9 +20,11 @@ from typing import Any, Callable
 import jax
 import numpy as np
 
-from ariojax import perception
 from ariojax.params import CameraParams
-from ariojax.planner.types import TargetObs
+from ariojax.perception import tracker
+from ariojax.perception.color import ColorRange
+from ariojax.perception.target import target_from_mask
+from ariojax.planner.types import TargetObs, empty_target
 from ariojax.hw.driver import Frame
 
 
@@ -49,42 +51,42 @@ def as_target(t: TargetObs, camera: CameraParams) -> TargetObs:
 
 
 def not_found(camera: CameraParams) -> TargetObs:
-    """A 'not found' target of the camera's shape."""
-    return TargetObs(found=np.bool_(False), uv=np.array([camera.cx, camera.cy], np.float32), d=np.float32(0.0),
-                     wh=np.zeros(2, np.float32), phi=np.float32(0.0), theta=np.float32(0.0),
-                     mask=np.zeros((camera.height, camera.width), bool))
+    """A 'not found' target of the camera's shape (``planner.types.empty_target`` as NumPy)."""
+    return as_target(jax.device_get(empty_target(camera)), camera)
 
 
 # ----------------------------------------------------------------------------- CamShift
 
-def camshift_perception(model: perception.ColorModel,
-                        config: perception.TrackerConfig = perception.TrackerConfig()) -> Perception:
-    """The host CamShift tracker of ``ariojax.perception`` on the frame's BGR image."""
+def camshift_perception(model: tracker.ColorModel,
+                        config: tracker.TrackerConfig = tracker.TrackerConfig()) -> Perception:
+    """The host CamShift tracker of ``ariojax.perception.tracker`` on the frame's BGR image."""
     def fn(state, frame: Frame, camera: CameraParams):
-        state, target = perception.track(state, frame.color, frame.depth, camera)
+        state, target = tracker.track(state, frame.color, frame.depth, camera)
         return state, as_target(target, camera)
     info = {"config": dataclasses.asdict(config), "s_min": model.s_min, "v_min": model.v_min,
             "hist": None if model.hist is None else np.asarray(model.hist, np.float32).tolist(),
             "hsv_range": None if model.hsv_range is None else
             {f.name: float(getattr(model.hsv_range, f.name)) for f in dataclasses.fields(model.hsv_range)}}
-    return Perception("camshift", fn, perception.make_tracker(model, config), info)
+    return Perception("camshift", fn, tracker.make_tracker(model, config), info,
+                      lambda camera: tracker.warm_up(camera, config))
 
 
-def color_model_from_info(info: dict) -> tuple[perception.ColorModel, perception.TrackerConfig]:
+def color_model_from_info(info: dict) -> tuple[tracker.ColorModel, tracker.TrackerConfig]:
     """Inverse of the ``info`` of :func:`camshift_perception` (a logged session's colour model)."""
-    rng = None if info.get("hsv_range") is None else perception.ColorRange(**info["hsv_range"])
+    rng = None if info.get("hsv_range") is None else ColorRange(**info["hsv_range"])
     hist = None if info.get("hist") is None else np.asarray(info["hist"], np.float32)
-    model = perception.ColorModel(hist=hist, hsv_range=rng, s_min=info["s_min"], v_min=info["v_min"])
-    return model, perception.TrackerConfig(**info["config"])
+    model = tracker.ColorModel(hist=hist, hsv_range=rng, s_min=info["s_min"], v_min=info["v_min"])
+    return model, tracker.TrackerConfig(**info["config"])
 
 
 # ----------------------------------------------------------------------------- ground truth
 
 def ground_truth_perception(min_px: int = 3, fit_theta: bool = True) -> Perception:
-    """The simulator's target segmentation (``Frame.segmentation``) -> TargetObs, by the batched sim's own
-    detector (``ariojax.sim.observe.target_from_mask``, jitted) so both simulators perceive alike."""
-    from ariojax.sim.observe import target_from_mask
-    detect = jax.jit(lambda mask, depth, camera: target_from_mask(mask, depth, camera, int(min_px), bool(fit_theta)))
+    """The simulator's target segmentation (``Frame.segmentation``) -> TargetObs, measured as the batched
+    sim's detector measures it (``ariojax.perception.target.target_from_mask``, jitted), so both simulators
+    perceive alike."""
+    detect = jax.jit(lambda mask, depth, camera: target_from_mask(mask, depth, camera, int(min_px),
+                                                                  fit_theta=bool(fit_theta)))
 
     def fn(state, frame: Frame, camera: CameraParams):
         if frame.segmentation is None:

@@ -30,8 +30,8 @@ Rules:
   applies the newest accepted (or cleared) pose of each tick.
 
 Reach: a pose is out of reach when its position is farther from the shoulder (``robot.arm_mount``
-turned by the base yaw that brings it nearest: the base can turn) than ``ariojax.perception_jax.arm_reach(robot)`` (the perception's reach bound: the sum of the link
-offsets, an upper bound of the true reach), when it is below the floor (z < 0), or when its
+turned by the base yaw that brings it nearest: the base can turn) than ``ariojax.kinematics.arm_reach(robot)``
+(the perception's reach bound: the sum of the link offsets, an upper bound of the true reach), when it is below the floor (z < 0), or when its
 rotation vector is longer than pi. P_ext is an arm pose relative to the base (B0), not a place to
 drive to.
 """
@@ -56,8 +56,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ariojax.kinematics import arm_reach
 from ariojax.params import RobotParams
-from ariojax.perception_jax import arm_reach
 
 MAX_LINE = 4096          # bytes of one protocol line, newline excluded
 REFUSE_DRAIN_S = 0.5     # s: a refused connection gets its reply, then this long to close before it is dropped

@@ -59,7 +59,8 @@ def load_robot_scenario(path: str | Path, robot, seed: int = 0) -> RobotScenario
 
 def color_model_for_rgba(rgba):
     """An HSV-box colour model around a flat target colour (rgba in [0, 1]) for CamShift in the simulator."""
-    from ariojax.perception import ColorRange, make_color_model
+    from ariojax.perception.color import ColorRange
+    from ariojax.perception.tracker import make_color_model
     bgr = np.uint8(np.rint(np.clip(np.asarray(rgba, float)[:3][::-1], 0, 1) * 255)).reshape(1, 1, 3)
     h, s, v = (float(x) for x in cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)[0, 0])
     if s < 60:
@@ -248,7 +249,8 @@ def run_session(args: argparse.Namespace):
 
 def _perception(name: str, rgba):
     from ariojax.hw.perceive import camshift_perception, ground_truth_perception
-    from ariojax.perception import make_color_model, red_range
+    from ariojax.perception.color import red_range
+    from ariojax.perception.tracker import make_color_model
     if name == "ground_truth":
         return ground_truth_perception()
     model = color_model_for_rgba(rgba) if rgba is not None else make_color_model(hsv_range=red_range())

@@ -155,3 +155,53 @@ def test_manipulability_against_numpy_and_singular_arm(model):
     np.testing.assert_allclose(kin.manipulability(jnp.asarray(jh)), abs(np.linalg.det(jh)),
                                rtol=1e-4)
     assert abs(np.linalg.det(jh)) > 1e-3  # the ready pose is well away from singularities
+
+
+# ----------------------------------------------------------------------------- reach
+
+def test_arm_reach_and_shoulder_against_mujoco(model):
+    robot = rb.load_robot_params()
+    reach = float(kin.arm_reach(robot))
+    assert reach == pytest.approx(0.30 + 0.25 + 0.02 + 0.10, abs=1e-6)   # ario.xml's link lengths
+    data = mujoco.MjData(model)
+    names = ("base_yaw", "shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch", "wrist_roll")
+    adr = [model.jnt_qposadr[model.joint(n).id] for n in names]
+    site = model.site("grip_center").id
+    shoulder_body = model.body("upper_arm").id
+    rng = np.random.default_rng(4)
+    lo, hi = np.asarray(robot.q_min), np.asarray(robot.q_max)
+    dists = []
+    for k in range(200):
+        q = rng.uniform(np.maximum(lo, -3.0), np.minimum(hi, 3.0)) if k else np.zeros(6)
+        data.qpos[:] = 0
+        data.qpos[adr] = q
+        mujoco.mj_kinematics(model, data)
+        sh = data.xpos[shoulder_body]
+        np.testing.assert_allclose(np.asarray(kin.shoulder_position(q[0], robot)), sh, atol=1e-5)
+        dists.append(np.linalg.norm(data.site_xpos[site] - sh))
+    assert max(dists) <= reach + 1e-6
+    assert dists[0] == pytest.approx(reach, abs=1e-5)   # straight arm at q = 0
+    # vmappable over a batch of robots
+    batch = jax.tree_util.tree_map(lambda x: jnp.stack([jnp.asarray(x)] * 2), robot)
+    assert np.allclose(np.asarray(jax.vmap(kin.arm_reach)(batch)), reach)
+
+
+def test_reach_check_at_uses_the_camera_pose_mujoco_reports(model):
+    robot = rb.load_robot_params()
+    data = mujoco.MjData(model)
+    names = ("base_yaw", "shoulder_yaw", "shoulder_pitch", "elbow_pitch", "wrist_pitch", "wrist_roll")
+    q = np.array([0.4, -0.3, 0.5, 0.6, 0.2, 0.3])
+    for n, x in zip(names, q):
+        data.qpos[model.jnt_qposadr[model.joint(n).id]] = x
+    mujoco.mj_forward(model, data)
+    cam_id = model.camera("wrist_cam").id
+    r_opt = data.cam_xmat[cam_id].reshape(3, 3) @ FLIP
+    check = jax.jit(kin.reach_check_at)(q, robot)
+    np.testing.assert_allclose(np.asarray(check.p_cam), data.cam_xpos[cam_id], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(check.r_cam), r_opt, atol=1e-5)
+    # points straight ahead of the camera: in reach iff |p - shoulder| <= 0.67 (hand geometry)
+    sh = data.xpos[model.body("upper_arm").id]
+    for d in (0.15, 0.3, 0.5, 0.9):
+        p = data.cam_xpos[cam_id] + d * r_opt[:, 2]
+        expect = np.linalg.norm(p - sh) <= 0.67
+        assert bool(kin.in_reach(jnp.array([0.0, 0.0, d]), check)) == bool(expect)

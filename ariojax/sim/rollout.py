@@ -13,7 +13,7 @@ tick at time t_i = i dt_plan:
 1. refresh the kinematics at the current joints and mocap poses (``mjx.kinematics``, ``camlight``);
 2. render the wrist camera (``render.render``), apply the sensor model (``sensor.sense_depth``),
    perceive the target (``perceive(rgb, depth, seg)``, default the segmentation detector of
-   ``observe``) and add detection noise;
+   ``ariojax.perception.segmentation``) and add detection noise (``sensor.detection_noise``);
 3. the observation (depth, target, q, t) goes into a ring buffer; the planner receives the one from
    ``Sensor.delay_ticks`` ticks earlier (observation latency; before that many ticks exist, the
    first frame);
@@ -43,15 +43,15 @@ from mujoco import mjx
 
 from ariojax.jmath import quat_to_mat
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
+from ariojax.perception.segmentation import segmentation_perception
 from ariojax.planner.step import init_state, plan_step
 from ariojax.planner.types import Observation, empty_target
 from ariojax.sim import actuation, contact_caps, grasp, metrics as mt
 from ariojax.sim.geometry import support_halfwidth, surface_samples
-from ariojax.sim.observe import detection_noise, segmentation_perception
 from ariojax.sim.paths import path_position, path_quat
 from ariojax.sim.render import render
 from ariojax.sim.scene import SHAPES, Scene, World, park_position, scene_model
-from ariojax.sim.sensor import sense_depth
+from ariojax.sim.sensor import detection_noise, sense_depth
 
 
 @dataclasses.dataclass(frozen=True)

@@ -189,7 +189,8 @@ def test_realsense_camera_in_the_loop(tmp_path, robot):
         pytest.skip(trs.SKIP)
     from ariojax.hw.realsense import RealSenseCamera, realsense_driver
     from ariojax.hw.perceive import camshift_perception
-    from ariojax.perception import make_color_model, red_range
+    from ariojax.perception.color import red_range
+    from ariojax.perception.tracker import make_color_model
     w, h = camera_size = (80, 60)  # the other loop tests' size: plan_step is already compiled for it
     sw = trs.SoftwareCamera(size=camera_size)
     stop = threading.Event()

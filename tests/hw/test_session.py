@@ -52,7 +52,7 @@ def test_scenario_files_and_names(robot):
 
 def test_colour_model_tracks_the_target_colour():
     import cv2
-    from ariojax.perception import back_project
+    from ariojax.perception.tracker import back_project
     model = color_model_for_rgba([0.9, 0.1, 0.1, 1.0])
     img = np.zeros((4, 8, 3), np.uint8)
     img[:, :4] = (26, 26, 230)    # the target's flat colour (BGR)

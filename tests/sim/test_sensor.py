@@ -1,11 +1,14 @@
-"""The depth sensor model (ariojax/sim/sensor.py): noise sigma = k d^2, dropped pixels, range."""
+"""The sensor model (ariojax/sim/sensor.py): depth noise sigma = k d^2, dropped pixels, range; detection noise."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
+from ariojax.params import camera_params
+from ariojax.perception.segmentation import target_from_segmentation
 from ariojax.sim.scene import make_sensor
-from ariojax.sim.sensor import sense_depth
+from ariojax.sim.sensor import detection_noise, sense_depth
 
 sense = jax.jit(sense_depth)
 
@@ -40,3 +43,14 @@ def test_noise_is_deterministic_per_key_and_differs_between_keys():
     a, b, c = (np.asarray(sense(depth, jax.random.PRNGKey(k), s)) for k in (3, 3, 4))
     np.testing.assert_array_equal(a, b)
     assert np.any(a != c)
+
+
+def test_detection_noise_uses_the_scenes_uv_noise_and_miss_probability():
+    seg = np.full((60, 80), 3, np.int32)
+    seg[10:20, 10:20] = 7
+    t = target_from_segmentation(None, jnp.full((60, 80), 0.5, jnp.float32), jnp.asarray(seg), 7, camera_params(80, 60))
+    s = make_sensor(uv_noise_px=2.0, miss_p=0.25)
+    keys = jax.random.split(jax.random.PRNGKey(0), 4000)
+    noisy = jax.jit(jax.vmap(detection_noise, in_axes=(None, 0, None)))(t, keys, s)
+    assert abs(np.mean(np.asarray(noisy.found)) - 0.75) < 0.03
+    assert np.std(np.asarray(noisy.uv)[:, 0]) == pytest.approx(2.0, rel=0.05)
