@@ -67,8 +67,8 @@ def camshift_perception(model: tracker.ColorModel,
             "hist": None if model.hist is None else np.asarray(model.hist, np.float32).tolist(),
             "hsv_range": None if model.hsv_range is None else
             {f.name: float(getattr(model.hsv_range, f.name)) for f in dataclasses.fields(model.hsv_range)}}
-    return Perception("camshift", fn, tracker.make_tracker(model, config), info,
-                      lambda camera: tracker.warm_up(camera, config))
+    state = tracker.make_tracker(model, config)
+    return Perception("camshift", fn, state, info, lambda camera: tracker.warm_up(state, camera))
 
 
 def color_model_from_info(info: dict) -> tuple[tracker.ColorModel, tracker.TrackerConfig]:

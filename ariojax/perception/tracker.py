@@ -167,11 +167,11 @@ def _camshift(bp: np.ndarray, window, cfg: TrackerConfig, min_mass_px: float):
     return win, mask
 
 
-def warm_up(camera: CameraParams, config: TrackerConfig = TrackerConfig()) -> None:
-    """Compile the measurement of :func:`track` for the camera's image sizes (before the robot moves)."""
-    mask = np.zeros(color_shape(camera), bool)
+def warm_up(state: TrackerState, camera: CameraParams) -> None:
+    """Compile the JAX parts of :func:`track` for the camera's image sizes (before the robot moves)."""
+    back_project(state.model, np.zeros(color_shape(camera) + (3,), np.uint8))
     depth = np.zeros((camera.height, camera.width), np.float32)
-    jax.block_until_ready(_measure(mask, depth, camera, config.min_area_px))
+    jax.block_until_ready(_measure(np.zeros(color_shape(camera), bool), depth, camera, state.config.min_area_px))
 
 
 def track(state: TrackerState, bgr: np.ndarray, depth: np.ndarray, camera: CameraParams,

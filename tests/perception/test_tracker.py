@@ -89,6 +89,13 @@ def test_track_follows_and_rotates_then_loses_and_redetects(cam):
     np.testing.assert_allclose(obs.uv, [7.5, 22.5], atol=0.3)
 
 
+def test_warm_up_then_track(cam):
+    state = host.make_tracker(host.make_color_model(hsv_range=pc.red_range()))
+    host.warm_up(state, cam)
+    _, obs = host.track(state, red_rect((40.5, 30.5), (30, 12), 20.0), np.full((30, 40), 0.5, np.float32), cam)
+    assert bool(obs.found) and isinstance(obs.uv, np.ndarray) and obs.mask.shape == (30, 40)
+
+
 def test_track_picks_the_target_blob_not_a_small_one(cam):
     img = red_rect((50.5, 30.5), (34, 14), 10.0)
     img[5:8, 5:8] = (20, 20, 220)                        # a 3x3 red speck
