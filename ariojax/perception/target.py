@@ -12,8 +12,9 @@ the colour mask at each depth pixel's registered point (nearest colour pixel, ti
 - ``found``: an area of at least ``min_area_px`` depth pixels, a valid depth and, with a
   ``kinematics.ReachCheck``, the target point within the arm's reach (the paper: no inverse-kinematics
   solution -> the target "does not exist").
-- not found: ``uv`` the principal point, ``d``, ``wh``, ``phi``, ``theta`` 0; ``mask`` empty when the
-  target is not in view (area below ``min_area_px``), kept when depth or reach is missing.
+- in view (area >= ``min_area_px``) but not found for want of depth or reach: every field as measured
+  (``d`` 0 without a valid depth), so the planner still sees where the mask is; not in view: ``uv`` the
+  principal point, ``d``, ``wh``, ``phi``, ``theta`` 0 and the mask empty.
 """
 
 from __future__ import annotations
@@ -67,9 +68,9 @@ def target_from_mask(mask, depth, camera: CameraParams, min_area_px=8.0, reach: 
         found = found & in_reach(backproject(uv[0], uv[1], d, camera), reach)
     zero = jnp.float32(0.0)
     return TargetObs(found=found,
-                     uv=jnp.where(found, uv, jnp.stack([camera.cx, camera.cy])).astype(jnp.float32),
-                     d=jnp.where(found, d, zero).astype(jnp.float32),
-                     wh=jnp.where(found, wh, zero).astype(jnp.float32),
-                     phi=jnp.where(found, phi, zero).astype(jnp.float32),
-                     theta=jnp.where(found, theta, zero).astype(jnp.float32),
+                     uv=jnp.where(in_view, uv, jnp.stack([camera.cx, camera.cy])).astype(jnp.float32),
+                     d=jnp.where(in_view, d, zero).astype(jnp.float32),
+                     wh=jnp.where(in_view, wh, zero).astype(jnp.float32),
+                     phi=jnp.where(in_view, phi, zero).astype(jnp.float32),
+                     theta=jnp.where(in_view, theta, zero).astype(jnp.float32),
                      mask=dmask & in_view)

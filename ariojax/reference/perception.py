@@ -88,14 +88,13 @@ def target_from_mask(mask, depth, camera: CameraParams, min_area_px: float = 8.0
     inner = cv2.erode(dmask.astype(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT,
                       borderValue=0).astype(bool)
     theta = plane_theta(depth, inner & valid, camera) if fit_theta else 0.0
-    in_view = area >= min_area_px
-    found = in_view and vals.size > 0
+    if area < min_area_px:                                 # not in view
+        return TargetObs(found=False, uv=np.array([float(camera.cx), float(camera.cy)]), d=0.0,
+                         wh=np.zeros(2), phi=0.0, theta=0.0, mask=np.zeros_like(dmask))
+    found = vals.size > 0
     if found and reach is not None:
         p_c = np.array([(uv[0] - float(camera.cx)) * d / float(camera.fx),
                         (uv[1] - float(camera.cy)) * d / float(camera.fy), d])
         p_b = np.asarray(reach.p_cam, np.float64) + np.asarray(reach.r_cam, np.float64) @ p_c
         found = bool(np.linalg.norm(p_b - np.asarray(reach.shoulder, np.float64)) <= float(reach.reach))
-    if not found:
-        return TargetObs(found=False, uv=np.array([float(camera.cx), float(camera.cy)]), d=0.0,
-                         wh=np.zeros(2), phi=0.0, theta=0.0, mask=dmask & in_view)
-    return TargetObs(found=True, uv=uv, d=d, wh=wh, phi=phi, theta=theta, mask=dmask)
+    return TargetObs(found=found, uv=uv, d=d, wh=wh, phi=phi, theta=theta, mask=dmask)

@@ -38,10 +38,14 @@ def test_noisy_target_statistics():
     g = jax.jit(jax.vmap(noise.noisy_target, in_axes=(None, 0, 0, 0)))
     sweep = g(base, keys[:3], jnp.array([0.0, 1.0, 2.0]), jnp.array([0.0, 0.0, 1.0]))
     assert np.asarray(sweep.found).tolist() == [True, True, False]
-    # a lost target stays lost, its fields untouched
+    # a target not found but in view (no depth) stays not found, its measured uv noised
     lost = replace(base, found=jnp.asarray(False))
     out = noise.noisy_target(lost, keys[1], 1.0, 0.0)
-    assert not bool(out.found) and np.array_equal(np.asarray(out.uv), np.asarray(base.uv))
+    assert not bool(out.found) and not np.array_equal(np.asarray(out.uv), np.asarray(base.uv))
+    # a target out of view (no mask) keeps its fields
+    gone = replace(lost, mask=jnp.zeros_like(base.mask))
+    out = noise.noisy_target(gone, keys[1], 1.0, 0.0, 0.1)
+    assert np.array_equal(np.asarray(out.uv), np.asarray(base.uv)) and float(out.phi) == float(base.phi)
 
 
 def test_uv_stays_in_the_image():

@@ -65,12 +65,16 @@ def test_not_found_cases():
     m[20:40, 35:45] = True
     no_depth = detect(jnp.asarray(m), jnp.zeros((60, 80), jnp.float32))      # visible but out of range
     assert not bool(no_depth.found) and np.array_equal(np.asarray(no_depth.mask), m)   # the mask is kept
-    np.testing.assert_allclose(np.asarray(no_depth.uv), [cam.cx, cam.cy])            # neutral fields
-    for f in ("d", "wh", "phi", "theta"):
-        assert np.all(np.asarray(getattr(no_depth, f)) == 0.0)
+    np.testing.assert_allclose(np.asarray(no_depth.uv), [39.5, 29.5])          # and where it is
+    np.testing.assert_allclose(np.asarray(no_depth.wh), [math.sqrt(399), math.sqrt(99)], rtol=1e-5)
+    assert float(no_depth.phi) == pytest.approx(math.pi / 2) and float(no_depth.d) == 0.0
+    assert float(no_depth.theta) == 0.0
     tiny = detect(jnp.asarray(m & (np.arange(80) < 36)[None, :] & (np.arange(60) < 21)[:, None]),
                   jnp.full((60, 80), 0.5, jnp.float32))                        # 1 pixel < min_area 3
-    assert not bool(tiny.found) and not np.asarray(tiny.mask).any()           # not in view: no mask
+    assert not bool(tiny.found) and not np.asarray(tiny.mask).any()           # not in view: no mask,
+    np.testing.assert_allclose(np.asarray(tiny.uv), [cam.cx, cam.cy])         # neutral fields
+    for f in ("d", "wh", "phi", "theta"):
+        assert np.all(np.asarray(getattr(tiny, f)) == 0.0)
     assert bool(detect(jnp.asarray(m), jnp.full((60, 80), 0.5, jnp.float32)).found)
 
 
