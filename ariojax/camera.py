@@ -69,3 +69,9 @@ def color_to_depth_uv(u_c, v_c, camera: CameraParams):
 def depth_to_color_uv(u, v, camera: CameraParams):
     """Depth-image pixel -> colour-image pixel."""
     return u * camera.color_scale + camera.color_offset_u, v * camera.color_scale + camera.color_offset_v
+
+
+def color_shape(camera: CameraParams) -> tuple[int, int]:
+    """Colour image (Hc, Wc) registered to the depth camera: depth size times ``color_scale``."""
+    s = float(camera.color_scale)
+    return int(round(camera.height * s)), int(round(camera.width * s))

@@ -30,7 +30,7 @@ import numpy as np
 
 from ariojax import viz
 from ariojax.params import CameraParams
-from ariojax.perception import color_shape
+from ariojax.camera import color_shape
 from ariojax.sim import actuation, step
 from ariojax.sim.render import BACKGROUND_RGB, Frame, geom_colors
 from ariojax.sim.scene import CAMERA_GEOMGROUP, Scene, World, scene_mj_model

@@ -18,7 +18,7 @@ from ariojax.robot import load_camera_params
 from ariojax.sim import actuation
 from ariojax.sim.metrics import metrics_to_dict
 from ariojax.sim.mujoco_c import MujocoSim
-from ariojax.sim.observe import segmentation_perception
+from ariojax.perception.segmentation import segmentation_perception
 from ariojax.sim.paths import PathKind, make_path
 from ariojax.sim.scene import make_body, make_scene, make_sensor
 from ariojax.sim.validate import validate_scenes
