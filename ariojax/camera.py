@@ -42,6 +42,12 @@ def valid_depth_mask(depth, camera: CameraParams) -> jnp.ndarray:
     return jnp.isfinite(depth) & (depth > 0) & (depth >= camera.d_min) & (depth <= camera.d_max)
 
 
+def in_depth_range(depth, camera: CameraParams) -> jnp.ndarray:
+    """``valid_depth_mask`` by comparisons alone (NaN fails them all, +inf the upper bound): for depth already
+    sanitized, or where a non-finite pixel may count as invalid either way; fewer vector ops per pixel."""
+    return (depth > 0) & (depth >= camera.d_min) & (depth <= camera.d_max)
+
+
 def sanitize_depth(depth, camera: CameraParams) -> tuple[jnp.ndarray, jnp.ndarray]:
     """(depth with invalid pixels set to 0, valid mask)."""
     valid = valid_depth_mask(depth, camera)

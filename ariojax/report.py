@@ -8,9 +8,9 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from ariojax.planner.types import NO_OBSTACLE_DIST
+from ariojax.planner.types import NO_OBSTACLE_DIST, Mode
 
-MODE_NAMES = {0: "SEARCH", 1: "APPROACH", 2: "ESCAPE", 3: "GRASP_APPROACH", 4: "GRASPED"}
+MODE_NAMES = {int(m): m.name for m in Mode}
 RATE_COLUMNS = ("clean_success", "success", "contact_before_grasp", "contact_after_grasp", "gripper_collision",
                 "arm_collision")
 

@@ -41,6 +41,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from ariojax.planner.types import Mode  # noqa: E402
+
+MODE_NAMES = [m.name for m in Mode]
 
 # Failing (not clean) episodes of `ariojax run scenarios/FAMILY.toml --seed SEED`, up to 3 a family, found by
 # searching seeds 0-191 (0-63 for wall_up, left_right and target_lost, 0-127 for moving_target); an empty or
@@ -57,7 +61,6 @@ DEFAULT_ENTRIES: dict[str, list[int]] = {
     "target_lost": [13, 21, 31],
 }
 
-MODE_NAMES = ["SEARCH", "APPROACH", "ESCAPE", "GRASP_APPROACH", "GRASPED"]
 
 
 class FamilyRunner:

@@ -52,6 +52,8 @@ def test_valid_depth_mask():
     clean, valid = cam_mod.sanitize_depth(jnp.asarray(values), CAM)
     np.testing.assert_array_equal(np.asarray(valid), expected)
     np.testing.assert_array_equal(np.asarray(clean), np.where(expected, values, 0.0))
+    # the comparison-only test agrees with it on these (NaN and +-inf fail a comparison with a finite d_max)
+    np.testing.assert_array_equal(np.asarray(cam_mod.in_depth_range(jnp.asarray(values), CAM)), expected)
 
 
 def test_e_depth_space_of_the_optical_axis_is_the_principal_point():

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ariojax.camera import in_depth_range
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import TargetObs
 
@@ -44,10 +45,6 @@ PALM_BACK = 0.10          # m, the gripper body behind E along the optical axis 
 def corridor_stride(camera: CameraParams) -> int:
     """Static subsampling step of the corridor and support passes: max(1, W // 160)."""
     return max(1, int(camera.width) // 160)
-
-
-def _valid(d, camera: CameraParams):
-    return (d > 0) & (d >= camera.d_min) & (d <= camera.d_max)
 
 
 def _coefficients(camera: CameraParams, stride: int):
@@ -79,7 +76,7 @@ def support_height(depth, target: TargetObs, r_wrist, p_cam, camera: CameraParam
     z = pixel_heights(depth, r_wrist, p_cam, camera, s)
     t_b0 = p_cam + jnp.asarray(r_wrist, jnp.float32) @ target_centre(target, camera)
     top = t_b0[2] - SUPPORT_MIN_DROP
-    valid = _valid(d, camera)
+    valid = in_depth_range(d, camera)
     idx = jnp.floor((top - z) / SUPPORT_BIN).astype(jnp.int32)          # 0 = just below the target
     ok = valid & (idx >= 0) & (idx < SUPPORT_BINS)
     bins = jnp.arange(SUPPORT_BINS, dtype=jnp.int32)
@@ -97,7 +94,7 @@ def support_mask(depth, z_s, found, r_wrist, p_cam, camera: CameraParams, stride
     support, and what lies under its level, where a gripper reaching for the target does not go)."""
     d = jnp.asarray(depth, jnp.float32)[::stride, ::stride]
     z = pixel_heights(depth, r_wrist, p_cam, camera, stride)
-    return jnp.asarray(found, bool) & _valid(d, camera) & (z <= z_s + SUPPORT_TOL)
+    return jnp.asarray(found, bool) & in_depth_range(d, camera) & (z <= z_s + SUPPORT_TOL)
 
 
 def _frame(target: TargetObs, e_cam, camera: CameraParams, goal=None):
@@ -141,7 +138,7 @@ def corridor_area(depth, target: TargetObs, e_cam, support, params: PlannerParam
     d = jnp.asarray(depth, jnp.float32)[::s, ::s]
     mask = jnp.asarray(target.mask, bool)[::s, ::s]
     e, length, u, x_g, y_g = _frame(target, e_cam, camera, goal)
-    obstacle = _valid(d, camera) & ~mask & ~support & jnp.asarray(target.found, bool)
+    obstacle = in_depth_range(d, camera) & ~mask & ~support & jnp.asarray(target.found, bool)
     rx = d * k_u[None, :] - e[0]
     ry = d * k_v[:, None] - e[1]
     rz = d - e[2]

@@ -78,7 +78,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ariojax.camera import e_depth_space, sanitize_depth
+from ariojax.camera import e_depth_space, in_depth_range, sanitize_depth
 from ariojax.jmath import clip_norm, safe_norm
 from ariojax.planner.corridor import (corridor_area, corridor_stride, points_in_corridor, support_height,
                                      support_mask)
@@ -145,11 +145,6 @@ def cc_block(params: PlannerParams, camera: CameraParams) -> int:
 
 # ----------------------------------------------------------------------------- local-minimum test
 
-def _valid(d, camera: CameraParams) -> jnp.ndarray:
-    """camera.valid_depth_mask without the isfinite pass: NaN compares False, +inf exceeds d_max."""
-    return (d > 0) & (d >= camera.d_min) & (d <= camera.d_max)
-
-
 def _c_inside(d, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
     """(H, W) bool: the pixel's point (Flacco: moved to E's depth if nearer) is in C,
     sum(((o - e)_i / a_i)^2) < 1; separable in u and v (cheaper on XLA CPU than an (H, W, 3) point
@@ -168,7 +163,7 @@ def _c_inside(d, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndar
 def in_ellipsoid_c(depth, e_cam, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
     """Eq (4)'s region (H, W) bool: valid pixels whose point lies in the ellipsoid C around E."""
     d = jnp.asarray(depth, jnp.float32)
-    return _valid(d, camera) & _c_inside(d, e_cam, params, camera)
+    return in_depth_range(d, camera) & _c_inside(d, e_cam, params, camera)
 
 
 def _count(mask) -> jnp.ndarray:
@@ -180,7 +175,7 @@ def front_obstacle_px(depth, target: TargetObs, e_cam, params: PlannerParams,
                       camera: CameraParams, depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
     """Number () float32 of pixels of C \\ T nearer than the target (depth < d_T - margin); one pass."""
     d = jnp.asarray(depth, jnp.float32)
-    ok = (_valid(d, camera) & (d < jnp.asarray(target.d, jnp.float32) - depth_margin)
+    ok = (in_depth_range(d, camera) & (d < jnp.asarray(target.d, jnp.float32) - depth_margin)
           & ~jnp.asarray(target.mask, bool) & _c_inside(d, e_cam, params, camera))
     return _count(ok)
 

@@ -31,6 +31,7 @@ from typing import Any
 import jax.numpy as jnp
 import numpy as np
 
+from ariojax.camera import in_depth_range
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.corridor import SUPPORT_TOL
 
@@ -98,14 +99,10 @@ def _look_up(pts_cam, depth, camera: CameraParams):
     return inside, jnp.asarray(depth, jnp.float32)[vi, ui]
 
 
-def _valid(d, camera: CameraParams):
-    return (d > 0) & (d >= camera.d_min) & (d <= camera.d_max)
-
-
 def hidden(mem: ObstacleMemory, pts_cam, depth, camera: CameraParams) -> jnp.ndarray:
     """(K,) bool: remembered points the current frame cannot show (module docstring)."""
     inside, d_pix = _look_up(pts_cam, depth, camera)
-    return mem.ok & ~(inside & _valid(d_pix, camera))
+    return mem.ok & ~(inside & in_depth_range(d_pix, camera))
 
 
 def update(mem: ObstacleMemory, depth, obstacle, support_z, r_wrist, p_cam, t, live, base_shift,
@@ -119,7 +116,7 @@ def update(mem: ObstacleMemory, depth, obstacle, support_z, r_wrist, p_cam, t, l
     shifted = ObstacleMemory(p=mem.p - base_shift, t=mem.t, ok=mem.ok, sup=mem.sup)
     old_cam = to_camera(shifted, r, p_cam)
     inside, d_pix = _look_up(old_cam, depth, camera)
-    contradicted = inside & _valid(d_pix, camera) & (d_pix > old_cam[:, 2] + MEM_TOL)
+    contradicted = inside & in_depth_range(d_pix, camera) & (d_pix > old_cam[:, 2] + MEM_TOL)
     cand, c_ok = candidates(depth, obstacle, camera)
     keep = (shifted.ok & ~contradicted & (t - shifted.t <= params.mem_hold_s)
             & (~c_ok | (cand[:, 2] > old_cam[:, 2] + MEM_TOL)))

@@ -52,6 +52,7 @@ import numpy as np
 from jax import custom_batching, lax
 
 from ariojax.jmath import normalize, normalize_with_norm, safe_norm
+from ariojax.camera import in_depth_range
 from ariojax.params import CameraParams, PlannerParams
 from ariojax.planner.types import NO_OBSTACLE_DIST, PivotState
 
@@ -108,12 +109,6 @@ def _pixel_coefficients(camera: CameraParams, height: int, width: int):
         f = jnp.asarray(f, jnp.float32)
         return offsets / f + (mid - c) / f
     return coeff(width, camera.cx, camera.fx), coeff(height, camera.cy, camera.fy)
-
-
-def _valid(depth, camera: CameraParams):
-    """``camera.valid_depth_mask`` by comparisons alone (NaN fails them all, +inf the upper one for
-    a finite d_max, as its documented range has it): fewer vector ops per pixel."""
-    return (depth > 0) & (depth >= camera.d_min) & (depth <= camera.d_max)
 
 
 def _offsets(d, e, k_u, k_v):
@@ -199,7 +194,7 @@ def _partials(depth, obstacle, params, e, k_u, k_v):
 
 def _obstacle_mask(depth, target_mask, camera: CameraParams, found=True):
     """(H, W) bool: valid depth outside the target mask (the mask of a found target: ``found`` () bool)."""
-    return _valid(depth, camera) & ~(jnp.asarray(target_mask, bool) & found)
+    return in_depth_range(depth, camera) & ~(jnp.asarray(target_mask, bool) & found)
 
 
 class Terms(NamedTuple):
