@@ -11,7 +11,7 @@ Reading (docs/architecture.md, "Reading the paper", local minimum and escape):
   centred at the target's pixel centre.
 - **Gap candidates**: free (non-obstacle) pixels of the window that lie *between* obstacle pixels of
   the window: an obstacle pixel of the window to the left and to the right in the same row, or above
-  and below in the same column. This implies "inside the obstacles' bounding box" (the brief's rule)
+  and below in the same column. This implies "inside the obstacles' bounding box"
   and additionally keeps the free corners of that box out when the obstacles are rotated bars of
   finite length (the corners would otherwise join the gap between the bars into one region).
 - **Connected components** (4-connectivity) by label propagation on parent pointers with hooking
