@@ -80,8 +80,7 @@ class SweepConfig:
             raise ValueError(f"--max-contact-points must be >= 0 (0 = every contact), got {self.max_contact_points}")
 
 
-GPU_CAPS = (8, 16)   # (max_geom_pairs, max_contact_points) of an auto sweep on a GPU (docs/benchmarks.md:
-                     # 1.8x at 160x120 x 4096 on an H100, 1 % of dynamic_obstacle episodes flagged and rerun)
+GPU_CAPS = (8, 16)   # (max_geom_pairs, max_contact_points) of an auto sweep on a GPU (measured in docs/benchmarks.md)
 
 
 def sweep_caps(config: SweepConfig, platform: str | None = None, manifest: dict | None = None) -> tuple[int, int]:
