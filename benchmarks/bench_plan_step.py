@@ -169,9 +169,10 @@ def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list
     import jax.numpy as jnp
 
     from ariojax.kinematics import forward_kinematics, jacobian
+    from ariojax.params import replace
     from ariojax.planner.attractive import attractive_vector
     from ariojax.planner.control import joint_rates
-    from ariojax.planner.decision import decide
+    from ariojax.planner.decision import Attraction, DecisionInputs, Repulsion, decide
     from ariojax.planner.escape import _no_escape, escape
     from ariojax.planner.repulsive import repulsive_vector
     from ariojax.planner.step import plan_step
@@ -191,9 +192,10 @@ def _bench_parts(width, height, case, robot, params, cam, state, obs, n) -> list
         "escape (local minimum: analysis runs)": (lambda d, t: escape(d, t, v_repf, jnp.concatenate([v_attf, jnp.zeros(3)]), r_wrist, robot.e_cam,
                                        robot.gripper_width, params, cam), (obs.depth, obs.target)),
         "joint_rates": (lambda q: joint_rates(jacobian(q, robot), jnp.ones(6) * 0.1, q, robot, params), (obs.q,)),
-        "decide": (lambda s, t, d: decide(s, t, d, jnp.concatenate([v_attf, jnp.zeros(3)]), jnp.zeros(6), v_repf,
-                                          _no_escape(), kin, obs.q, obs.t, obs.p_ext, obs.has_p_ext, robot, params,
-                                          cam), (state, obs.target, obs.depth)),
+        "decide": (lambda s, t, d: decide(s, DecisionInputs(
+            obs=replace(obs, target=t, depth=d), kin=kin, esc=_no_escape(), rep=Repulsion(v_repf=v_repf),
+            att=Attraction(v_attf=jnp.concatenate([v_attf, jnp.zeros(3)]), s_attf=jnp.zeros(6))), robot, params, cam),
+                   (state, obs.target, obs.depth)),
         "floor (same I/O, no work)": (lambda s, o: jax.tree.map(
             lambda x: jnp.zeros(x.shape, x.dtype) + o.t.astype(x.dtype), out_shape), (state, obs)),
     }

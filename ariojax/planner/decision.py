@@ -11,6 +11,9 @@ latency), ``v_ff`` the target velocity the decision follows (``step.target_motio
 orientation is held), translation only in GRASP_APPROACH; the other servoed goals have none. The paper
 (``att_gain`` 1, the rest 0) commands ``s / dt_plan``, which with one period of latency oscillates.
 
+Inputs: :func:`decide` takes the state and a :class:`DecisionInputs` (the sanitized Observation, its
+Kinematics, an :class:`Attraction`, a :class:`Repulsion` and the EscapeResult), all of fixed shapes.
+
 Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
 
 - SEARCH: target not found; with ``lost_retrace``, when it was lost in GRASP_APPROACH, first back along the
@@ -76,6 +79,9 @@ base motion causes, so base and arm do not add up twice.
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 
@@ -84,13 +90,57 @@ from ariojax.jmath import clip_norm, so3_exp, so3_log, sumsq
 from ariojax.kinematics import Kinematics, forward_kinematics
 from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_dataclass
 from ariojax.planner.attractive import bearing, grasp_roll
-from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, PlannerState, TargetObs
+from ariojax.planner.escape import EscapeResult
+from ariojax.planner.types import NO_OBSTACLE_DIST, EscapeAction, Mode, Observation, PlannerState, TargetObs
 
 LIFT_HEIGHT = 0.15  # default post-grasp lift above the grasp point, m
 ROT_TOL = 0.05      # rad: a ROTATE escape (lm_test = 1) is done when the wrist is this near the gap's angle
 REGRASP_MARGIN = 0.1   # m: a target seen this far beyond E after the jaws closed was missed
 TRACK_MARGIN = 0.01  # ga_track: the target is tracked while its depth is at least d_min + this, m
 TRACK_VALID = 0.9    # track_whole: the share of the target's pixels that must have valid depth
+
+
+@pytree_dataclass
+class Attraction:
+    """The attraction's part of the decision's inputs, B0.
+
+    v_attf (6,), s_attf (6,) from eq (3); t_v (6,) the target velocity followed (``step.target_motion``);
+    seen () bool the target has been measured, x_f (3,) its last estimate (``search_yaw``).
+    """
+
+    v_attf: Any
+    s_attf: Any
+    t_v: Any = dataclasses.field(default_factory=lambda: jnp.zeros(6, jnp.float32))
+    seen: Any = dataclasses.field(default_factory=lambda: jnp.asarray(False))
+    x_f: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
+
+
+@pytree_dataclass
+class Repulsion:
+    """The repulsion's part of the decision's inputs, B0.
+
+    v_repf (3,) eq (6) after the pivot; d_min () |o - e| of the closest obstacle point of C, m
+    (NO_OBSTACLE_DIST: none); v_link (3,) the arm-link repulsion (``repulsive.link_repulsion``).
+    """
+
+    v_repf: Any
+    d_min: Any = dataclasses.field(default_factory=lambda: jnp.asarray(NO_OBSTACLE_DIST, jnp.float32))
+    v_link: Any = dataclasses.field(default_factory=lambda: jnp.zeros(3, jnp.float32))
+
+
+@pytree_dataclass
+class DecisionInputs:
+    """Everything ``decide`` takes besides the state and the configuration.
+
+    obs the sanitized Observation (target, depth (H, W), q (6,), t (), p_ext (6,), has_p_ext ()); kin the
+    Kinematics of obs.q; att an Attraction; rep a Repulsion; esc the EscapeResult of this step.
+    """
+
+    obs: Observation
+    kin: Kinematics
+    att: Attraction
+    rep: Repulsion
+    esc: EscapeResult
 
 
 @pytree_dataclass
@@ -286,22 +336,19 @@ def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False, m
     return m.astype(jnp.int32)
 
 
-def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf, esc, kin: Kinematics, q, t,
-           p_ext, has_p_ext, robot: RobotParams, params: PlannerParams, camera: CameraParams,
-           d_min=NO_OBSTACLE_DIST, t_v=None, v_link=None, last_seen=None) -> Decision:
-    """Eqs (7)-(10), the phases and the base motion of one step (module docstring).
-
-    target: sanitized TargetObs; depth (H, W); v_attf (6,), s_attf (6,) from eq (3) in B0; v_repf (3,)
-    in B0; esc: the escape result (``local_minimum``, ``action``, ``v_p`` (6,)); kin: the current
-    Kinematics (E_R and R_wrist); q (6,); t (); p_ext (6,) pose; has_p_ext () bool; d_min () the
-    closest obstacle distance in C (``repulsive_vector``; the default: no obstacle); last_seen (() bool, (3,)):
-    whether the target has been measured and its last estimate x_f in B0 (``search_yaw``; None: never).
+def decide(state: PlannerState, inputs: DecisionInputs, robot: RobotParams, params: PlannerParams,
+           camera: CameraParams) -> Decision:
+    """Eqs (7)-(10), the phases and the base motion of one step (module docstring); ``inputs``: DecisionInputs.
     The home pose's kinematics are computed only when the phase can need them (lax.cond).
     """
+    obs, kin, esc = inputs.obs, inputs.kin, inputs.esc
+    target, depth, q, t, p_ext, has_p_ext = obs.target, obs.depth, obs.q, obs.t, obs.p_ext, obs.has_p_ext
+    v_attf, s_attf, t_v = inputs.att.v_attf, inputs.att.s_attf, inputs.att.t_v
+    v_repf, d_min, v_link = inputs.rep.v_repf, inputs.rep.d_min, inputs.rep.v_link
     found = jnp.asarray(target.found, bool)
     mode = jnp.asarray(state.mode, jnp.int32)
     p_e = kin.p_grip
-    t_v_in = jnp.zeros(6, p_e.dtype) if t_v is None else jnp.asarray(t_v, p_e.dtype)
+    t_v_in = jnp.asarray(t_v, p_e.dtype)
     e_ref = robot.e_cam * jnp.stack([1.0, 1.0, 1.0 - params.dg_from_camera]).astype(robot.e_cam.dtype)
     dist2 = target_distance2(target, e_ref, camera)
     d_min = jnp.asarray(d_min, dist2.dtype)
@@ -383,7 +430,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     seen = found & (target.d >= camera.d_min + TRACK_MARGIN) & ((params.track_whole < 0.5)
                                                                 | whole_blob(target.mask, depth, camera))
     track = (new_mode == Mode.GRASP_APPROACH) & (mode == Mode.GRASP_APPROACH) & seen & (params.ga_track > 0.5)
-    t_v = jnp.zeros(6, p_e.dtype) if t_v is None else jnp.asarray(t_v, p_e.dtype)
+    t_v = t_v_in
     t_v_now = t_v
     t_v = jnp.concatenate([t_v[:3], jnp.zeros(3, p_e.dtype)])
     drift = jnp.where(mode == Mode.GRASP_APPROACH, params.vel_ff * params.dt_plan, 0.0) * t_v[:3]
@@ -432,7 +479,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     wp_s_r = so3_exp(state.path_r[jnp.clip(i_path, 0, n_path - 1)])
 
     def external():
-        seen_on, x_seen = (jnp.asarray(False), jnp.zeros(3, jnp.float32)) if last_seen is None else last_seen
+        seen_on, x_seen = inputs.att.seen, inputs.att.x_f
         home = jax.lax.cond(has_p_ext, lambda: kin,
                             lambda: home_kinematics(q, robot, search_yaw(q, seen_on, x_seen, new_mode, params)))
         # the retreat's end without P_ext (after a grasp only: SEARCH goes home)
@@ -481,7 +528,7 @@ def decide(state: PlannerState, target: TargetObs, depth, v_attf, s_attf, v_repf
     esc_v_p_cmd = jnp.where(turn, jnp.concatenate([esc_v_p_cmd[:3], look[3:]]), esc_v_p_cmd)
     v_grasped = jnp.where(grasped_before, v_ext + rep * params.mem_on, 0.0)   # (the remembered obstacles)
     v_att = hold_back(v_att, v_repf, params)
-    link = jnp.zeros(6, p_e.dtype) if v_link is None else jnp.concatenate([v_link, jnp.zeros(3, p_e.dtype)])
+    link = jnp.concatenate([jnp.asarray(v_link, p_e.dtype), jnp.zeros(3, p_e.dtype)])
     v_p = clip_twist(jnp.select([new_mode == Mode.SEARCH, new_mode == Mode.APPROACH, new_mode == Mode.ESCAPE,
                                  new_mode == Mode.GRASP_APPROACH],
                                 [v_ext + rep, v_att + rep, esc_v_p_cmd, v_ga], v_grasped) + link, params)

@@ -36,7 +36,7 @@ from ariojax.kinematics import forward_kinematics, jacobian
 from ariojax.params import CameraParams, PlannerParams, RobotParams, camera_params, replace
 from ariojax.planner.attractive import attractive_vector
 from ariojax.planner.control import joint_rates, wheel_speeds
-from ariojax.planner.decision import decide
+from ariojax.planner.decision import Attraction, DecisionInputs, Repulsion, decide
 from ariojax.planner.escape import escape
 from ariojax.camera import valid_depth_mask
 from ariojax.planner.corridor import support_height, target_centre as corridor_target
@@ -175,9 +175,12 @@ def plan_step(state: PlannerState, obs: Observation, params: PlannerParams, robo
                      corridor_target(target, camera))
     esc = escape(obs.depth, target, v_repf, v_attf, r_wrist, robot.e_cam, robot.gripper_width, params, camera,
                  p_cam=kin.p_cam, support=support, mem_points=mem_cam, mem_ok=mem_hidden & ~mem.sup, goal=goal)
-    dec = decide(state, target, obs.depth, v_attf, s_attf, v_repf, esc, kin, q, t, obs.p_ext, obs.has_p_ext,
-                 robot, params, camera, d_min=d_min, t_v=target_motion(att.t_v, support[1], params), v_link=v_link,
-                 last_seen=(att.seen, att.x_f))
+    inputs = DecisionInputs(
+        obs=obs, kin=kin, esc=esc,
+        att=Attraction(v_attf=v_attf, s_attf=s_attf, t_v=target_motion(att.t_v, support[1], params), seen=att.seen,
+                       x_f=att.x_f),
+        rep=Repulsion(v_repf=v_repf, d_min=d_min, v_link=v_link))
+    dec = decide(state, inputs, robot, params, camera)
     qdot, w = joint_rates(jac, dec.v_arm, q, robot, params)
     wheels = wheel_speeds(dec.v_fwd, qdot[0], robot)
 

@@ -15,8 +15,8 @@ from ariojax.params import PlannerParams, camera_params, paper_params, replace
 from ariojax.planner import decision
 from ariojax.planner.control import joint_rates
 from ariojax.planner.escape import EscapeResult
-from ariojax.planner.types import (PATH_SLOTS, AttractiveState, EscapeAction, Mode, PivotState, PlannerState,
-                                   TargetObs)
+from ariojax.planner.types import (PATH_SLOTS, AttractiveState, EscapeAction, Mode, Observation, PivotState,
+                                   PlannerState, TargetObs)
 from ariojax.reference import decision as ref
 from ariojax.reference.step import gripper_pose as np_gripper_pose
 from ariojax.reference.step import jacobian as np_jac, forward_kinematics as np_fk
@@ -39,8 +39,17 @@ def robot():
 
 @pytest.fixture(scope="module")
 def decide_jit(robot):
-    """decide jitted once for the module; every call passes d_min, t_v and v_link."""
-    return jax.jit(lambda *a: decision.decide(*a[:12], robot, a[12], CAM, d_min=a[13], t_v=a[14], v_link=a[15]))
+    """decide jitted once for the module: (state, DecisionInputs, params) -> Decision."""
+    return jax.jit(lambda state, inputs, params: decision.decide(state, inputs, robot, params, CAM))
+
+
+def _inputs(target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, has, d_min, t_v, v_link):
+    """decide's DecisionInputs from flat values (float32 arrays; target never seen before)."""
+    f = lambda x: jnp.asarray(x, F32)  # noqa: E731
+    obs = Observation(depth=f(depth), target=target, q=f(q), t=f(t), p_ext=f(p_ext), has_p_ext=jnp.asarray(has))
+    return decision.DecisionInputs(obs=obs, kin=kin, esc=esc,
+                                   att=decision.Attraction(v_attf=f(v_attf), s_attf=f(s_attf), t_v=f(t_v)),
+                                   rep=decision.Repulsion(v_repf=f(v_repf), d_min=f(d_min), v_link=f(v_link)))
 
 
 def init_state(robot):
@@ -81,10 +90,9 @@ class Call:
     def run(self, state, target, params, esc=None, t=1.0, v_attf=np.zeros(6), s_attf=np.zeros(6), v_repf=np.zeros(3),
             p_ext=np.zeros(6), has=False, d_min=100.0, t_v=np.zeros(6), v_link=np.zeros(3), kin=None, depth=None):
         depth = self.depth if depth is None else jnp.asarray(depth, F32)
-        return self.decide(state, target, depth, jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
-                           jnp.asarray(v_repf, F32), _esc() if esc is None else esc, self.kin if kin is None else kin,
-                           self.q, jnp.asarray(t, F32), jnp.asarray(p_ext, F32), jnp.asarray(has), params,
-                           jnp.asarray(d_min, F32), jnp.asarray(t_v, F32), jnp.asarray(v_link, F32))
+        inputs = _inputs(target, depth, v_attf, s_attf, v_repf, _esc() if esc is None else esc,
+                         self.kin if kin is None else kin, self.q, t, p_ext, has, d_min, t_v, v_link)
+        return self.decide(state, inputs, params)
 
 
 @pytest.fixture(scope="module")
@@ -742,9 +750,8 @@ def _random_case(rng, robot, kin_fn, params, at_grasp=False, enter=None):
     t_v = np.concatenate([rng.normal(size=3) * (0.01 if enter is not None else rng.choice([0.01, 0.1])),
                           rng.normal(size=3) * 0.1])
     v_link = rng.normal(size=3) * 0.05
-    args = [state, target, jnp.asarray(depth), jnp.asarray(v_attf, F32), jnp.asarray(s_attf, F32),
-            jnp.asarray(v_repf, F32), esc, kin, jnp.asarray(q, F32), jnp.asarray(t, F32), jnp.asarray(p_ext, F32),
-            jnp.asarray(has_p_ext), params, jnp.asarray(d_min, F32), jnp.asarray(t_v, F32), jnp.asarray(v_link, F32)]
+    args = [state, _inputs(target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, has_p_ext, d_min, t_v,
+                           v_link), params]
     home_q = np.asarray(robot.q_home, float).copy()
     home_q[0] = q[0]
     home = np_fk(home_q, robot)
