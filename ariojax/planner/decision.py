@@ -430,9 +430,8 @@ def decide(state: PlannerState, inputs: DecisionInputs, robot: RobotParams, para
     seen = found & (target.d >= camera.d_min + TRACK_MARGIN) & ((params.track_whole < 0.5)
                                                                 | whole_blob(target.mask, depth, camera))
     track = (new_mode == Mode.GRASP_APPROACH) & (mode == Mode.GRASP_APPROACH) & seen & (params.ga_track > 0.5)
-    t_v = t_v_in
-    t_v_now = t_v
-    t_v = jnp.concatenate([t_v[:3], jnp.zeros(3, p_e.dtype)])
+    t_v_now = t_v_in
+    t_v = jnp.concatenate([t_v_in[:3], jnp.zeros(3, p_e.dtype)])
     drift = jnp.where(mode == Mode.GRASP_APPROACH, params.vel_ff * params.dt_plan, 0.0) * t_v[:3]
     gp = jax.lax.cond(enter_ga | track,
                       lambda: grasp_point(depth, target, robot.e_cam, p_e, kin.r_cam, camera, params.grasp_aim,
