@@ -47,16 +47,16 @@ from ariojax.planner.types import Mode  # noqa: E402
 MODE_NAMES = [m.name for m in Mode]
 
 # Failing (not clean) episodes of `ariojax run scenarios/FAMILY.toml --seed SEED`, up to 3 a family, found by
-# searching seeds 0-191 (0-63 for wall_up, left_right and target_lost, 0-127 for moving_target); an empty or
-# short list: no more failing seeds in that range.
+# searching seeds 0-31 (0-63 for static_target and wall_up; side_sweep: seeds 0-191 of an earlier search);
+# an empty or short list: no more failing seeds in that range.
 DEFAULT_ENTRIES: dict[str, list[int]] = {
-    "static_target": [11],
-    "moving_target": [18, 25, 101],
-    "dynamic_obstacle": [59, 67, 68],
+    "static_target": [],
+    "moving_target": [25],
+    "dynamic_obstacle": [],
     "side_sweep": [117, 189],
-    "gap": [23],
-    "wall_up": [0, 14, 50],
-    "left_right": [1, 4, 40],
+    "gap": [],
+    "wall_up": [],
+    "left_right": [4, 13, 27],
     "clutter": [],
     "target_lost": [13, 21, 31],
 }
