@@ -35,7 +35,9 @@ def robot():
 
 def test_scenarios_ario_xml_is_the_one_model_file(robot):
     """scenarios/ario.xml is the model the loaders read by default, and the repository's only ario.xml."""
-    assert rb.model_path() == SCENARIO_XML
+    # the repository's file, or its installed copy (ariojax.scenarios of a non-editable install)
+    assert rb.model_path().name == SCENARIO_XML.name
+    assert rb.model_path().read_bytes() == SCENARIO_XML.read_bytes()
     other = rb.load_robot_params(SCENARIO_XML)
     for a, b in zip(jax.tree_util.tree_leaves(robot), jax.tree_util.tree_leaves(other)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -51,7 +51,9 @@ Phases (``types.Mode``), evaluated once per planner step by :func:`next_mode`:
   the gap's while ``hold_on``). With ``ga_abort`` the phase is left (for the phase the other inputs
   give) when the target is out of view (no mask pixel), its seen centre lies more than ``ga_leave`` from
   the grasp point along the image's u axis (at the grasp point's depth, with the grasp point in front of
-  the camera), the corridor is blocked (``lm_test`` = 1) or ``ga_timeout_s`` after the phase was entered.
+  the camera), the corridor is blocked (``lm_test`` = 1) or ``ga_timeout_s`` after the phase was entered
+  (at the grasp point the jaws close instead); a grasp approach the inputs would give again is entered
+  afresh through APPROACH.
 - GRASPED: E within ``grasp_tol`` of the grasp point (and, ``lm_test`` = 1, the wrist within
   ``grasp_rot_tol`` of grasp_r with no gap orientation held): the gripper closes (the arm holds still on that
   step, but for the arm-link repulsion). Then, without perception: the paper executes ``P_ext``, without one lifts by LIFT_HEIGHT then
@@ -323,12 +325,12 @@ def whole_blob(mask, depth, camera: CameraParams) -> jnp.ndarray:
 def next_mode(mode, found, near, local_min, holding, at_grasp, abort_ga=False, missed=False) -> jnp.ndarray:
     """The phase machine (module docstring); all () -> () int32. ``near``: the target within d_g with
     the way clear (the GRASP_APPROACH entry test, guard included); ``abort_ga``: GRASP_APPROACH is left
-    for the phase the other inputs give (APPROACH where they give GRASP_APPROACH), unless ``at_grasp``; ``missed``: likewise GRASPED (the grasp missed the target)."""
+    for the phase the other inputs give (APPROACH where they give GRASP_APPROACH); ``missed``: likewise GRASPED (the grasp missed the target)."""
     m = jnp.where(found, Mode.APPROACH, Mode.SEARCH)
     m = jnp.where(found & local_min, Mode.ESCAPE, m)
     m = jnp.where(holding, Mode.ESCAPE, m)
     m = jnp.where(found & near, Mode.GRASP_APPROACH, m)
-    in_ga = (mode == Mode.GRASP_APPROACH) & (~jnp.asarray(abort_ga, bool) | at_grasp)
+    in_ga = (mode == Mode.GRASP_APPROACH) & ~jnp.asarray(abort_ga, bool)
     m = jnp.where(in_ga, jnp.where(at_grasp, Mode.GRASPED, Mode.GRASP_APPROACH), m)
     # an abandoned grasp approach the other inputs would give again restarts from APPROACH (a fresh entry)
     m = jnp.where((mode == Mode.GRASP_APPROACH) & ~in_ga & (m == Mode.GRASP_APPROACH), Mode.APPROACH, m)
@@ -382,8 +384,9 @@ def decide(state: PlannerState, inputs: DecisionInputs, robot: RobotParams, para
     u_g = camera.fx * g_cam[0] / g_z + camera.cx
     off = jnp.abs(target.uv[0] - u_g) * g_z / camera.fx
     left = ~gone & (g_cam[2] > 1e-3) & (off > params.ga_leave)
+    # (a timed-out approach at its grasp point closes the jaws instead)
     abort_ga = (params.ga_abort > 0.5) & (gone | left | (corridor & blocked)
-                                          | (t - state.mode_t > params.ga_timeout_s))
+                                          | ((t - state.mode_t > params.ga_timeout_s) & ~at_grasp))
     # a missed grasp (regrasp = 1): after the jaws closed, the target is still seen beyond the gripper (a
     # held target is too near for the camera's depth); the jaws open and the approach resumes
     missed = (params.regrasp > 0.5) & (mode == Mode.GRASPED) & found & ~state.lifted \

@@ -193,13 +193,13 @@ def decide(state, target, depth, v_attf, s_attf, v_repf, esc, kin, q, t, p_ext, 
         u_g = float(camera.fx) * g_cam[0] / g_cam[2] + float(camera.cx)
         off_side = abs(float(np.asarray(target.uv)[0]) - u_g) * g_cam[2] / float(camera.fx) > g("ga_leave")
     abort = g("ga_abort") > 0.5 and (gone or off_side or (corridor and blocked)
-                                     or t - float(state.mode_t) > g("ga_timeout_s"))
+                                     or (t - float(state.mode_t) > g("ga_timeout_s") and not at_grasp))
     missed = (g("regrasp") > 0.5 and prev == Mode.GRASPED and found and not bool(state.lifted)
               and float(target.d) > e_cam[2] + REGRASP_MARGIN)
 
     if prev == Mode.GRASPED and not missed:
         mode = Mode.GRASPED
-    elif prev == Mode.GRASP_APPROACH and (not abort or at_grasp):   # at the grasp point the jaws close
+    elif prev == Mode.GRASP_APPROACH and not abort:
         mode = Mode.GRASPED if at_grasp else Mode.GRASP_APPROACH
     elif found and near:    # an abandoned grasp approach is entered afresh, through APPROACH
         mode = Mode.APPROACH if prev == Mode.GRASP_APPROACH else Mode.GRASP_APPROACH

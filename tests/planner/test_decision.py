@@ -483,8 +483,8 @@ def test_grasp_approach_is_abandoned(robot, call, case):
 
 
 def test_a_timed_out_grasp_approach_at_the_grasp_point_is_not_stuck(robot, call):
-    """After ga_timeout_s at the grasp point the jaws close (GRASPED); away from it, with the target still near,
-    the approach restarts through APPROACH (a fresh entry: new grasp point, new timeout)."""
+    """After ga_timeout_s at the grasp point the jaws close (GRASPED), but not on a target gone from view; away
+    from it, with the target still near, the approach restarts through APPROACH (new grasp point, new timeout)."""
     gp = np.asarray(call.kin.p_grip)
     state = replace(_in_ga(robot, call), grasp_point=jnp.asarray(gp, F32))
     near = _target(True, [CAM.cx, CAM.cy], 0.19)
@@ -496,6 +496,10 @@ def test_a_timed_out_grasp_approach_at_the_grasp_point_is_not_stuck(robot, call)
         state = replace(state, mode=d.mode, grasp_point=d.grasp_point, grasp_r=d.grasp_r,
                         mode_t=jnp.where(d.mode != state.mode, jnp.float32(t + 0.1 * k), state.mode_t))
     assert modes[0] == Mode.GRASPED, modes
+    # a target gone from view is no grasp, even at the grasp point: the approach is abandoned (SEARCH)
+    gone = _target(False, [CAM.cx, CAM.cy], 0.0, np.zeros_like(MASK))
+    fresh = replace(_in_ga(robot, call), grasp_point=jnp.asarray(gp, F32))
+    assert int(call.run(fresh, gone, SHIPPED, t=1.5).mode) == Mode.SEARCH
     away = _in_ga(robot, call)                         # the grasp point 0.1 m ahead along the optical axis
     assert int(call.run(away, near, SHIPPED, t=t).mode) == Mode.APPROACH
     assert int(call.run(away, near, SHIPPED, t=1.5).mode) == Mode.GRASP_APPROACH    # before the timeout

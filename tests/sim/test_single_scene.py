@@ -28,7 +28,10 @@ def _file(tmp_path, text, name="t.toml"):
 
 def test_static_target_fixed_file():
     sc = load_scenario("static_target_fixed", ROBOT, seed=5)
-    assert sc.family.is_fixed and sc.source == str(ROOT / "scenarios" / "static_target_fixed.toml")
+    # the shipped file: the repository's, or its installed copy (a non-editable install)
+    shipped = ROOT / "scenarios" / "static_target_fixed.toml"
+    assert sc.family.is_fixed and Path(sc.source).name == shipped.name
+    assert Path(sc.source).read_text() == shipped.read_text()
     assert sc.spec.target_shape == "capsule" and sc.spec.obstacle_shapes == ()
     assert (sc.width, sc.height, sc.config.horizon_s, sc.seed) == (80, 60, 20.0, 5)
     np.testing.assert_allclose(sc.scene.target.path.p0, [0.65, 0.0, 0.78], atol=1e-6)
