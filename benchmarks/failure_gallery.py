@@ -58,7 +58,7 @@ DEFAULT_ENTRIES: dict[str, list[int]] = {
     "wall_up": [],
     "left_right": [4, 13, 27],
     "clutter": [],
-    "target_lost": [13, 21, 31],
+    "target_lost": [5, 18],
 }
 
 
