@@ -41,7 +41,11 @@ def test_scenarios_ario_xml_is_the_one_model_file(robot):
     other = rb.load_robot_params(SCENARIO_XML)
     for a, b in zip(jax.tree_util.tree_leaves(robot), jax.tree_util.tree_leaves(other)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert sorted(p.relative_to(REPO).as_posix() for p in REPO.glob("[!.]*/**/ario.xml")) == ["scenarios/ario.xml"]
+    # the only one in the source tree (what git tracks: a `pip install .` leaves a build/ copy behind)
+    tracked = subprocess.run(["git", "ls-files", "--", "*ario.xml"], cwd=REPO, capture_output=True, text=True)
+    if tracked.returncode != 0:
+        pytest.skip("not a git checkout")
+    assert sorted(tracked.stdout.split()) == ["scenarios/ario.xml"]
 
 
 def test_model_respects_mjx_and_naming_rules(model):
