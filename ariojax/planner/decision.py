@@ -430,8 +430,8 @@ def decide(state: PlannerState, inputs: DecisionInputs, robot: RobotParams, para
     # grasp point: fixed on entering GRASP_APPROACH; with ga_track it follows the target while the target
     # is seen clear of the camera's blind zone (computed only then)
     enter_ga = (new_mode == Mode.GRASP_APPROACH) & (mode != Mode.GRASP_APPROACH)
-    seen = found & (target.d >= camera.d_min + TRACK_MARGIN) & ((params.track_whole < 0.5)
-                                                                | whole_blob(target.mask, depth, camera))
+    in_range = found & (target.d >= camera.d_min + TRACK_MARGIN)       # seen beyond the camera's blind zone
+    seen = in_range & ((params.track_whole < 0.5) | whole_blob(target.mask, depth, camera))
     track = (new_mode == Mode.GRASP_APPROACH) & (mode == Mode.GRASP_APPROACH) & seen & (params.ga_track > 0.5)
     t_v_now = t_v_in
     t_v = jnp.concatenate([t_v_in[:3], jnp.zeros(3, p_e.dtype)])
@@ -502,8 +502,7 @@ def decide(state: PlannerState, inputs: DecisionInputs, robot: RobotParams, para
     # orientation: held on the gap while hold_on; the grasp approach turns to the orientation the target
     # asked for when it was last seen (lm_test = 1), else holds it (the paper)
     rot_hold = so3_log(so3_exp(hold_r) @ kin.r_grip.T)
-    seen_rot = found & (target.d >= camera.d_min + TRACK_MARGIN)
-    grasp_r = jnp.where((enter_ga | track) & seen_rot, so3_log(so3_exp(s_attf[3:]) @ kin.r_grip),
+    grasp_r = jnp.where((enter_ga | track) & in_range, so3_log(so3_exp(s_attf[3:]) @ kin.r_grip),
                         jnp.where(enter_ga, so3_log(kin.r_grip), state.grasp_r))
     rot_ga = jnp.where(corridor, so3_log(so3_exp(grasp_r) @ kin.r_grip.T), 0.0)
     rot_ga = jnp.where(hold_on, rot_hold, rot_ga)
