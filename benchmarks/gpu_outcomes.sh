@@ -31,6 +31,8 @@ run_tune() {
   cp /tmp/tune_out/best_params.toml "$OUT/" 2>/dev/null
   cp /tmp/tune_out/trials.parquet "$OUT/" 2>/dev/null
   cp /tmp/tune_out/report.md "$OUT/tune_report.md" 2>/dev/null
+  # the run directory too (every finished batch's chunk): a search cut by its time limit resumes from it
+  tar czf "$OUT/tune_out.tgz" -C /tmp tune_out 2>/dev/null
 }
 run_ablation() {
   rows=()
