@@ -7,9 +7,20 @@ Pure JAX; works on any leading batch shape.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax.numpy as jnp
 
 from ariojax.params import CameraParams
+
+
+def strided(camera: CameraParams, stride: int) -> CameraParams:
+    """The camera of the image ``depth[::stride, ::stride]``: pixel u' = u / stride, so f / stride and c / stride."""
+    if stride == 1:
+        return camera
+    s = float(stride)
+    return dataclasses.replace(camera, width=-(-int(camera.width) // stride), height=-(-int(camera.height) // stride),
+                               fx=camera.fx / s, fy=camera.fy / s, cx=camera.cx / s, cy=camera.cy / s)
 
 
 def pixel_grid(camera: CameraParams) -> tuple[jnp.ndarray, jnp.ndarray]:

@@ -8,7 +8,8 @@ line per row and family (bench="ablation"): clean_success, success, contact_befo
 contact_after_grasp, gripper_collision, arm_collision, t_grasp_median_s (successful episodes), with the
 device, resolution, seed and scene count; then one line per row over all families (family="all").
 ``--markdown FILE`` also writes the table docs/outcomes.md shows; ``--episodes FILE.parquet`` every
-episode's row (family, scene, row, metrics) for the failure analysis.
+episode's row (family, scene, row, metrics) for the failure analysis; ``--extra NAME=TOML`` adds a row
+of a parameter file's PlannerParams (a search's best_params.toml beside the shipped defaults).
 
     python benchmarks/ablation.py --n 4096 --resolution 160x120 --seed 0 --markdown ablation.md
     python benchmarks/ablation.py --n 2 --resolution 16x12 --horizon 0.5 --rows paper,default  # smoke
@@ -79,13 +80,16 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk", type=int, default=None, help="episodes per compiled call")
     ap.add_argument("--markdown", type=Path, default=None)
     ap.add_argument("--episodes", type=Path, default=None, help="write every episode's metrics (Parquet)")
+    ap.add_argument("--extra", action="append", default=[], metavar="NAME=TOML",
+                    help="one more row after the others: the PlannerParams of a parameter file (e.g. a tune's "
+                         "best_params.toml); repeatable")
     args = ap.parse_args(argv)
     setup_cpu()
 
     import jax
     import numpy as np
 
-    from ariojax.params import ablation_rows
+    from ariojax.params import ablation_rows, load_params
     from ariojax.scenario import resolve_family_path
     from ariojax.tune import TuneConfig, make_evaluator
 
@@ -96,6 +100,11 @@ def main(argv=None) -> int:
         names = [r[0] for r in rows]
         pick = [n for n in want if n in names or n == "default"]
         rows = [r for r in rows if r[0] in pick or ("default" in pick and r is rows[-1])]
+    for spec in args.extra:
+        name, sep, path = spec.partition("=")
+        if not sep or not name or not path:
+            ap.error(f"--extra {spec!r}: expected NAME=TOML")
+        rows.append((name, f"the parameters of {Path(path).name}", load_params(path)))
     paths = tuple(str(resolve_family_path(f.strip())) for f in args.families.split(","))
     # one evaluator (one compile) per planner period: the period fixes the rollout's substep count
     by_dt: dict[float, list] = {}

@@ -6,7 +6,9 @@
 # tune:     ariojax tune over scenarios/spaces/outcomes_space.toml on the shipped families, objective clean
 #           success, scenes of seed 1 (the ablation's seed-0 scenes stay out of the search).
 # ablation: benchmarks/ablation.py on seed ${ABL_SEED:-7} (held out: neither the search's seed 1 nor the
-#           development scenes of seed 0), ROWS (default: all rows) at N scenes a family.
+#           development scenes of seed 0), ROWS (default: all rows) at N scenes a family; EXTRA=NAME=TOML adds
+#           a row of that parameter file (the search's best_params.toml). CHUNK: episodes a compiled call
+#           (the same in both parts: the 10 Hz program compiled by the search is reused from the cache).
 # both:     the ablation (N_ABL scenes) then the search (N_TUNE scenes, TRIALS) in one command.
 # Results go to $OUT as JSON lines / TOML / Markdown; the compile cache /tmp/ariojax_jc is shared by
 # the parts while the machine stays up.
@@ -27,7 +29,7 @@ run_tune() {
   echo "tune start $(date +%T)"
   timeout "${TUNE_T:-540}" python3 -m ariojax.cli tune $FAMILIES --n "$1" --trials "${TRIALS:-48}" --batch "${BATCH:-16}" \
     --space scenarios/spaces/outcomes_space.toml --objective clean_success=1 --resolution "$RES" \
-    --seed 1 --out /tmp/tune_out --no-progress 2>&1 | tail -40
+    --seed 1 --out /tmp/tune_out --no-progress ${CHUNK:+--chunk $CHUNK} 2>&1 | tail -40
   cp /tmp/tune_out/best_params.toml "$OUT/" 2>/dev/null
   cp /tmp/tune_out/trials.parquet "$OUT/" 2>/dev/null
   cp /tmp/tune_out/report.md "$OUT/tune_report.md" 2>/dev/null
@@ -38,7 +40,10 @@ run_ablation() {
   rows=()
   [ -n "${ROWS:-}" ] && rows=(--rows "$ROWS")
   echo "ablation start $(date +%T)"
-  timeout "${ABL_T:-540}" python3 benchmarks/ablation.py --n "$1" --resolution "$RES" --seed "${ABL_SEED:-7}" "${rows[@]}" \
+  extra=()
+  [ -n "${EXTRA:-}" ] && extra=(--extra "$EXTRA")
+  [ -n "${CHUNK:-}" ] && extra+=(--chunk "$CHUNK")
+  timeout "${ABL_T:-540}" python3 benchmarks/ablation.py --n "$1" --resolution "$RES" --seed "${ABL_SEED:-7}" "${rows[@]}" "${extra[@]}" \
     --markdown "$OUT/ablation_${TAG:-all}.md" --episodes "$OUT/ablation_${TAG:-all}.parquet" \
     | tee "$OUT/ablation_${TAG:-all}.jsonl"
 }

@@ -93,3 +93,18 @@ def test_camera_functions_jit_and_vmap_over_camera_params():
     axes = replace(jax.tree.map(lambda _: None, CAM), fx=0)
     p = jax.jit(jax.vmap(cam_mod.backproject, in_axes=(None, None, None, axes)))(CAM.cx + 10.0, CAM.cy, 1.0, cams)
     np.testing.assert_allclose(np.asarray(p)[:, 0], [10.0 / 200.0, 10.0 / 250.0], rtol=1e-6)
+
+
+def test_strided_camera_sees_every_stride_th_pixel():
+    """camera.strided(cam, s) is the camera of depth[::s, ::s]: a point projects to pixel u / s (hand-derived:
+    u' = (fx / s) x / z + cx / s), and the image sizes round up (321 px every 2nd: 161)."""
+    cam = camera_params(320, 240)
+    p = jnp.array([0.05, -0.03, 0.4], jnp.float32)
+    u, v, _ = cam_mod.project(p, cam)
+    for s in (1, 2, 3):
+        c = cam_mod.strided(cam, s)
+        us, vs, _ = cam_mod.project(p, c)
+        assert float(us) == pytest.approx(float(u) / s, rel=1e-6) and float(vs) == pytest.approx(float(v) / s, rel=1e-6)
+        assert (c.width, c.height) == (len(range(0, 320, s)), len(range(0, 240, s)))
+    assert cam_mod.strided(cam, 1) is cam
+    assert cam_mod.strided(camera_params(321, 241), 2).width == 161

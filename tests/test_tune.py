@@ -372,7 +372,10 @@ KNOWN = "scenarios/tune_known_optimum.toml"
 W, H, HORIZON, N_SCENES, CHUNK = 40, 30, 5.0, 4, 12
 CHEAP = (0.05, 0.09, 0.3)                 # too small, inside the region, too large
 GRID = (0.05, 0.07, 0.09, 0.12, 0.15, 0.2, 0.3)
-REGION = (0.06, 0.18)                     # where the grid (the oracle) must put the best region
+# where the grid (the oracle) must put the best region: above 0.075 m (0.15 - 0.10 + 0.025, the range
+# limit), below the d_g whose open-loop approach (0.25 s latency + d_g / V_m at 0.25 m/s) lets the bottle
+# slide past the jaws' 1.5 cm clearance: 0.19 m, more where the closing jaws centre the bottle
+REGION = (0.06, 0.25)
 TOL = 0.25                                # success within TOL of the grid's best: one scene of 4
 SEARCH_TRIALS, SEARCH_BATCH = 12, 6
 BASE = paper_params()

@@ -7,7 +7,9 @@ Reading (docs/architecture.md, "Reading the paper", local minimum and escape):
   the camera frame) points within ``lm_angle`` of the camera's -z, and V_repf opposes the
   translation of V_attf (negative dot product).
 - **Obstacle pixels** for the gap analysis: valid depth < target depth - ``depth_margin``, outside
-  the target mask. The **window** is the axis-aligned box of half size ``gap_window * W`` pixels
+  the target mask. ``escape`` analyses every ``corridor_stride``-th pixel in each direction (the
+  corridor's grid: 160x120 of a 320x240 image), with the camera of that image (``camera.strided``).
+  The **window** is the axis-aligned box of half size ``gap_window * W`` pixels
   centred at the target's pixel centre.
 - **Gap candidates**: free (non-obstacle) pixels of the window that lie *between* obstacle pixels of
   the window: an obstacle pixel of the window to the left and to the right in the same row, or above
@@ -17,8 +19,9 @@ Reading (docs/architecture.md, "Reading the paper", local minimum and escape):
 - **Connected components** (4-connectivity) by label propagation on parent pointers with hooking
   and pointer jumping (FastSV, :func:`connected_components`); it stops when nothing changes or
   after ``cc_iters`` iterations (static bound; ``lax.while_loop``). For speed the labelling runs on
-  a coarse grid of ``block x block`` pixel cells (``block = max(1, W // params.cc_grid)``: 8 at
-  320x240, 4 at 160x120, 2 at 80x60 with the default cc_grid = 40): a cell is free when all its
+  a coarse grid of ``block x block`` pixel cells (``block = max(1, W // params.cc_grid)`` of the analysed
+  image: 8 at 320x240, 4 at 160x120 (``escape`` on a 320x240 frame), 2 at 80x60 with the default
+  cc_grid = 40): a cell is free when all its
   pixels are candidates (obstacles are ``or``-pooled). Moments are then summed over the
   *full-resolution* candidate pixels: a cell's pixels take the cell's label, or, for a partly
   blocked cell, the smallest label among its 3x3 neighbour cells, so the moments are the exact
@@ -78,7 +81,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from ariojax.camera import e_depth_space, in_depth_range, sanitize_depth
+from ariojax.camera import e_depth_space, in_depth_range, sanitize_depth, strided
 from ariojax.jmath import clip_norm, safe_norm
 from ariojax.planner.corridor import (corridor_area, corridor_stride, points_in_corridor, support_height,
                                      support_mask)
@@ -200,16 +203,16 @@ def local_minimum(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam,
 
 # ----------------------------------------------------------------------------- gap analysis
 
-def _obstacle(d, valid, target: TargetObs, depth_margin: float) -> jnp.ndarray:
-    """obstacle_mask on an already sanitized depth ``d`` with its ``valid`` mask."""
-    return valid & (d < jnp.asarray(target.d, jnp.float32) - depth_margin) & ~jnp.asarray(target.mask, bool)
+def _obstacle(d, valid, target_d, target_mask, depth_margin: float) -> jnp.ndarray:
+    """obstacle_mask on an already sanitized depth ``d`` with its ``valid`` mask (all three of one shape)."""
+    return valid & (d < jnp.asarray(target_d, jnp.float32) - depth_margin) & ~jnp.asarray(target_mask, bool)
 
 
 def obstacle_mask(depth, target: TargetObs, camera: CameraParams,
                   depth_margin: float = DEPTH_MARGIN) -> jnp.ndarray:
     """(H, W) bool: valid depth < target depth - margin, outside the target mask."""
     d, valid = sanitize_depth(depth, camera)
-    return _obstacle(d, valid, target, depth_margin)
+    return _obstacle(d, valid, target.d, target.mask, depth_margin)
 
 
 def gap_window(uv, params: PlannerParams, camera: CameraParams) -> jnp.ndarray:
@@ -562,18 +565,22 @@ def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper
                            lambda: jnp.zeros((), jnp.float32))
     lm = (vectors_ok & (n_front >= params.lm_min_px)) | blocked
 
+    # the gap analysis runs on the corridor's pixel grid: the image every stride-th pixel, its own camera
+    cam_a = strided(camera, stride)
+    uv_a = jnp.asarray(target.uv, jnp.float32) / float(stride)
+
     def analyse(ops):
         d, obstacle = ops
-        window = gap_window(target.uv, params, camera)
+        window = gap_window(uv_a, params, cam_a)
         profiles = obstacle_profiles(obstacle, window)
         cand = gap_candidates(obstacle, window, profiles)
-        region = gap_region(cand, params.cc_iters, cc_block(params, camera), at_uv=target.uv, prefer=corridor_on)
+        region = gap_region(cand, params.cc_iters, cc_block(params, cam_a), at_uv=uv_a, prefer=corridor_on)
         h, w = region.shape
         gap_m = moments_to_gap(region_moments(region), (w - 1) / 2.0, (h - 1) / 2.0)
         gap_w = wall_gap(obstacle & window, region)
         gap = jax.tree.map(lambda a, b: jnp.where(corridor_on, a, b), gap_w, gap_m)
-        z_obs, d_top, d_left, d_right = obstacle_extent(d, obstacle, window, e_cam, camera, profiles, corridor_on)
-        scale = z_obs / jnp.sqrt(camera.fx * camera.fy)
+        z_obs, d_top, d_left, d_right = obstacle_extent(d, obstacle, window, e_cam, cam_a, profiles, corridor_on)
+        scale = z_obs / jnp.sqrt(cam_a.fx * cam_a.fy)
         w_gap = gap.w_px * scale
         l_gap = gap_length_px(gap) * scale
         action = table_i_action(gap.found, w_gap, d_top, d_left, d_right, gripper_width, params, l_gap,
@@ -588,9 +595,10 @@ def escape(depth, target: TargetObs, v_repf_b, v_attf_b, r_wrist, e_cam, gripper
                             * line_scale(target, z_obs, e_cam, params))
 
     def masks_then_analyse(depth):
+        depth = depth[::stride, ::stride]
         d_san, valid = sanitize_depth(depth, camera)
-        obstacle = _obstacle(d_san, valid, target, depth_margin)
-        obstacle = obstacle & ~support_mask(depth, z_s, s_found, r_wrist, p_cam, camera)
+        mask = jnp.asarray(target.mask, bool)[::stride, ::stride]
+        obstacle = _obstacle(d_san, valid, target.d, mask, depth_margin) & ~support_sub
         # a second cond on the same (true) predicate: its operands are materialised once; without
         # it XLA re-derives the obstacle mask from the depth inside every consumer (much slower).
         # Obstacle pixels are valid, so the raw depth serves for their mean depth.

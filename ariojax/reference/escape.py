@@ -19,6 +19,8 @@ from its walls (``wall_gap``: the structure tensor of the obstacle pixels 4-adja
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 
@@ -337,13 +339,19 @@ def escape(depth, target, v_repf_b, v_attf_b, r_wrist, e_cam, gripper_width, par
                disp=np.zeros(3))
     if not lm:
         return out
-    obstacle = obstacle_mask(depth, target.d, target.mask, camera, depth_margin)
-    obstacle &= ~ref_corridor.support_mask(depth, z_s, s_found, r, p_cam, camera)
-    window = gap_window(target.uv, params, camera)
-    z, d_top, d_left, d_right = obstacle_extent(depth, obstacle, window, e, camera, open_edges=corridor)
-    scale = z / np.sqrt(float(camera.fx) * float(camera.fy))
+    # the analysis sees every s-th pixel (the corridor's grid): pixel u' = u / s, a camera of f / s, c / s
+    s = ref_corridor.corridor_stride(camera)
+    depth_s = np.asarray(depth)[::s, ::s]
+    cam = dataclasses.replace(camera, width=depth_s.shape[1], height=depth_s.shape[0], fx=float(camera.fx) / s,
+                              fy=float(camera.fy) / s, cx=float(camera.cx) / s, cy=float(camera.cy) / s)
+    uv = np.asarray(target.uv, np.float64) / s
+    obstacle = obstacle_mask(depth_s, target.d, np.asarray(target.mask, bool)[::s, ::s], cam, depth_margin)
+    obstacle &= ~ref_corridor.support_mask(depth, z_s, s_found, r, p_cam, camera, s)
+    window = gap_window(uv, params, cam)
+    z, d_top, d_left, d_right = obstacle_extent(depth_s, obstacle, window, e, cam, open_edges=corridor)
+    scale = z / np.sqrt(float(cam.fx) * float(cam.fy))
     if corridor:
-        gap = wall_gap(obstacle & window, gap_region(gap_candidates(obstacle, window), target.uv))
+        gap = wall_gap(obstacle & window, gap_region(gap_candidates(obstacle, window), uv))
         l_gap = gap["l_px"] * scale
     else:
         gap = gap_analysis(obstacle, window, contour_upsample)

@@ -527,19 +527,19 @@ def _scene_boxes(name):
     return [target, table, *extra]
 
 
-def _shipped_escape(home, boxes, params=SHIPPED, mem_points=None, mem_ok=None):
+def _shipped_escape(home, boxes, params=SHIPPED, mem_points=None, mem_ok=None, cam=CAM):
     """escape() as plan_step calls it (camera pose, remembered points, the corridor's end), and the reference."""
     robot, kin = home
-    depth, mask = scenes.render(boxes, kin.p_cam, kin.r_cam, CAM)
-    target = scenes.perceive(depth, mask, CAM)
+    depth, mask = scenes.render(boxes, kin.p_cam, kin.r_cam, cam)
+    target = scenes.perceive(depth, mask, cam)
     mem_points = np.zeros((48, 3)) if mem_points is None else mem_points
     mem_ok = np.zeros(48, bool) if mem_ok is None else mem_ok
-    goal = target_centre(target, CAM)
+    goal = target_centre(target, cam)
     out = _escape_full(jnp.asarray(depth), jax.tree.map(jnp.asarray, target), jnp.zeros(3, F32), jnp.zeros(6, F32),
-                       jnp.asarray(kin.r_cam, F32), jnp.asarray(robot.e_cam, F32), jnp.asarray(0.08, F32), params, CAM,
+                       jnp.asarray(kin.r_cam, F32), jnp.asarray(robot.e_cam, F32), jnp.asarray(0.08, F32), params, cam,
                        p_cam=jnp.asarray(kin.p_cam, F32), mem_points=jnp.asarray(mem_points, F32),
                        mem_ok=jnp.asarray(mem_ok), goal=jnp.asarray(goal, F32))
-    r = ref.escape(depth, target, np.zeros(3), np.zeros(6), kin.r_cam, robot.e_cam, 0.08, params, CAM, p_cam=kin.p_cam,
+    r = ref.escape(depth, target, np.zeros(3), np.zeros(6), kin.r_cam, robot.e_cam, 0.08, params, cam, p_cam=kin.p_cam,
                    mem_points=mem_points, mem_ok=mem_ok, goal=goal)
     return out, r, target
 
@@ -566,6 +566,28 @@ def test_shipped_escape_on_scenes_equals_the_reference(home, name, action):
                                                                                                          rel=0.02)
     else:
         assert np.linalg.norm(np.asarray(out.disp)) > 0
+
+
+@pytest.mark.parametrize("name, action", [("post_left", EscapeAction.RIGHT), ("post_right", EscapeAction.LEFT),
+                                          ("plate_left", EscapeAction.RIGHT),
+                                          ("low_plate", EscapeAction.UP), ("bars", EscapeAction.ROTATE)])
+def test_escape_at_320x240_analyses_every_second_pixel(home, name, action):
+    """At 320x240 the gap analysis sees the 160x120 grid of every second pixel (the corridor's), with that
+    image's camera: the hand-labelled action, the reference's fields, and the 160x120 frame's gap."""
+    cam = camera_params(320, 240)
+    out, r, _ = _shipped_escape(home, _scene_boxes(name), cam=cam)
+    assert bool(out.local_minimum) and int(out.action) == r["action"] == action
+    np.testing.assert_allclose([float(out.d_top), float(out.d_left), float(out.d_right)],
+                               [r["d_top"], r["d_left"], r["d_right"]], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(out.v_p), r["v_p"], atol=1e-4)
+    np.testing.assert_allclose(np.asarray(out.disp), r["disp"], rtol=1e-4, atol=1e-5)
+    half, _, _ = _shipped_escape(home, _scene_boxes(name))          # the same scene at 160x120
+    np.testing.assert_allclose([float(out.d_top), float(out.d_left), float(out.d_right)],
+                               [float(half.d_top), float(half.d_left), float(half.d_right)], atol=0.01)
+    if action == EscapeAction.ROTATE:
+        assert float(out.phi_gap) == pytest.approx(np.pi / 2, abs=0.02) == r["phi_gap"]
+        assert float(out.w_gap) == pytest.approx(0.12, rel=0.06) and float(out.w_gap) == pytest.approx(r["w_gap"],
+                                                                                                         rel=0.02)
 
 
 def test_a_remembered_point_blocks_the_corridor(home):

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from ariojax.params import PlannerParams
+from ariojax.params import PlannerParams, paper_params
 from ariojax.planner.types import NO_OBSTACLE_DIST, Mode
 from ariojax.sim.metrics import metrics_to_dict
 from ariojax.sim.paths import PathKind, make_path
@@ -197,16 +197,20 @@ def test_vmap_over_scenes_equals_single_rollouts(sim_world, rollout_one, rollout
 def test_capped_contacts_give_the_uncapped_episodes_where_not_flagged(sim_world, sim_camera, sim_config,
                                                                       rollout_batch):
     """The contact caps (k = 4 pairs a group, K = 16 solver rows, against 84 candidate contacts) on the
-    64 random scenes: every episode the check does not flag is the uncapped model's episode."""
+    64 random scenes: every episode the check does not flag is the uncapped model's episode. The paper's
+    readings (at this rollout's period) drive the arm: they touch obstacles in some of these scenes, where
+    the shipped planner touches none, so that episodes with contacts are compared too."""
     import dataclasses
+
+    params = dataclasses.replace(paper_params(), dt_plan=PARAMS.dt_plan, alpha=PARAMS.alpha, dt_exec=PARAMS.dt_exec)
 
     capped = build_world(dataclasses.replace(sim_world.spec, max_geom_pairs=4, max_contact_points=16))
     assert capped.data0._impl.contact.dist.shape[0] == 16 < sim_world.data0._impl.contact.dist.shape[0]
     fn = jax.jit(jax.vmap(make_rollout(capped, sim_camera, sim_config), in_axes=(0, None, 0)))
     scenes = random_scenes(sim_world, 64)
     keys = jax.random.split(jax.random.PRNGKey(7), 64)
-    full = jax.tree.map(np.asarray, rollout_batch(scenes, PARAMS, keys)[0])
-    lean = jax.tree.map(np.asarray, fn(scenes, PARAMS, keys)[0])
+    full = jax.tree.map(np.asarray, rollout_batch(scenes, params, keys)[0])
+    lean = jax.tree.map(np.asarray, fn(scenes, params, keys)[0])
     assert np.all(full.contact_cap_substeps == 0)
     ok = lean.contact_cap_substeps == 0
     touched = full.robot_contact | full.gripper_contact | full.table_contact
