@@ -22,6 +22,23 @@ _SMALL_SIN2 = 1e-8     # sin^2(theta) below which so3_log (theta < pi/2 branch) 
 _NEAR_PI_COS = -0.7    # cos(theta) below which so3_log takes the axis from the symmetric part
 
 
+# ----------------------------------------------------------------------------- reductions
+
+def first_argmin(x, axis=None) -> jnp.ndarray:
+    """``jnp.argmin`` (the first minimum; int32) for x without NaN, by two plain reductions: the minimum, then
+    the smallest index holding it (XLA's CPU backend runs an index-carrying argmin element by element).
+    ``axis`` None (flat index) or an int."""
+    x = jnp.asarray(x)
+    if axis is None:
+        x, axis = x.reshape(-1), 0
+    n = x.shape[axis]
+    shape = [1] * x.ndim
+    shape[axis] = n
+    idx = jnp.arange(n, dtype=jnp.int32).reshape(shape)
+    m = jnp.min(x, axis=axis, keepdims=True)
+    return jnp.min(jnp.where(x == m, idx, n), axis=axis).astype(jnp.int32)
+
+
 # ----------------------------------------------------------------------------- norms
 
 def sumsq(x) -> jnp.ndarray:

@@ -185,3 +185,15 @@ def test_quat_to_mat_matches_mujoco():
         mujoco.mju_quat2Mat(ref, qt / np.linalg.norm(qt))
         np.testing.assert_allclose(r, ref.reshape(3, 3), atol=1e-6)
     np.testing.assert_allclose(jm.quat_to_mat(jnp.zeros(4)), np.eye(3))
+
+
+@pytest.mark.parametrize("axis", [None, 0, 1])
+def test_first_argmin_is_numpys_argmin(axis):
+    """NumPy's argmin (the first minimum) on random integers (many ties), +inf rows included."""
+    rng = np.random.default_rng(0)
+    x = rng.integers(0, 4, (7, 9)).astype(np.float32)
+    x[2] = np.inf
+    x[:, 5] = np.inf
+    got = np.asarray(jax.jit(lambda a: jm.first_argmin(a, axis))(jnp.asarray(x)))
+    np.testing.assert_array_equal(got, np.argmin(x, axis=axis))
+    assert got.dtype == np.int32

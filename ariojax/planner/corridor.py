@@ -79,8 +79,9 @@ def support_height(depth, target: TargetObs, r_wrist, p_cam, camera: CameraParam
     valid = in_depth_range(d, camera)
     idx = jnp.floor((top - z) / SUPPORT_BIN).astype(jnp.int32)          # 0 = just below the target
     ok = valid & (idx >= 0) & (idx < SUPPORT_BINS)
-    bins = jnp.arange(SUPPORT_BINS, dtype=jnp.int32)
-    counts = jnp.sum(jnp.where(ok[..., None] & (idx[..., None] == bins), 1.0, 0.0), axis=(0, 1))
+    # the histogram by a scatter-add (pixels outside the bins go to an extra last bin)
+    counts = jnp.zeros(SUPPORT_BINS + 1, jnp.float32).at[jnp.where(ok, idx, SUPPORT_BINS).reshape(-1)].add(1.0)
+    counts = counts[:SUPPORT_BINS]
     best = jnp.argmax(counts)
     n_valid = jnp.sum(jnp.where(valid, 1.0, 0.0))
     found = jnp.asarray(target.found, bool) & (counts[best] >= SUPPORT_MIN_FRAC * jnp.maximum(n_valid, 1.0)) \

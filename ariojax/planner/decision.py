@@ -88,7 +88,7 @@ import jax
 import jax.numpy as jnp
 
 from ariojax.camera import backproject, point_cloud, valid_depth_mask
-from ariojax.jmath import clip_norm, so3_exp, so3_log, sumsq
+from ariojax.jmath import clip_norm, first_argmin, so3_exp, so3_log, sumsq
 from ariojax.kinematics import Kinematics, forward_kinematics
 from ariojax.params import CameraParams, PlannerParams, RobotParams, pytree_dataclass
 from ariojax.planner.attractive import bearing, grasp_roll
@@ -277,7 +277,7 @@ def grasp_point(depth, target: TargetObs, e_cam, p_grip, r_wrist, camera: Camera
     pts = point_cloud(depth, camera)
     ok = target.mask & valid_depth_mask(depth, camera)
     d2 = jnp.where(ok, jnp.sum((pts - e_cam) ** 2, axis=-1), jnp.inf).reshape(-1)
-    best = pts.reshape(-1, 3)[jnp.argmin(d2)]
+    best = pts.reshape(-1, 3)[first_argmin(d2)]
     centre = backproject(target.uv[0], target.uv[1], target.d, camera)
     nearest = jnp.where(jnp.any(ok), best, centre)
     width = jnp.maximum(target.wh[1], 0.0) * target.d / camera.fx

@@ -69,9 +69,13 @@ def candidates(depth, obstacle, camera: CameraParams):
     h, w = int(camera.height), int(camera.width)
     pad = ((0, gh * ch - h), (0, gw * cw - w))
     d = jnp.pad(jnp.where(obstacle, jnp.asarray(depth, jnp.float32), jnp.inf), pad, constant_values=jnp.inf)
-    blocks = d.reshape(gh, ch, gw, cw).transpose(0, 2, 1, 3).reshape(gh * gw, ch * cw)
-    j = jnp.argmin(blocks, axis=1)
-    z = jnp.take_along_axis(blocks, j[:, None], axis=1)[:, 0]
+    # per cell the first pixel (row-major inside the cell) at the cell's minimum: two plain reductions,
+    # no transposed copy of the image (see jmath.first_argmin)
+    cells = d.reshape(gh, ch, gw, cw)
+    z = jnp.min(cells, axis=(1, 3))                                                # (gh, gw)
+    inner = jnp.arange(ch, dtype=jnp.int32)[:, None, None] * cw + jnp.arange(cw, dtype=jnp.int32)
+    j = jnp.min(jnp.where(cells == z[:, None, :, None], inner, ch * cw), axis=(1, 3)).reshape(-1)
+    z = z.reshape(-1)
     ok = jnp.isfinite(z)
     cell = jnp.arange(gh * gw)
     v = (cell // gw) * ch + j // cw
