@@ -15,6 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from ariojax.params import PlannerParams
+
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
 
@@ -62,7 +64,8 @@ def test_bench_batch_json_and_speedup(baseline_rows):
                 "peak_mem_per_scene_mb", "compile_s", "cpu_baseline_episodes_per_s", "speedup_vs_cpu_baseline"):
         assert key in row, key
     assert row["device"] == "cpu" and row["resolution"] == "16x12" and row["batch"] == 2
-    assert row["n_ticks"] == 4 and row["n_sub"] == 25
+    dt = float(PlannerParams().dt_plan)                 # the shipped period, on the model's 0.01 s timestep
+    assert row["n_ticks"] == round(1.0 / dt) and row["n_sub"] == round(dt / 0.01)
     assert abs(row["seconds_for_10k_episodes"] * row["episodes_per_s"] - 1e4) < 1.0
     assert row["speedup_vs_cpu_baseline"] == pytest.approx(row["episodes_per_s"] / row["cpu_baseline_episodes_per_s"],
                                                            rel=1e-3)
@@ -79,7 +82,7 @@ def test_bench_batch_compare_pairs_the_same_scenes():
     batch = [r for r in rows if r["bench"] == "batch"]
     assert {(r["variant"], r["family"]) for r in batch} == {(v, f) for v in ("default", "dt25+cp16")
                                                            for f in ("dynamic_obstacle", "clutter")}
-    assert {r["n_sub"] for r in batch if r["variant"] == "dt25+cp16"} == {10}
+    assert {r["n_sub"] for r in batch if r["variant"] == "dt25+cp16"} == {round(float(PlannerParams().dt_plan) / 0.025)}
     assert all(r["contact_cap_episode_rate"] == 0.0 for r in batch if r["variant"] == "default")
     assert all(0.0 <= r["contact_cap_episode_rate"] <= 1.0 for r in batch)
     assert all(0.0 <= r["success_rate"] <= 1.0 and "robot_contact_rate" in r for r in batch)

@@ -1,6 +1,7 @@
 """ariojax.robot: the ARIO MJCF, RobotParams / CameraParams loading, MuJoCo/MJX checks."""
 
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -358,7 +359,10 @@ def test_pip_install_non_editable_finds_the_model(tmp_path):
                            cwd=REPO, capture_output=True, text=True, check=True).stdout.split()
     for f in files:
         (src / f).parent.mkdir(parents=True, exist_ok=True)
-        (src / f).write_bytes((REPO / f).read_bytes())
+        if (REPO / f).is_symlink():                      # ariojax/hw -> ../hw: the link itself
+            (src / f).symlink_to(os.readlink(REPO / f))
+        else:
+            (src / f).write_bytes((REPO / f).read_bytes())
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True)
     py = venv / "bin" / "python"

@@ -231,11 +231,12 @@ def test_realtime_simulation_keeps_the_schedule(tmp_path, static_world, static_s
     res = run_loop(drv, PlannerParams(), robot, camera, ground_truth_perception(), LoopConfig(duration=1.5),
                    log_dir=tmp_path)
     wall = time.monotonic() - w0
+    dt = float(PlannerParams().dt_plan)
     assert res.status == "done" and res.reason == "duration" and res.skipped == 0
-    assert res.planned == 7
+    assert res.planned == int(1.5 / dt + 1e-6) + 1     # ticks at 0, dt, ..., up to 1.5 s
     assert 1.5 <= wall < 1.5 + 10.0                     # real time (plus set-up), not faster
     s = load_session(tmp_path)
     lat = [c.record["now"] - c.record["t_tick"] for c in s.cycles]
-    assert max(lat) < 0.5 * 0.25                         # every tick started within its deadline
+    assert max(lat) < 0.5 * dt                           # every tick started within its deadline
     ages = [c.record["now"] - c.record["frame"]["t_depth"] for c in s.cycles]
     assert min(ages) >= 0.0 and max(ages) < 0.05         # frames rendered at the current simulated time
