@@ -101,9 +101,9 @@ def test_load_family_file_errors(tmp_path):
 
 def test_sampling_is_deterministic_and_seed_dependent(robot):
     fam = sc.load_family("scenarios/clutter.toml")
-    a = sc.sample(fam, sc.family_key(0, fam), 6, robot)
-    b = sc.sample(fam, sc.family_key(0, fam), 6, robot)
-    c = sc.sample(fam, sc.family_key(1, fam), 6, robot)
+    a = sc.sample(fam, sc.family_key(0, fam), 64, robot)   # (64: test_clutter_count_and_keep_out's program)
+    b = sc.sample(fam, sc.family_key(0, fam), 64, robot)
+    c = sc.sample(fam, sc.family_key(1, fam), 64, robot)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert not np.allclose(np.asarray(a.target.path.p0), np.asarray(c.target.path.p0))
