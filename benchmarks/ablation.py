@@ -2,8 +2,9 @@
 
 Each row of ``scenarios/params/ablation.toml`` (``ariojax.params.ablation_rows``: the paper preset plus
 the changes of that row and of every row above it) runs the same scenes of every family: the scenes
-and episode keys a sweep with ``--seed`` draws (``ariojax.tune.make_evaluator``), all rows of one planner
-period batched into one compiled rollout (parameters vmapped, as a parameter search runs them). One JSON
+and episode keys a sweep with ``--seed`` draws (``ariojax.tune.make_evaluator``), the rows of one planner
+period through one compiled rollout (parameters as arguments, as a parameter search runs them), one row
+after another so that each row's lines (and the Markdown table so far) are out when it is done. One JSON
 line per row and family (bench="ablation"): clean_success, success, contact_before_grasp,
 contact_after_grasp, gripper_collision, arm_collision, t_grasp_median_s (successful episodes), with the
 device, resolution, seed and scene count; then one line per row over all families (family="all").
@@ -116,25 +117,27 @@ def main(argv=None) -> int:
         cfg = TuneConfig(families=paths, n=args.n, space="", trials=len(group), strategy="grid", seed=args.seed,
                          width=w, height=h, horizon_s=args.horizon, chunk=args.chunk)
         evaluate, setup, chunk = make_evaluator(cfg, group[0][2], log=lambda s: print(s, file=sys.stderr))
-        t0 = time.perf_counter()
-        m = evaluate([g[2] for g in group])
-        wall = time.perf_counter() - t0
-        for k, (name, desc, _) in enumerate(group):
-            mk = {key: np.asarray(v)[k] for key, v in m.items()}
+        # one row at a time through the same compiled chunks: each row's lines are out as soon as it is done
+        # (a run cut short by a time limit keeps the rows it finished)
+        for name, desc, params in group:
+            t0 = time.perf_counter()
+            m = evaluate([params])
+            wall = time.perf_counter() - t0
+            mk = {key: np.asarray(v)[0] for key, v in m.items()}
             res = {"name": name, "description": desc, "dt_plan": dt, "rows": summarize(mk, setup.family, setup.horizon)}
             results.append(res)
             for fam, v in res["rows"].items():
                 print(json.dumps({"bench": "ablation", "device": device, "resolution": args.resolution,
                                   "seed": args.seed, "scenes_per_family": args.n, "row": name, "family": fam,
-                                  "dt_plan": dt, "wall_s_group": round(wall, 2), **v}), flush=True)
+                                  "dt_plan": dt, "wall_s_row": round(wall, 2), **v}), flush=True)
             if args.episodes is not None:
                 episodes.append({"row": np.array([name] * len(setup.family)), "family": setup.family,
                                  **{key: np.asarray(v) for key, v in mk.items()}})
-    order = {r[0]: i for i, r in enumerate(rows)}
-    results.sort(key=lambda r: order[r["name"]])
-    fams = sorted(set(np.concatenate([np.asarray(list(r["rows"])) for r in results[:1]]).tolist()) - {"all"})
-    if args.markdown is not None:
-        args.markdown.write_text(markdown(results, fams))
+            if args.markdown is not None:   # the table of the rows done so far, in the file's row order
+                order = {r[0]: i for i, r in enumerate(rows)}
+                done = sorted(results, key=lambda r: order[r["name"]])
+                fams = sorted(set(done[0]["rows"]) - {"all"})
+                args.markdown.write_text(markdown(done, fams))
     if args.episodes is not None:
         import pandas as pd
         pd.concat([pd.DataFrame(e) for e in episodes]).to_parquet(args.episodes)
