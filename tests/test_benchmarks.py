@@ -38,6 +38,7 @@ def baseline_rows(tmp_path_factory):
     return rows, path
 
 
+@pytest.mark.slow   # a subprocess that compiles and runs episodes (the batch benchmark's tests share it)
 def test_cpu_baseline_json(baseline_rows):
     rows, _ = baseline_rows
     (row,) = [r for r in rows if r["bench"] == "cpu_baseline"]
@@ -146,6 +147,7 @@ def test_bench_repulsive_rows_per_frame():
     assert by_frame["all_near"]["near_tile_fraction"] == 1.0
 
 
+@pytest.mark.slow   # a subprocess with its own plan_step compile (test_packed.py checks single_step itself)
 def test_bench_plan_step_single_step_row():
     """bench_plan_step.py at 40x30, the robot loop's call: one row with the section 6 keys (one compile;
     the script asserts that every call's command matches the NumPy reference's on the frame)."""
