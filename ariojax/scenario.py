@@ -587,10 +587,18 @@ def _sampler(family: Family, spec: SceneSpec | None):
     return jax.jit(jax.vmap(lambda k, robot: sample_one(family, k, robot, spec), in_axes=(0, None)))
 
 
+SAMPLE_BLOCK = 64   # draws are compiled for a multiple of this many scenes (n = 1 and n = 64 share one)
+
+
 def sample(family: Family, key, n: int, robot: RobotParams, start: int = 0,
            spec: SceneSpec | None = None) -> Scene:
-    """``n`` scenes (a Scene batched on axis 0), deterministic per key; scene i = index start + i."""
-    return _sampler(family, spec)(scene_keys(key, n, start), robot)
+    """``n`` scenes (a Scene batched on axis 0), deterministic per key; scene i = index start + i.
+
+    The draw runs for n rounded up to a multiple of SAMPLE_BLOCK (scene i depends on its index alone) and
+    keeps the first n, so a family's sizes up to a block share one compiled sampler."""
+    m = -(-int(n) // SAMPLE_BLOCK) * SAMPLE_BLOCK
+    scenes = _sampler(family, spec)(scene_keys(key, m, start), robot)
+    return scenes if m == n else jax.tree.map(lambda x: x[:n], scenes)
 
 
 def family_key(seed: int, family: Family):

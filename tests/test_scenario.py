@@ -178,14 +178,19 @@ def test_draw_vecs_equals_one_draw_per_path():
 
 
 def test_sampling_compiles_once_per_family_and_size(robot):
+    """New keys, offsets and any size up to SAMPLE_BLOCK reuse one executable; a size's scenes are the first
+    scenes of a larger draw (scene i depends on its index alone)."""
     fam = sc.load_family("scenarios/dynamic_obstacle.toml")
-    sc.sample(fam, sc.family_key(0, fam), 3, robot)
+    big = sc.sample(fam, sc.family_key(0, fam), 3, robot)
     fn = sc._sampler(fam, None)
     before = fn._cache_size()
-    for seed, start in ((1, 0), (2, 5), (0, 7)):     # new keys and offsets: no new executable
-        sc.sample(fam, sc.family_key(seed, fam), 3, robot, start=start)
+    for seed, start, n in ((1, 0, 3), (2, 5, 1), (0, 7, sc.SAMPLE_BLOCK), (0, 0, 2)):
+        s = sc.sample(fam, sc.family_key(seed, fam), n, robot, start=start)
+        assert jax.tree.leaves(s)[0].shape[0] == n
     assert sc._sampler(fam, None) is fn and before >= 1       # the executable the draws used
     assert fn._cache_size() == before             # (other tests may have drawn other sizes)
+    for x, y in zip(jax.tree.leaves(s), jax.tree.leaves(big)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y)[:2])
 
 
 def test_a_sensor_field_is_declared_once(robot, monkeypatch):
