@@ -583,7 +583,8 @@ def scene_keys(key, n: int, start: int = 0) -> jnp.ndarray:
 @functools.lru_cache(maxsize=64)
 def _sampler(family: Family, spec: SceneSpec | None):
     """jit(vmap(sample_one)) of one family and spec, built once: the robot and keys are arguments, so
-    a sweep's chunks and repeated draws reuse one executable per batch size."""
+    a sweep's chunks and repeated draws reuse one executable per batch size (``sample`` rounds the size up
+    to a multiple of SAMPLE_BLOCK)."""
     return jax.jit(jax.vmap(lambda k, robot: sample_one(family, k, robot, spec), in_axes=(0, None)))
 
 
