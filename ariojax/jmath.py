@@ -27,16 +27,20 @@ _NEAR_PI_COS = -0.7    # cos(theta) below which so3_log takes the axis from the 
 def first_argmin(x, axis=None) -> jnp.ndarray:
     """``jnp.argmin`` (the first minimum; int32) for x without NaN, by two plain reductions: the minimum, then
     the smallest index holding it (XLA's CPU backend runs an index-carrying argmin element by element).
-    ``axis`` None (flat index) or an int."""
+    ``axis`` None (flat index), an int, or a tuple of axes (the row-major index over those axes, as argmin of
+    x with them moved last and merged, without that transposed copy)."""
     x = jnp.asarray(x)
     if axis is None:
         x, axis = x.reshape(-1), 0
-    n = x.shape[axis]
-    shape = [1] * x.ndim
-    shape[axis] = n
-    idx = jnp.arange(n, dtype=jnp.int32).reshape(shape)
-    m = jnp.min(x, axis=axis, keepdims=True)
-    return jnp.min(jnp.where(x == m, idx, n), axis=axis).astype(jnp.int32)
+    axes = (axis,) if isinstance(axis, int) else tuple(axis)
+    idx, n = jnp.zeros((1,) * x.ndim, jnp.int32), 1
+    for a in reversed(axes):                      # row-major: the last axis counts fastest
+        shape = [1] * x.ndim
+        shape[a] = x.shape[a]
+        idx = idx + jnp.arange(x.shape[a], dtype=jnp.int32).reshape(shape) * n
+        n *= x.shape[a]
+    m = jnp.min(x, axis=axes, keepdims=True)
+    return jnp.min(jnp.where(x == m, idx, n), axis=axes).astype(jnp.int32)
 
 
 # ----------------------------------------------------------------------------- norms

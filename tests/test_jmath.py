@@ -187,6 +187,14 @@ def test_quat_to_mat_matches_mujoco():
     np.testing.assert_allclose(jm.quat_to_mat(jnp.zeros(4)), np.eye(3))
 
 
+def test_first_argmin_over_two_axes_is_argmin_of_them_merged():
+    """axis (1, 3): NumPy's argmin with those axes moved last and merged (row-major), ties included."""
+    x = np.random.default_rng(1).integers(0, 3, (2, 3, 4, 5)).astype(np.float32)
+    x[1, :, 2, :] = np.inf
+    want = np.argmin(x.transpose(0, 2, 1, 3).reshape(2, 4, 15), axis=-1)
+    np.testing.assert_array_equal(np.asarray(jax.jit(lambda a: jm.first_argmin(a, (1, 3)))(jnp.asarray(x))), want)
+
+
 @pytest.mark.parametrize("axis", [None, 0, 1])
 def test_first_argmin_is_numpys_argmin(axis):
     """NumPy's argmin (the first minimum) on random integers (many ties), +inf rows included."""

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ariojax.camera import in_depth_range
+from ariojax.jmath import first_argmin
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.corridor import SUPPORT_TOL
 
@@ -69,13 +70,10 @@ def candidates(depth, obstacle, camera: CameraParams):
     h, w = int(camera.height), int(camera.width)
     pad = ((0, gh * ch - h), (0, gw * cw - w))
     d = jnp.pad(jnp.where(obstacle, jnp.asarray(depth, jnp.float32), jnp.inf), pad, constant_values=jnp.inf)
-    # per cell the first pixel (row-major inside the cell) at the cell's minimum: two plain reductions,
-    # no transposed copy of the image (see jmath.first_argmin)
+    # per cell the first pixel (row-major inside the cell) at the cell's minimum
     cells = d.reshape(gh, ch, gw, cw)
-    z = jnp.min(cells, axis=(1, 3))                                                # (gh, gw)
-    inner = jnp.arange(ch, dtype=jnp.int32)[:, None, None] * cw + jnp.arange(cw, dtype=jnp.int32)
-    j = jnp.min(jnp.where(cells == z[:, None, :, None], inner, ch * cw), axis=(1, 3)).reshape(-1)
-    z = z.reshape(-1)
+    z = jnp.min(cells, axis=(1, 3)).reshape(-1)
+    j = first_argmin(cells, axis=(1, 3)).reshape(-1)
     ok = jnp.isfinite(z)
     cell = jnp.arange(gh * gw)
     v = (cell // gw) * ch + j // cw
