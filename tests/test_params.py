@@ -168,3 +168,17 @@ def test_check_overrides_for_camera_and_robot_fields():
         P.check_overrides(P.CameraParams, {"fx": 0.0}, "cam.toml")
     with pytest.raises(ValueError, match="track"):
         P.check_overrides(P.RobotParams, {"track": 10.0})
+
+
+def test_tuned_preset_changes_only_the_searched_fields_within_their_ranges():
+    """``--params tuned`` is the defaults except the fields of the search space it came from, each inside
+    that space's range."""
+    tuned, default = P.load_params("tuned"), P.PlannerParams()
+    space = tomllib.loads((P.scenario_dir() / "spaces" / "outcomes_space.toml").read_text())["space"]
+    for f in dataclasses.fields(P.PlannerParams):
+        if f.name in space:
+            lo, hi = space[f.name]["range"]
+            assert lo <= getattr(tuned, f.name) <= hi, f.name
+        else:
+            assert getattr(tuned, f.name) == getattr(default, f.name), f.name
+    assert sum(getattr(tuned, k) != getattr(default, k) for k in space) == len(space)
