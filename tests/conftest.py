@@ -30,6 +30,8 @@ SHARED_PROGRAM_GROUPS = {
     "tests/sim/test_mujoco_c.py": "sim-rollout",  # the C episode against the session fixture's rollout
     "tests/test_sweep.py": "sweep-program",       # the batched rollout of test_sweep's families and size
     "tests/test_tune.py": "sweep-program",        # make_evaluator on the same families and size
+    "tests/planner/test_step.py": "plan-step",    # jax.jit(plan_step) at the planner tests' camera
+    "tests/planner/test_packed.py": "plan-step",  # its ``jitted`` fixture: the very same program
     # the robot loop's plan_step on tests/hw/conftest.py's robot, camera and worlds
     "tests/hw/test_faults.py": "hw-loop",
     "tests/hw/test_session.py": "hw-loop",
