@@ -24,11 +24,11 @@ _NEAR_PI_COS = -0.7    # cos(theta) below which so3_log takes the axis from the 
 
 # ----------------------------------------------------------------------------- reductions
 
-def first_argmin(x, axis=None) -> jnp.ndarray:
-    """``jnp.argmin`` (the first minimum; int32) for x without NaN, by two plain reductions: the minimum, then
-    the smallest index holding it (XLA's CPU backend runs an index-carrying argmin element by element).
-    ``axis`` None (flat index), an int, or a tuple of axes (the row-major index over those axes, as argmin of
-    x with them moved last and merged, without that transposed copy)."""
+def first_min(x, axis=None) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(the minimum, ``jnp.argmin``'s first index at it; int32) for x without NaN, by two plain reductions
+    (XLA's CPU backend runs an index-carrying argmin element by element). ``axis`` None (flat index), an
+    int, or a tuple of axes (the row-major index over those axes, as argmin of x with them moved last and
+    merged, without that transposed copy)."""
     x = jnp.asarray(x)
     if axis is None:
         x, axis = x.reshape(-1), 0
@@ -40,7 +40,12 @@ def first_argmin(x, axis=None) -> jnp.ndarray:
         idx = idx + jnp.arange(x.shape[a], dtype=jnp.int32).reshape(shape) * n
         n *= x.shape[a]
     m = jnp.min(x, axis=axes, keepdims=True)
-    return jnp.min(jnp.where(x == m, idx, n), axis=axes).astype(jnp.int32)
+    return jnp.squeeze(m, axes), jnp.min(jnp.where(x == m, idx, n), axis=axes).astype(jnp.int32)
+
+
+def first_argmin(x, axis=None) -> jnp.ndarray:
+    """``jnp.argmin`` (the first minimum; int32) for x without NaN: ``first_min``'s index."""
+    return first_min(x, axis)[1]
 
 
 # ----------------------------------------------------------------------------- norms

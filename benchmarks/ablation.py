@@ -106,6 +106,7 @@ def main(argv=None) -> int:
         if not sep or not name or not path:
             ap.error(f"--extra {spec!r}: expected NAME=TOML")
         rows.append((name, f"the parameters of {Path(path).name}", load_params(path)))
+    order = {r[0]: i for i, r in enumerate(rows)}
     paths = tuple(str(resolve_family_path(f.strip())) for f in args.families.split(","))
     # one evaluator (one compile) per planner period: the period fixes the rollout's substep count
     by_dt: dict[float, list] = {}
@@ -134,7 +135,6 @@ def main(argv=None) -> int:
                 episodes.append({"row": np.array([name] * len(setup.family)), "family": setup.family,
                                  **{key: np.asarray(v) for key, v in mk.items()}})
             if args.markdown is not None:   # the table of the rows done so far, in the file's row order
-                order = {r[0]: i for i, r in enumerate(rows)}
                 done = sorted(results, key=lambda r: order[r["name"]])
                 fams = sorted(set(done[0]["rows"]) - {"all"})
                 args.markdown.write_text(markdown(done, fams))

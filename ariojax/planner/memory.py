@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ariojax.camera import in_depth_range
-from ariojax.jmath import first_argmin
+from ariojax.jmath import first_min
 from ariojax.params import CameraParams, PlannerParams, pytree_dataclass
 from ariojax.planner.corridor import SUPPORT_TOL
 
@@ -72,8 +72,8 @@ def candidates(depth, obstacle, camera: CameraParams):
     d = jnp.pad(jnp.where(obstacle, jnp.asarray(depth, jnp.float32), jnp.inf), pad, constant_values=jnp.inf)
     # per cell the first pixel (row-major inside the cell) at the cell's minimum
     cells = d.reshape(gh, ch, gw, cw)
-    z = jnp.min(cells, axis=(1, 3)).reshape(-1)
-    j = first_argmin(cells, axis=(1, 3)).reshape(-1)
+    z, j = first_min(cells, axis=(1, 3))
+    z, j = z.reshape(-1), j.reshape(-1)
     ok = jnp.isfinite(z)
     cell = jnp.arange(gh * gw)
     v = (cell // gw) * ch + j // cw
