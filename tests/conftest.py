@@ -1,10 +1,20 @@
-"""Test-wide settings: CPU XLA flags that avoid the vmapped-mjx.step hang (docs/architecture.md, "The simulated world")."""
+"""Test-wide settings: CPU XLA flags (the vmapped-mjx.step hang, compile time) and a shared compilation cache."""
 
 import os
 
-_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
-if _FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+# XLA flags of the test run, each unless XLA_FLAGS already sets it:
+# - the concurrency-optimized scheduler off: it hangs vmapped mjx.step (docs/architecture.md, "The
+#   simulated world");
+# - the compile-lean CPU backend (legacy fusion emitters, LLVM -O0, no expensive LLVM passes): the default
+#   run is dominated by one-off compiles of short programs, which these flags make cheaper. The programs
+#   compute the same functions, equal up to float rounding (e.g. where -O2 contracts a multiply-add):
+#   tests compare against references with tolerances, and bit-exact comparisons are between two
+#   programs of the same run.
+_FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false", "--xla_cpu_use_fusion_emitters=false",
+          "--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true")
+for _flag in _FLAGS:
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 # Identical computations compiled by different tests (the rollout, plan_step) are compiled once per

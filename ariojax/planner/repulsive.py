@@ -38,7 +38,7 @@ Pivot: V_rep_r's rate dV/dt from consecutive planner steps; when the angle beta 
 V exceeds pi/2 (the obstacle is leaving), V turns in the plane of V and dV/dt by
 ``pivot_blend * (beta - pi/2)`` toward the plane orthogonal to dV/dt, keeping |V|. Unchanged
 without a usable previous step (none, dt <= 0 or dt > 4 dt_plan), for |V| or |dV/dt| below 1e-9,
-or when V is (anti-)parallel to dV/dt (sin beta < 1e-6: no plane).
+when V is (anti-)parallel to dV/dt (sin beta < 1e-6: no plane), or with ``pivot_blend`` 0.
 """
 
 from __future__ import annotations
@@ -459,6 +459,6 @@ def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):
     delta = params.pivot_blend * (beta - 0.5 * math.pi)
     turned = n_v * (jnp.cos(delta) * a + jnp.sin(delta) * b)
     leaving = (usable & (n_v > _EPS_NORM) & (n_r > _EPS_NORM) & (n_p > _EPS_PLANE * n_r)
-               & (beta > 0.5 * math.pi))
+               & (beta > 0.5 * math.pi) & (params.pivot_blend > 0))
     v_repf = jnp.where(leaving, turned, v)
     return v_repf, PivotState(v_rep_r=v, t=t, valid=jnp.asarray(True))

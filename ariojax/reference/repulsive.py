@@ -167,7 +167,7 @@ def pivot(v_rep_r, t, state: PivotState, params: PlannerParams):
     v = np.asarray(v_rep_r, dtype=np.float64)
     new_state = PivotState(v_rep_r=v.copy(), t=float(t), valid=True)
     dt = float(t) - float(state.t)
-    if not bool(state.valid) or dt <= 0.0 or dt > 4.0 * float(params.dt_plan):
+    if not bool(state.valid) or dt <= 0.0 or dt > 4.0 * float(params.dt_plan) or float(params.pivot_blend) <= 0.0:
         return v.copy(), new_state
     rate = (v - np.asarray(state.v_rep_r, dtype=np.float64)) / dt     # dV/dt
     nv, nr = np.linalg.norm(v), np.linalg.norm(rate)
