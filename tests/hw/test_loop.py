@@ -234,7 +234,8 @@ def test_realtime_simulation_keeps_the_schedule(tmp_path, static_world, static_s
     dt = float(PlannerParams().dt_plan)
     assert res.status == "done" and res.reason == "duration" and res.skipped == 0
     assert res.planned == int(1.5 / dt + 1e-6) + 1     # ticks at 0, dt, ..., up to 1.5 s
-    assert 1.5 <= wall < 1.5 + 10.0                     # real time (plus set-up), not faster
+    assert wall >= 1.5                                  # real time, not faster (set-up and compile on top;
+    # not slower either: every tick below starts within its deadline)
     s = load_session(tmp_path)
     lat = [c.record["now"] - c.record["t_tick"] for c in s.cycles]
     assert max(lat) < 0.5 * dt                           # every tick started within its deadline
