@@ -246,3 +246,21 @@ def test_scalar_declarations_drive_schema_checks_and_columns(robot):
     assert scenes.sensor.delay_ticks.dtype == np.int32 and float(scenes.lift_height[0]) == pytest.approx(0.05)
     cols = [c for c in sweep.scene_columns(scenes) if c.startswith("s_") and c[2:] in {f.name for f in decls.values()}]
     assert cols == ["s_noise_k", "s_drop_p", "s_uv_noise_px", "s_miss_p", "s_delay_ticks"]   # the columns' order
+
+
+def test_every_probe_family_loads_samples_and_validates(robot):
+    """The held-out probes of scenarios/probes/ (docs/outcomes.md) load by path as one sweep would: one merged
+    scene model, two scenes of each, every scene through the host-side checks."""
+    import jax
+
+    from ariojax.sim.scene import build_world
+    from ariojax.sim.validate import validate_scenes
+
+    paths = sorted(glob.glob("scenarios/probes/*.toml"))
+    assert len(paths) >= 18
+    fams = sc.load_families(paths)
+    assert len({f.name for f in fams}) == len(fams) and all(f.description.startswith("Probe: ") for f in fams)
+    spec = sc.merged_spec(fams)
+    world = build_world(spec)
+    for fam in fams:
+        validate_scenes(world, sc.sample(fam, jax.random.PRNGKey(0), 2, robot, spec=spec), name=fam.name)
