@@ -7,7 +7,7 @@ import os
 #   simulated world");
 # - the compile-lean CPU backend (legacy fusion emitters, LLVM -O0, no expensive LLVM passes): the default
 #   run is dominated by one-off compiles of short programs, which these flags make cheaper. The programs
-#   compute the same functions, equal up to float rounding (e.g. where -O2 contracts a multiply-add):
+#   compute the same functions, equal up to float rounding:
 #   tests compare against references with tolerances, and bit-exact comparisons are between two
 #   programs of the same run.
 _FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false", "--xla_cpu_use_fusion_emitters=false",
