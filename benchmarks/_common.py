@@ -17,15 +17,14 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-CPU_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+from ariojax.xla_flags import CPU_SCHEDULER, add_xla_flags  # noqa: E402
 
 
 def setup_cpu(cores: int = 0) -> int:
     """Pin to the first ``cores`` allowed cores (0: keep all), set the CPU XLA flag; -> cores in use."""
     if cores > 0 and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
-    if CPU_FLAG not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + CPU_FLAG).strip()
+    add_xla_flags(CPU_SCHEDULER)
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 

@@ -42,8 +42,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-ONE_THREAD = ("--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 "
-              "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+from ariojax.xla_flags import CPU_SCHEDULER  # noqa: E402
+
+ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 " + CPU_SCHEDULER
 FAMILIES = ("dynamic_obstacle", "clutter")
 TIMESTEP_ENV = "ARIOJAX_BASELINE_TIMESTEP"
 

@@ -10,11 +10,10 @@ import os
 #   compute the same functions, equal up to float rounding:
 #   tests compare against references with tolerances, and bit-exact comparisons are between two
 #   programs of the same run.
-_FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false", "--xla_cpu_use_fusion_emitters=false",
-          "--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true")
-for _flag in _FLAGS:
-    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
+from ariojax.xla_flags import CPU_SCHEDULER, add_xla_flags  # noqa: E402
+
+add_xla_flags(CPU_SCHEDULER, "--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=0",
+              "--xla_llvm_disable_expensive_passes=true")
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 # Identical computations compiled by different tests (the rollout, plan_step) are compiled once per

@@ -20,10 +20,9 @@ import traceback
 from pathlib import Path
 
 from ariojax.cli import demo, options, robot, run, sweep, tune
+from ariojax.xla_flags import CPU_SCHEDULER, add_xla_flags
 
 SUBCOMMANDS = {"sweep": sweep, "demo": demo, "tune": tune, "run": run, "robot": robot}
-
-_CPU_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"  # vmapped mjx.step hang on CPU
 
 
 def version() -> str:
@@ -38,8 +37,7 @@ def version() -> str:
 
 def _setup_jax() -> None:
     """XLA flags and the persistent compilation cache (set before JAX is first imported)."""
-    if _CPU_FLAG not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _CPU_FLAG).strip()
+    add_xla_flags(CPU_SCHEDULER)
     import jax
 
     cache = Path(os.environ.get("ARIOJAX_CACHE", Path.home() / ".cache" / "ariojax" / "jax"))
